@@ -1,0 +1,2 @@
+"""Backbones (VLA policies). Importing this package registers them."""
+from adapters import openvla  # noqa: F401

@@ -1,0 +1,90 @@
+"""The backbone contract. Backbones know nothing about methods or simulators.
+
+A backbone is a ``torch.nn.Module`` built from a :class:`~harness.specs.PolicySpec`. Batches are
+dicts of tensors: ``images`` (B, cameras, H, W, 3) uint8, ``state`` (B, d), ``instruction`` (B,)
+indices into ``spec.instructions``, and for labelled batches ``actions`` (B, horizon, A) in the
+suite's units with ``action_mask`` (B, horizon).
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from harness.specs import PolicySpec
+
+
+@dataclass
+class Prediction:
+    """Actions in the suite's units (B, horizon, A) and, where the head has one, a confidence (B,)."""
+
+    actions: torch.Tensor
+    confidence: torch.Tensor | None = None
+    normalized: torch.Tensor | None = None  # the same actions in the head's [-1, 1] space
+
+
+class ActionNormalizer(nn.Module):
+    """Per-dimension q01/q99 normalisation to [-1, 1], fitted on labelled actions only."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("q01", -torch.ones(dim))
+        self.register_buffer("q99", torch.ones(dim))
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+
+    def fit(self, actions: np.ndarray) -> None:
+        q01 = np.quantile(actions, 0.01, axis=0)
+        q99 = np.quantile(actions, 0.99, axis=0)
+        flat = (q99 - q01) < 1e-6  # a constant dimension: keep a unit range around its value
+        q01 = np.where(flat, q01 - 1.0, q01)
+        q99 = np.where(flat, q99 + 1.0, q99)
+        self.q01.copy_(torch.as_tensor(q01, dtype=torch.float32))
+        self.q99.copy_(torch.as_tensor(q99, dtype=torch.float32))
+        self.fitted.fill_(True)
+
+    def normalize(self, a: torch.Tensor) -> torch.Tensor:
+        return (2 * (a - self.q01) / (self.q99 - self.q01) - 1).clamp(-1, 1)
+
+    def unnormalize(self, a: torch.Tensor) -> torch.Tensor:
+        return (a.clamp(-1, 1) + 1) / 2 * (self.q99 - self.q01) + self.q01
+
+
+class Backbone(nn.Module, ABC):
+    """A VLA policy: loss on a labelled batch, ``predict`` for closed loop, parameter groups."""
+
+    action_horizon: int = 1  # actions predicted per call (1, or a chunk)
+
+    def __init__(self, spec: PolicySpec, cfg) -> None:
+        super().__init__()
+        self.spec, self.cfg = spec, cfg
+        self.normalizer = ActionNormalizer(spec.action.dim)
+
+    def set_action_stats(self, labeled_actions: np.ndarray) -> None:
+        """Fit the action normalisation on the labelled actions (never on hidden ones)."""
+        self.normalizer.fit(labeled_actions)
+
+    @abstractmethod
+    def loss(self, batch: dict) -> torch.Tensor:
+        """Per-sample training loss (B,) against ``batch["actions"]`` (suite units)."""
+
+    @abstractmethod
+    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None) -> Prediction:
+        """Actions for the observations in ``batch`` (no ``actions`` key needed)."""
+
+    @abstractmethod
+    def features(self, batch: dict) -> dict[str, torch.Tensor]:
+        """``z_q`` (B, d) instruction embedding, ``z_o`` (B, d) instruction-relevant visual
+        features, ``visual_tokens`` (B, N, d)."""
+
+    @abstractmethod
+    def param_groups(self) -> dict[str, list[nn.Parameter]]:
+        """Named parameter groups: ``semantic`` (vision / vision-language) and ``action``."""
+
+    def num_trainable(self) -> int:
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())

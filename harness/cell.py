@@ -1,0 +1,236 @@
+"""One cell of the comparison matrix: demos -> split -> adapt -> closed-loop eval -> MLflow.
+
+This is the only module that knows suites, backbones and methods at once.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import tempfile
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from harness import checkpoint, demos
+from harness.config import RunConfig
+from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
+from harness.evaluate import EpisodeRecord, evaluate
+from harness.paths import data_dir, sub
+from harness.progress import progress
+from harness.provenance import git_commit, package_versions
+from harness.registry import BACKBONES, METHODS, SUITES
+from harness.specs import PolicySpec
+from harness.stats import wilson
+from harness.tracking import Tracker
+from methods.base import Method, OptimConfig
+
+
+@dataclass
+class CellResult:
+    """What a finished cell returns (also printed and logged)."""
+
+    run_id: str
+    records: list[EpisodeRecord]
+    metrics: dict[str, float]
+    config_hash: str
+
+    @property
+    def success_mean(self) -> float:
+        return self.metrics["success_mean"]
+
+
+def set_determinism(seed: int, threads: int) -> None:
+    torch.manual_seed(seed)
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+
+
+def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None] = print) -> CellResult:
+    """Run the cell end to end; the MLflow run ends FINISHED only when everything succeeded."""
+    home = data_dir()
+    log(f"data directory: {home}")
+    set_determinism(cfg.seed, cfg.train.threads)
+
+    suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
+    tasks = suite.tasks()
+    trajs, expert_rates, demo_path = demos.build_or_load(
+        suite, tasks, cfg.data.demos_per_task, cfg.data.image_size, sub("demos"), log=log
+    )
+    parts = split(trajs, seed=cfg.seed, label_ratio=cfg.data.label_ratio, shots=cfg.data.shots)
+    del trajs  # from here on the harness holds the hidden actions only inside `parts.hidden`
+    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), tuple(t.instruction for t in tasks))
+    log(f"split: {len(parts.labeled)} labelled / {len(parts.unlabeled)} unlabelled trajectories ({cfg.label_regime})")
+
+    torch.manual_seed(cfg.seed)
+    backbone = BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg)
+    backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
+    optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps)
+    method: Method = METHODS.get(cfg.method).cls(backbone, cfg.method_cfg, optim)
+
+    cams = spec.obs.cameras
+    labeled = LabeledDataset(parts.labeled, spec.instructions, cams, backbone.action_horizon)
+    unlabeled = (
+        UnlabeledDataset(parts.unlabeled, spec.instructions, cams, backbone.action_horizon)
+        if parts.unlabeled else None
+    )
+    lab_sampler = BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 1)
+    unl_sampler = (
+        BatchSampler(unlabeled, cfg.train.unlabeled_batch_size, seed=cfg.seed * 1000 + 2)
+        if unlabeled is not None and method.uses_unlabeled else None
+    )
+
+    tracker = Tracker(home)
+    chash = cfg.config_hash()
+    resume_id = tracker.find_unfinished(chash) if resume else None
+    if resume and resume_id is None:
+        log("resume: no interrupted run of this cell; starting a new one")
+    commit, dirty = git_commit()
+    tags = {
+        "method": cfg.method, "backbone": cfg.backbone, "suite": cfg.suite, "labels": cfg.label_regime,
+        "seed": str(cfg.seed), "config_hash": chash, "profile": cfg.profile, "variant": "none",
+        "git_commit": commit, "git_dirty": str(dirty),
+        **{f"version.{k}": v for k, v in package_versions().items()},
+    }
+    run_id = tracker.start(tags, run_name=f"{cfg.method}-{cfg.backbone}-{cfg.suite}-{cfg.label_regime}-s{cfg.seed}",
+                           resume_id=resume_id)
+    ckpt_dir = sub("checkpoints") / chash / run_id
+    log(f"mlflow run {run_id} ({'resumed' if resume_id else 'new'}) in {tracker.uri}")
+    try:
+        if resume_id is None:
+            tracker.log_params(cfg.flat())
+            tracker.log_params({f"protocol.{k}": v for k, v in suite.protocol().items()})
+            tracker.log_params({"data.demo_file": str(demo_path), "model.trainable_params": backbone.num_trainable()})
+        t0 = time.time()
+        train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log)
+        train_time = time.time() - t0
+        metrics = {"train_time_s": train_time, "trainable_params": float(backbone.num_trainable())}
+        metrics.update({f"expert_success/{k}": v for k, v in expert_rates.items()})
+        if unlabeled is not None:
+            err = pseudo_action_error(method, unlabeled, parts.hidden, backbone)
+            if err is not None:
+                metrics["pseudo_action_mae"] = err
+
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp)
+            t1 = time.time()
+            records = evaluate(
+                method.policy(), suite, tasks, spec,
+                episodes_per_task=cfg.eval.episodes_per_task, parallel_envs=cfg.eval.parallel_envs,
+                image_size=cfg.data.image_size, max_episode_steps=cfg.eval.max_episode_steps,
+                videos_per_task=cfg.eval.videos_per_task, video_dir=out / "videos",
+            )
+            metrics["eval_time_s"] = time.time() - t1
+            metrics.update(success_metrics(records))
+            tracker.log_metrics(metrics, step=cfg.train.steps)
+            write_artifacts(out, cfg, records, method, suite)
+            tracker.log_artifacts([(p, None) for p in sorted(out.iterdir())])
+        tracker.end("FINISHED")
+    except KeyboardInterrupt:
+        tracker.end("KILLED")
+        raise
+    except BaseException:
+        tracker.end("FAILED")
+        raise
+    return CellResult(run_id, records, metrics, chash)
+
+
+def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunConfig, tracker: Tracker,
+          ckpt_dir: Path, log: Callable[[str], None]) -> None:
+    """The training loop: checkpoints every ``train.checkpoint_every`` steps, resumable exactly."""
+    t = cfg.train
+    window: dict[str, list[float]] = defaultdict(list)
+    step = 0
+    state = checkpoint.load(ckpt_dir)
+    if state is not None:
+        method.load_state_dict(state["method"])
+        lab.load_state_dict(state["lab_sampler"])
+        if unl is not None:
+            unl.load_state_dict(state["unl_sampler"])
+        torch.set_rng_state(state["torch_rng"])
+        window = defaultdict(list, state["window"])
+        step = state["step"]
+        log(f"resume: continuing from the checkpoint at step {step}")
+    with progress(total=t.steps, desc=f"train {cfg.method}") as bar:
+        bar.update(step)
+        while step < t.steps:
+            scalars = method.train_step(lab.next(), unl.next() if unl is not None else None, step)
+            for k, v in scalars.items():
+                window[k].append(v)
+            step += 1
+            bar.update(1)
+            if step % t.log_every == 0 or step == t.steps:
+                means = {f"train/{k}": float(np.mean(v)) for k, v in window.items()}
+                tracker.log_metrics(means, step)
+                bar.set_postfix(loss=f"{means.get('train/loss', float('nan')):.3f}")
+                window.clear()
+            if step % t.checkpoint_every == 0 or step == t.steps:
+                checkpoint.save(
+                    {
+                        "step": step, "method": method.state_dict(), "lab_sampler": lab.state_dict(),
+                        "unl_sampler": unl.state_dict() if unl is not None else None,
+                        "torch_rng": torch.get_rng_state(), "window": dict(window),
+                    },
+                    ckpt_dir,
+                )
+                tracker.flush()  # what is logged never runs ahead of the last checkpoint
+
+
+def pseudo_action_error(method: Method, unlabeled: UnlabeledDataset, hidden: HiddenActions, backbone) -> float | None:
+    """Mean absolute error of the method's pseudo-actions against the hidden actions,
+    in the backbone's normalised [-1, 1] units (comparable across dimensions and suites)."""
+    errs = []
+    with torch.no_grad():
+        for start in range(0, len(unlabeled), 256):
+            idx = np.arange(start, min(start + 256, len(unlabeled)))
+            batch = unlabeled.batch(idx)
+            pseudo = method.pseudo_actions(batch)
+            if pseudo is None:
+                return None
+            truth = torch.from_numpy(hidden.lookup(batch["traj_index"], batch["t"]))
+            errs.append((backbone.normalizer.normalize(pseudo) - backbone.normalizer.normalize(truth)).abs().mean(-1))
+    return float(torch.cat(errs).mean())
+
+
+def success_metrics(records: list[EpisodeRecord]) -> dict[str, float]:
+    by_task: dict[str, list[bool]] = defaultdict(list)
+    for r in records:
+        by_task[r.task].append(r.success)
+    out = {}
+    for task, s in by_task.items():
+        out[f"success/{task}"] = float(np.mean(s))
+        out[f"episodes/{task}"] = float(len(s))
+    out["success_mean"] = float(np.mean([np.mean(s) for s in by_task.values()]))
+    out["episodes_total"] = float(len(records))
+    return out
+
+
+def write_artifacts(out: Path, cfg: RunConfig, records: list[EpisodeRecord], method: Method, suite) -> None:
+    from safetensors.torch import save_file
+
+    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "sources": cfg.provenance}, indent=2, default=str))
+    (out / "protocol.json").write_text(json.dumps(suite.protocol(), indent=2))
+    with open(out / "episodes.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["task", "init_index", "seed", "steps", "success"])
+        writer.writeheader()
+        for r in records:
+            writer.writerow(r.to_dict())
+    weights = {k: v.detach().contiguous().clone() for k, v in method.policy().state_dict().items()}
+    save_file(weights, str(out / "policy.safetensors"))
+
+
+def summary_rows(records: list[EpisodeRecord]) -> list[tuple[str, int, int, float, float, float]]:
+    """(task, successes, episodes, rate, ci_low, ci_high) per task."""
+    by_task: dict[str, list[bool]] = defaultdict(list)
+    for r in records:
+        by_task[r.task].append(r.success)
+    rows = []
+    for task, s in by_task.items():
+        k, n = int(sum(s)), len(s)
+        lo, hi = wilson(k, n)
+        rows.append((task, k, n, k / n, lo, hi))
+    return rows

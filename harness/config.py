@@ -1,0 +1,335 @@
+"""Run configuration: harness sections plus each plug-in's own config dataclass.
+
+Resolution order (later wins): dataclass defaults < profile < ``--set key=value`` < explicit
+CLI flags. Every size is a config value, addressed by a dotted key: ``train.steps``,
+``data.image_size``, ``backbone.d_model``, ``method.warmup_fraction``, ``suite.camera`` ...
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from harness.errors import UsageError
+from harness.registry import BACKBONES, METHODS, SUITES, Registry
+
+PROFILES = ("smoke", "default", "paper")
+
+
+@dataclass
+class DataConfig:
+    """Demonstrations and the labelled/unlabelled split."""
+
+    demos_per_task: int = 10
+    image_size: int = 64
+    label_ratio: float | None = 0.2  # fraction of trajectories per task that keep their actions
+    shots: int | None = None  # labelled trajectories per task; replaces label_ratio when set
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation of the method (sizes, learning rate, checkpointing)."""
+
+    steps: int = 1500
+    batch_size: int = 32
+    unlabeled_batch_size: int = 32
+    lr: float = 5e-4
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    checkpoint_every: int = 250
+    log_every: int = 25
+    threads: int = 2
+
+
+@dataclass
+class EvalConfig:
+    """Closed-loop evaluation in the simulator."""
+
+    episodes_per_task: int = 10
+    parallel_envs: int = 10  # episodes stepped together; results do not depend on it
+    videos_per_task: int = 1
+    max_episode_steps: int | None = None  # None: the suite's own per-task limit
+
+
+SECTIONS: dict[str, type] = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig}
+PLUGIN_KINDS: dict[str, Registry] = {"method": METHODS, "backbone": BACKBONES, "suite": SUITES}
+
+# Harness-level profile overrides. Plug-ins add their own through ``Config.PROFILES``.
+PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
+    "smoke": {
+        "data.demos_per_task": 4,
+        "data.image_size": 32,
+        "data.label_ratio": 0.5,
+        "train.steps": 40,
+        "train.batch_size": 16,
+        "train.unlabeled_batch_size": 16,
+        "train.checkpoint_every": 20,
+        "train.log_every": 10,
+        "eval.episodes_per_task": 2,
+        "eval.parallel_envs": 4,
+        "eval.max_episode_steps": 40,
+    },
+    "default": {},
+    "paper": {
+        "data.demos_per_task": 50,
+        "data.image_size": 128,
+        "train.steps": 30000,
+        "train.batch_size": 64,
+        "train.unlabeled_batch_size": 64,
+        "train.checkpoint_every": 1000,
+        "train.log_every": 100,
+        "eval.episodes_per_task": 50,
+        "eval.parallel_envs": 25,
+    },
+}
+
+DEFAULT_CELL = {"method.name": "supervised", "backbone.name": "openvla", "suite.name": "dmc-reacher"}
+
+# Keys that change how a run is presented or checkpointed, not its numbers: left out of the hash.
+NON_RESULT_KEYS = frozenset(
+    {"profile", "eval.videos_per_task", "eval.parallel_envs", "train.log_every", "train.checkpoint_every"}
+)
+
+
+def _type_of(cls: type, name: str) -> Any:
+    return typing.get_type_hints(cls)[name]
+
+
+def _parse_value(raw: str, annotation: Any, key: str) -> Any:
+    """Parse a ``--set`` string into the field's declared type; a bad value is one clear line."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if type(None) in args and raw.lower() in ("none", "null", ""):
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _parse_value(raw, inner[0], key)
+    try:
+        if annotation is bool:
+            low = raw.lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if annotation is int:
+            return int(raw)
+        if annotation is float:
+            return float(raw)
+        if annotation is str:
+            return raw
+        if origin in (tuple, list):
+            items = [s for s in raw.strip("()[]").split(",") if s.strip()]
+            elem = args[0] if args else str
+            parsed = [_parse_value(s.strip(), elem, key) for s in items]
+            return tuple(parsed) if origin is tuple else parsed
+    except ValueError:
+        pass
+    else:
+        return raw
+    raise UsageError(f"--set {key}={raw!r}: expected a value of type {getattr(annotation, '__name__', annotation)}")
+
+
+def parse_set(items: list[str] | None) -> dict[str, str]:
+    """``["a.b=1", ...]`` -> ``{"a.b": "1"}``; a malformed item is one clear line."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key or "." not in key and key not in ("seed",):
+            raise UsageError(f"malformed --set {item!r}: expected section.key=value, e.g. train.steps=200")
+        out[key] = value.strip()
+    return out
+
+
+@dataclass
+class RunConfig:
+    """A fully resolved cell configuration."""
+
+    method: str
+    backbone: str
+    suite: str
+    seed: int
+    profile: str
+    data: DataConfig
+    train: TrainConfig
+    eval: EvalConfig
+    method_cfg: Any
+    backbone_cfg: Any
+    suite_cfg: Any
+    provenance: dict[str, str] = field(default_factory=dict)  # key -> where its value came from
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict: the resolved config as printed, logged and hashed."""
+        out: dict[str, Any] = {"seed": self.seed, "profile": self.profile}
+        for kind in PLUGIN_KINDS:
+            cfg = getattr(self, f"{kind}_cfg")
+            out[kind] = {"name": getattr(self, kind), **(dataclasses.asdict(cfg) if cfg is not None else {})}
+        for name in SECTIONS:
+            out[name] = dataclasses.asdict(getattr(self, name))
+        return out
+
+    def flat(self) -> dict[str, Any]:
+        """Flattened ``section.key -> value`` mapping (MLflow params)."""
+        return flatten(self.to_dict())
+
+    @property
+    def label_regime(self) -> str:
+        """``shots=5`` or ``ratio=0.1``: the label regime as recorded in tags and the leaderboard."""
+        if self.data.shots is not None:
+            return f"shots={self.data.shots}"
+        return f"ratio={self.data.label_ratio:g}"
+
+    def config_hash(self) -> str:
+        """Content key of the cell: everything that can change its numbers, nothing else."""
+        flat = {k: v for k, v in self.flat().items() if k not in NON_RESULT_KEYS}
+        blob = json.dumps(flat, sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def _valid_keys(kind_classes: dict[str, type | None]) -> list[str]:
+    keys = ["seed"]
+    for section, cls in {**SECTIONS, **kind_classes}.items():
+        if section in PLUGIN_KINDS:
+            keys.append(f"{section}.name")
+        if cls is not None:
+            keys += [f"{section}.{f.name}" for f in dataclasses.fields(cls)]
+    return keys
+
+
+def resolve(
+    *,
+    profile: str = "default",
+    overrides: Mapping[str, str] | None = None,
+    flags: Mapping[str, Any] | None = None,
+) -> RunConfig:
+    """Resolve a cell: defaults < profile < ``overrides`` (strings from --set) < ``flags`` (typed)."""
+    if profile not in PROFILES:
+        close = difflib.get_close_matches(profile, PROFILES, n=1, cutoff=0.0)
+        raise UsageError(f"unknown profile {profile!r}; valid profiles: {', '.join(PROFILES)}; did you mean {close[0]!r}?")
+    overrides = dict(overrides or {})
+    flags = {k: v for k, v in (flags or {}).items() if v is not None}
+
+    # Plug-in names first: they decide which config dataclasses exist.
+    names: dict[str, str] = {}
+    for kind, registry in PLUGIN_KINDS.items():
+        key = f"{kind}.name"
+        name = flags.get(key, overrides.get(key, DEFAULT_CELL[key]))
+        names[kind] = registry.get(name).name
+    plugin_classes = {kind: PLUGIN_KINDS[kind].get(names[kind]).config_cls for kind in PLUGIN_KINDS}
+
+    values: dict[str, Any] = {}
+    provenance: dict[str, str] = {}
+    for section, cls in {**SECTIONS, **plugin_classes}.items():
+        if cls is None:
+            continue
+        for f in dataclasses.fields(cls):
+            values[f"{section}.{f.name}"] = getattr(cls(), f.name)
+            provenance[f"{section}.{f.name}"] = "default"
+    values["seed"], provenance["seed"] = 0, "default"
+
+    layers: list[tuple[str, dict[str, Any], bool]] = [(f"profile:{profile}", dict(PROFILE_OVERRIDES[profile]), False)]
+    for kind, cls in plugin_classes.items():
+        plugin_profile = getattr(cls, "PROFILES", {}).get(profile, {}) if cls is not None else {}
+        layers.append((f"profile:{profile}", {f"{kind}.{k}": v for k, v in plugin_profile.items()}, False))
+    layers.append(("--set", overrides, True))
+    layers.append(("flag", flags, False))
+
+    valid = _valid_keys(plugin_classes)
+    for source, layer, from_strings in layers:
+        for key, value in layer.items():
+            if key.endswith(".name") and key.split(".")[0] in PLUGIN_KINDS:
+                continue
+            if key not in values:
+                close = difflib.get_close_matches(key, valid, n=1, cutoff=0.0)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise UsageError(f"unknown config key {key!r} (from {source}){hint}")
+            if from_strings:
+                section, _, name = key.partition(".")
+                cls = SECTIONS.get(section) or plugin_classes.get(section)
+                annotation = int if key == "seed" else _type_of(cls, name)
+                value = _parse_value(value, annotation, key)
+            values[key] = value
+            provenance[key] = source
+
+    def build(section: str, cls: type | None) -> Any:
+        if cls is None:
+            return None
+        return cls(**{f.name: values[f"{section}.{f.name}"] for f in dataclasses.fields(cls)})
+
+    # --shots and --label-ratio are exclusive; the later layer's choice replaces the other.
+    data = build("data", DataConfig)
+    if data.shots is not None:
+        ratio_src, shots_src = provenance["data.label_ratio"], provenance["data.shots"]
+        if ratio_src == shots_src == "flag":
+            raise UsageError("give either --label-ratio or --shots, not both")
+        if ratio_src == "flag" or (ratio_src == "--set" and shots_src != "flag"):
+            data.shots = None
+        else:
+            data.label_ratio = None
+    cfg = RunConfig(
+        method=names["method"],
+        backbone=names["backbone"],
+        suite=names["suite"],
+        seed=int(values["seed"]),
+        profile=profile,
+        data=data,
+        train=build("train", TrainConfig),
+        eval=build("eval", EvalConfig),
+        method_cfg=build("method", plugin_classes["method"]),
+        backbone_cfg=build("backbone", plugin_classes["backbone"]),
+        suite_cfg=build("suite", plugin_classes["suite"]),
+        provenance=provenance,
+    )
+    validate(cfg)
+    return cfg
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise UsageError(message)
+
+
+def validate(cfg: RunConfig) -> None:
+    """Range checks; each failure names the bad value and what is allowed."""
+    d, t, e = cfg.data, cfg.train, cfg.eval
+    if d.shots is None:
+        _require(d.label_ratio is not None, "no label regime: set --label-ratio in (0, 1] or --shots >= 1")
+        _require(0.0 < d.label_ratio <= 1.0, f"label ratio {d.label_ratio:g} is outside (0, 1]")
+    else:
+        _require(d.shots >= 1, f"shots {d.shots} must be >= 1")
+    _require(d.demos_per_task >= 1, f"data.demos_per_task {d.demos_per_task} must be >= 1")
+    _require(d.image_size >= 16, f"data.image_size {d.image_size} must be >= 16")
+    _require(t.steps >= 1, f"train.steps {t.steps} must be >= 1")
+    _require(t.batch_size >= 1, f"train.batch_size {t.batch_size} must be >= 1")
+    _require(t.unlabeled_batch_size >= 1, f"train.unlabeled_batch_size {t.unlabeled_batch_size} must be >= 1")
+    _require(t.lr > 0, f"train.lr {t.lr:g} must be > 0")
+    _require(t.checkpoint_every >= 1, f"train.checkpoint_every {t.checkpoint_every} must be >= 1")
+    _require(t.log_every >= 1, f"train.log_every {t.log_every} must be >= 1")
+    _require(t.threads >= 1, f"train.threads {t.threads} must be >= 1")
+    _require(e.episodes_per_task >= 1, f"eval.episodes_per_task {e.episodes_per_task} must be >= 1")
+    _require(e.parallel_envs >= 1, f"eval.parallel_envs {e.parallel_envs} must be >= 1")
+    _require(e.videos_per_task >= 0, f"eval.videos_per_task {e.videos_per_task} must be >= 0")
+    _require(e.max_episode_steps is None or e.max_episode_steps >= 1,
+             f"eval.max_episode_steps {e.max_episode_steps} must be >= 1")
+    for kind in PLUGIN_KINDS:
+        plugin_cfg = getattr(cfg, f"{kind}_cfg")
+        check = getattr(plugin_cfg, "validate", None)
+        if check is not None:
+            check()

@@ -1,0 +1,153 @@
+"""The data protocol: labelled / unlabelled split and batches for methods.
+
+The unlabelled dataset is built from copies of the observations only: it has no reference to
+the actions, to the labelled trajectories or to the demo file, so a method cannot reach them.
+The hidden actions stay with the harness (:class:`HiddenActions`) for diagnostics only.
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from harness.demos import Trajectory
+from harness.errors import UsageError
+
+Batch = dict[str, Any]
+
+
+@dataclass
+class SplitResult:
+    """What :func:`split` returns: methods see ``labeled`` and ``unlabeled``; the harness keeps ``hidden``."""
+
+    labeled: list[Trajectory]
+    unlabeled: list[Trajectory]
+    hidden: "HiddenActions"
+
+
+class HiddenActions:
+    """Actions removed from the unlabelled trajectories, for pseudo-action error diagnostics."""
+
+    def __init__(self, actions: list[np.ndarray]) -> None:
+        self._actions = actions
+
+    def lookup(self, traj_index: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return np.stack([self._actions[i][j] for i, j in zip(traj_index, t)])
+
+
+def split(
+    trajs: list[Trajectory], *, seed: int, label_ratio: float | None = None, shots: int | None = None
+) -> SplitResult:
+    """Choose the labelled trajectories per task with the seed; strip actions from the rest."""
+    by_task: dict[str, list[Trajectory]] = {}
+    for tr in trajs:
+        by_task.setdefault(tr.task_id, []).append(tr)
+    labeled, unlabeled, hidden = [], [], []
+    for task_id, group in by_task.items():
+        group = sorted(group, key=lambda tr: tr.init_index)
+        n = len(group)
+        if shots is not None:
+            if shots > n:
+                raise UsageError(
+                    f"--shots {shots} exceeds the {n} demonstrations of task {task_id}; "
+                    f"raise data.demos_per_task to at least {shots}"
+                )
+            n_lab = shots
+        else:
+            n_lab = min(n, max(1, int(round(label_ratio * n))))
+        # One generator per (seed, task): the choice for a task does not depend on the others.
+        rng = np.random.default_rng([seed, zlib.crc32(task_id.encode())])
+        order = rng.permutation(n)
+        for rank, i in enumerate(order):
+            tr = group[i]
+            if rank < n_lab:
+                labeled.append(tr)
+            else:
+                hidden.append(tr.actions.copy())
+                unlabeled.append(replace(tr, actions=None, images=dict(tr.images)))
+    return SplitResult(labeled, unlabeled, HiddenActions(hidden))
+
+
+class FrameDataset:
+    """All (trajectory, time) frames of a list of trajectories, as batches of torch tensors."""
+
+    def __init__(
+        self, trajs: list[Trajectory], instructions: tuple[str, ...], cameras: tuple[str, ...], action_horizon: int = 1
+    ) -> None:
+        self.cameras = cameras
+        self.horizon = action_horizon
+        index = {s: i for i, s in enumerate(instructions)}
+        # Per-frame arrays, concatenated once: batches are then pure fancy indexing.
+        self.images = np.concatenate([np.stack([tr.images[c] for c in cameras], 1) for tr in trajs])  # N,C,H,W,3
+        self.state = np.concatenate([tr.state for tr in trajs]).astype(np.float32)
+        self.instruction = np.concatenate([np.full(len(tr), index[tr.instruction]) for tr in trajs])
+        self.traj_index = np.concatenate([np.full(len(tr), i) for i, tr in enumerate(trajs)])
+        self.t = np.concatenate([np.arange(len(tr)) for tr in trajs])
+        lengths = np.array([len(tr) for tr in trajs])
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        self._start = starts[self.traj_index]
+        self._end = (starts + lengths)[self.traj_index]  # exclusive
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+    def _offset(self, idx: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame index k steps later within the same trajectory (clamped) and whether it exists."""
+        j = idx + k
+        valid = j < self._end[idx]
+        return np.minimum(j, self._end[idx] - 1), valid
+
+    def batch(self, idx: np.ndarray) -> Batch:
+        nxt, _ = self._offset(idx, 1)
+        return {
+            "images": torch.from_numpy(self.images[idx]),
+            "state": torch.from_numpy(self.state[idx]),
+            "instruction": torch.from_numpy(self.instruction[idx]).long(),
+            "next_images": torch.from_numpy(self.images[nxt]),
+            "traj_index": self.traj_index[idx],
+            "t": self.t[idx],
+        }
+
+
+class LabeledDataset(FrameDataset):
+    """Frames with their action chunks ``actions`` (B, horizon, A) and ``action_mask`` (B, horizon)."""
+
+    def __init__(self, trajs, instructions, cameras, action_horizon: int = 1) -> None:
+        super().__init__(trajs, instructions, cameras, action_horizon)
+        self.actions = np.concatenate([tr.actions for tr in trajs]).astype(np.float32)
+
+    def batch(self, idx: np.ndarray) -> Batch:
+        out = super().batch(idx)
+        chunk, mask = zip(*(self._offset(idx, k) for k in range(self.horizon)))
+        out["actions"] = torch.from_numpy(np.stack([self.actions[c] for c in chunk], 1))
+        out["action_mask"] = torch.from_numpy(np.stack(mask, 1))
+        return out
+
+
+class UnlabeledDataset(FrameDataset):
+    """Frames without actions: this class has no action field, by construction."""
+
+    def __init__(self, trajs, instructions, cameras, action_horizon: int = 1) -> None:
+        if any(tr.actions is not None for tr in trajs):
+            raise ValueError("unlabelled trajectories must have their actions removed")
+        super().__init__(trajs, instructions, cameras, action_horizon)
+
+
+class BatchSampler:
+    """Uniform random frames (with replacement), from a seeded generator whose state checkpoints."""
+
+    def __init__(self, dataset: FrameDataset, batch_size: int, seed: int) -> None:
+        self.dataset, self.batch_size = dataset, batch_size
+        self.rng = np.random.default_rng(seed)
+
+    def next(self) -> Batch:
+        return self.dataset.batch(self.rng.integers(0, len(self.dataset), self.batch_size))
+
+    def state_dict(self) -> dict:
+        return self.rng.bit_generator.state
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rng.bit_generator.state = state

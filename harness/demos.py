@@ -1,0 +1,196 @@
+"""Expert demonstrations: generated once per content key, cached as robomimic-layout HDF5.
+
+Layout: ``data/demo_<k>/obs/<key>`` (``image_<camera>`` as TxHxWx3 uint8, ``state`` as Txd),
+``data/demo_<k>/actions`` (TxA), attributes ``instruction``, ``task_id``, ``seed``,
+``init_index``, ``success``, ``num_samples``; ``data`` carries the key's inputs and a
+``complete`` flag written last, so a file cut short by a crash is detected as corrupt.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from harness.errors import HarnessError
+from harness.progress import progress
+from harness.specs import Task
+from suites.base import Suite
+
+FORMAT_VERSION = 1
+MAX_ATTEMPTS_PER_DEMO = 5  # failed expert episodes are dropped; give up after this many per kept demo
+
+
+@dataclass
+class Trajectory:
+    """One demonstration in memory. ``actions`` is None once the split has removed them."""
+
+    task_id: str
+    instruction: str
+    images: dict[str, np.ndarray]  # camera -> (T, H, W, 3) uint8
+    state: np.ndarray  # (T, d) float32
+    actions: np.ndarray | None  # (T, A) float32
+    init_index: int
+    seed: int
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+
+def cache_key(suite: Suite, tasks: list[Task], count: int, image_size: int) -> str:
+    """Content key of a demo set: suite, its config, tasks, count, image size, expert version."""
+    from dataclasses import asdict
+
+    blob = json.dumps(
+        {
+            "format": FORMAT_VERSION,
+            "suite": suite.name,
+            "suite_cfg": asdict(suite.cfg),
+            "tasks": [[t.id, t.instruction, t.max_episode_steps] for t in tasks],
+            "count": count,
+            "image_size": image_size,
+            "expert": suite.expert_version,
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any], bool]:
+    expert = suite.expert(task)
+    obs, info = env.reset(options={"init_index": index, "split": "demo"})
+    expert.reset(env)
+    images: dict[str, list] = {c: [] for c in obs["images"]}
+    states, actions = [], []
+    success = False
+    for _ in range(task.max_episode_steps):
+        action = np.asarray(expert.act(env, obs), np.float32)
+        for c, im in obs["images"].items():
+            images[c].append(im)
+        states.append(obs["state"])
+        actions.append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        success = bool(info["is_success"])
+        if terminated or truncated:
+            break
+    return {
+        "images": {c: np.stack(v) for c, v in images.items()},
+        "state": np.stack(states).astype(np.float32),
+        "actions": np.stack(actions).astype(np.float32),
+    }, success
+
+
+def generate(suite: Suite, tasks: list[Task], count: int, image_size: int, path: Path) -> dict[str, float]:
+    """Roll the expert until ``count`` successful demos per task are kept; write them to ``path``.
+
+    Returns the expert's success rate per task (kept / attempted).
+    """
+    from suites.base import init_seed
+
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    rates: dict[str, float] = {}
+    k = 0
+    with h5py.File(tmp, "w") as f, progress(total=count * len(tasks), desc=f"demos {suite.name}") as bar:
+        data = f.create_group("data")
+        for task in tasks:
+            env = suite.make_env(task, image_size)
+            kept, index = 0, 0
+            try:
+                while kept < count:
+                    if index >= count * MAX_ATTEMPTS_PER_DEMO:
+                        raise HarnessError(
+                            f"expert of {suite.name}/{task.id} succeeded {kept} times in {index} tries; "
+                            f"cannot collect {count} demos"
+                        )
+                    traj, success = _rollout(suite, env, task, index)
+                    if success:
+                        g = data.create_group(f"demo_{k}")
+                        obs = g.create_group("obs")
+                        for c, im in traj["images"].items():
+                            obs.create_dataset(f"image_{c}", data=im, compression="gzip", compression_opts=1)
+                        obs.create_dataset("state", data=traj["state"])
+                        g.create_dataset("actions", data=traj["actions"])
+                        g.attrs.update(
+                            instruction=task.instruction,
+                            task_id=task.id,
+                            init_index=index,
+                            seed=init_seed(suite.name, task.id, "demo", index),
+                            success=True,
+                            num_samples=len(traj["actions"]),
+                        )
+                        k += 1
+                        kept += 1
+                        bar.update(1)
+                    index += 1
+            finally:
+                env.close()
+            rates[task.id] = kept / index
+        data.attrs["env_args"] = json.dumps({"suite": suite.name, "image_size": image_size})
+        data.attrs["expert_success"] = json.dumps(rates)
+        data.attrs["total"] = k
+        data.attrs["complete"] = True
+    os.replace(tmp, path)
+    return rates
+
+
+def load(path: Path) -> tuple[list[Trajectory], dict[str, float]]:
+    """Read a demo file; raises :class:`CorruptDemoFile` when it is unreadable or incomplete."""
+    try:
+        with h5py.File(path, "r") as f:
+            data = f["data"]
+            if not data.attrs.get("complete", False):
+                raise CorruptDemoFile(f"{path} is incomplete")
+            total = int(data.attrs["total"])
+            trajs = []
+            for k in range(total):
+                g = data[f"demo_{k}"]
+                obs = g["obs"]
+                images = {key[len("image_"):]: obs[key][()] for key in obs if key.startswith("image_")}
+                trajs.append(
+                    Trajectory(
+                        task_id=str(g.attrs["task_id"]),
+                        instruction=str(g.attrs["instruction"]),
+                        images=images,
+                        state=obs["state"][()],
+                        actions=g["actions"][()],
+                        init_index=int(g.attrs["init_index"]),
+                        seed=int(g.attrs["seed"]),
+                    )
+                )
+            rates = json.loads(data.attrs["expert_success"])
+    except CorruptDemoFile:
+        raise
+    except Exception as exc:  # h5py raises OSError/KeyError/ValueError variants for damaged files
+        raise CorruptDemoFile(f"{path} cannot be read ({type(exc).__name__}: {exc})") from exc
+    return trajs, rates
+
+
+class CorruptDemoFile(HarnessError):
+    """A cached demo file that cannot be read back whole."""
+
+
+def build_or_load(
+    suite: Suite, tasks: list[Task], count: int, image_size: int, cache_dir: Path, log=print
+) -> tuple[list[Trajectory], dict[str, float], Path]:
+    """Cached demos for this content key; generated when missing, regenerated when corrupt."""
+    key = cache_key(suite, tasks, count, image_size)
+    path = cache_dir / suite.name / f"{key}.hdf5"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        try:
+            trajs, rates = load(path)
+            log(f"demos: cached {path} ({len(trajs)} trajectories)")
+            return trajs, rates, path
+        except CorruptDemoFile as exc:
+            log(f"demos: cached file is corrupt, regenerating: {exc}")
+            path.unlink()
+    log(f"demos: generating {count} per task x {len(tasks)} tasks -> {path}")
+    generate(suite, tasks, count, image_size, path)
+    trajs, rates = load(path)
+    return trajs, rates, path

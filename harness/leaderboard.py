@@ -1,0 +1,167 @@
+"""The comparison matrix from FINISHED MLflow runs: methods x backbones x label regimes x suites.
+
+Runs of the same cell (same config hash) are counted once (the latest); seeds aggregate with a
+hierarchical bootstrap over seeds and episodes (:mod:`harness.stats`).
+"""
+from __future__ import annotations
+
+import csv
+import html
+import io
+from dataclasses import dataclass
+from typing import Any
+
+from harness.errors import UsageError
+from harness.stats import Estimate, bootstrap_success
+
+FORMATS = ("table", "md", "csv", "html", "latex")
+
+
+@dataclass
+class Row:
+    """One (method, backbone, suite, labels) group aggregated over seeds."""
+
+    method: str
+    backbone: str
+    suite: str
+    labels: str
+    seeds: list[int]
+    estimate: Estimate
+    episodes: int
+    run_ids: list[str]
+
+
+def collect(runs: list[Any]) -> list[Row]:
+    latest: dict[str, Any] = {}
+    for run in sorted(runs, key=lambda r: r.info.start_time):
+        latest[run.data.tags.get("config_hash", run.info.run_id)] = run  # later runs replace earlier ones
+    groups: dict[tuple, list[Any]] = {}
+    for run in latest.values():
+        t = run.data.tags
+        key = (t.get("method", "?"), t.get("backbone", "?"), t.get("suite", "?"), t.get("labels", "?"))
+        groups.setdefault(key, []).append(run)
+    rows = []
+    for (method, backbone, suite, labels), group in sorted(groups.items()):
+        per_run = []
+        for run in group:
+            m = run.data.metrics
+            tasks = [k[len("success/"):] for k in m if k.startswith("success/")]
+            per_run.append({t: (round(m[f"success/{t}"] * m[f"episodes/{t}"]), int(m[f"episodes/{t}"])) for t in tasks})
+        common = set.intersection(*(set(r) for r in per_run))
+        per_run = [{t: r[t] for t in common} for r in per_run]
+        rows.append(
+            Row(method, backbone, suite, labels,
+                sorted(int(r.data.tags.get("seed", -1)) for r in group),
+                bootstrap_success(per_run),
+                sum(n for r in per_run for _, n in r.values()),
+                [r.info.run_id for r in group])
+        )
+    return rows
+
+
+def _cell(e: Estimate) -> str:
+    return f"{100 * e.mean:.1f} [{100 * e.low:.1f}, {100 * e.high:.1f}]"
+
+
+def matrix(rows: list[Row]) -> tuple[list[str], list[tuple[str, str, str]], dict[tuple, Row], dict[str, tuple]]:
+    """Columns (suites), row keys (method, backbone, labels), cells, and the best row key per column."""
+    suites = sorted({r.suite for r in rows})
+    keys = sorted({(r.method, r.backbone, r.labels) for r in rows})
+    cells = {(r.method, r.backbone, r.labels, r.suite): r for r in rows}
+    best = {}
+    for s in suites:
+        present = [(cells[k + (s,)].estimate.mean, k) for k in keys if k + (s,) in cells]
+        if present:
+            best[s] = max(present)[1]
+    return suites, keys, cells, best
+
+
+def render(rows: list[Row], fmt: str) -> str:
+    if fmt not in FORMATS:
+        raise UsageError(f"unknown format {fmt!r}; valid formats: {', '.join(FORMATS)}")
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(["method", "backbone", "suite", "labels", "seeds", "success_mean", "ci_low", "ci_high",
+                    "episodes", "run_ids"])
+        for r in rows:
+            w.writerow([r.method, r.backbone, r.suite, r.labels, len(r.seeds), f"{r.estimate.mean:.4f}",
+                        f"{r.estimate.low:.4f}", f"{r.estimate.high:.4f}", r.episodes, " ".join(r.run_ids)])
+        return buf.getvalue()
+    suites, keys, cells, best = matrix(rows)
+    header = ["method", "backbone", "labels", *suites]
+    body = []
+    for k in keys:
+        line = list(k)
+        for s in suites:
+            r = cells.get(k + (s,))
+            if r is None:
+                line.append("-")
+            else:
+                text = f"{_cell(r.estimate)} (n={len(r.seeds)})"
+                line.append((text, best.get(s) == k))
+        body.append(line)
+    return _FORMATTERS[fmt](header, body)
+
+
+def _plain(value: Any, mark: tuple[str, str]) -> str:
+    if isinstance(value, tuple):
+        text, is_best = value
+        return f"{mark[0]}{text}{mark[1]}" if is_best else text
+    return str(value)
+
+
+def _table(header, body) -> str:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="success rate % [95% CI] (n = seeds); best per suite in bold", show_lines=False)
+    for h in header:
+        table.add_column(h)
+    for line in body:
+        table.add_row(*(_plain(v, ("[bold green]", "[/bold green]")) for v in line))
+    console = Console(record=True, width=200, force_terminal=False)
+    with console.capture() as cap:
+        console.print(table)
+    return cap.get()
+
+
+def _md(header, body) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(_plain(v, ("**", "**")) for v in line) + " |" for line in body]
+    return "\n".join(out) + "\n\nSuccess rate % with a 95% bootstrap interval; n = seeds; best per suite in bold.\n"
+
+
+def _html(header, body) -> str:
+    def cell(v):
+        if isinstance(v, tuple):
+            return f"<td><b>{html.escape(v[0])}</b></td>" if v[1] else f"<td>{html.escape(v[0])}</td>"
+        return f"<td>{html.escape(str(v))}</td>"
+
+    rows = "".join("<tr>" + "".join(cell(v) for v in line) + "</tr>" for line in body)
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    return (
+        "<!doctype html><html><head><meta charset='utf-8'><title>leaderboard</title>"
+        "<style>table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px}</style></head>"
+        f"<body><table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
+        "<p>Success rate % with a 95% bootstrap interval; n = seeds; best per suite in bold.</p></body></html>\n"
+    )
+
+
+def _latex(header, body) -> str:
+    esc = lambda s: str(s).replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
+    lines = [r"\begin{tabular}{" + "l" * 3 + "c" * (len(header) - 3) + "}", r"\toprule",
+             " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
+    for line in body:
+        cells = []
+        for v in line:
+            if isinstance(v, tuple):
+                cells.append(r"\textbf{" + esc(v[0]) + "}" if v[1] else esc(v[0]))
+            else:
+                cells.append(esc(v))
+        lines.append(" & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
+_FORMATTERS = {"table": _table, "md": _md, "html": _html, "latex": _latex}

@@ -1,0 +1,27 @@
+"""The one data directory that holds all state: demo cache, checkpoints, the MLflow store."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from harness.errors import HarnessError
+
+
+def data_dir() -> Path:
+    """``$HARNESS_HOME`` or ``~/.local/share/vla-harness``; created and checked writable."""
+    root = Path(os.environ.get("HARNESS_HOME") or Path.home() / ".local" / "share" / "vla-harness")
+    root = root.expanduser().resolve()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = root / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as exc:
+        raise HarnessError(f"data directory {root} is not writable ({exc.strerror}); set HARNESS_HOME to a writable folder")
+    return root
+
+
+def sub(name: str) -> Path:
+    path = data_dir() / name
+    path.mkdir(parents=True, exist_ok=True)
+    return path

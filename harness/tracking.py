@@ -1,0 +1,119 @@
+"""MLflow tracking: a local SQLite store in the data directory unless MLFLOW_TRACKING_URI is set.
+
+Uses ``MlflowClient`` (not the fluent API) so a run can be reopened by id for ``--resume`` and
+ended with an explicit status. Metrics are buffered and written with ``log_batch``.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+# Telemetry stays off unless the user turned it on explicitly.
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+EXPERIMENT = "vla-harness"
+RUN_TAGS = ("method", "backbone", "suite", "labels", "seed", "config_hash", "variant")
+
+
+def tracking_uri(data_dir: Path) -> str:
+    uri = os.environ.get("MLFLOW_TRACKING_URI")
+    return uri or f"sqlite:///{(data_dir / 'mlflow.db').resolve()}"
+
+
+class Tracker:
+    """One experiment in one tracking store; creates, reopens, logs to and ends runs."""
+
+    def __init__(self, data_dir: Path, experiment: str = EXPERIMENT) -> None:
+        import mlflow
+        from mlflow.tracking import MlflowClient
+
+        self.uri = tracking_uri(data_dir)
+        mlflow.set_tracking_uri(self.uri)
+        self.client = MlflowClient(self.uri)
+        exp = self.client.get_experiment_by_name(experiment)
+        if exp is None:
+            artifacts = (data_dir / "artifacts").resolve()
+            artifacts.mkdir(parents=True, exist_ok=True)
+            self.experiment_id = self.client.create_experiment(experiment, artifact_location=artifacts.as_uri())
+        else:
+            self.experiment_id = exp.experiment_id
+        self.run_id: str | None = None
+        self._buffer: list[Any] = []
+
+    # -- runs -----------------------------------------------------------------------------------
+    def find_unfinished(self, config_hash: str) -> str | None:
+        """The latest run of this cell that did not finish (for --resume)."""
+        runs = self.client.search_runs(
+            [self.experiment_id],
+            filter_string=f"tags.config_hash = '{config_hash}' and attributes.status != 'FINISHED'",
+            order_by=["attributes.start_time DESC"],
+            max_results=1,
+        )
+        return runs[0].info.run_id if runs else None
+
+    def start(self, tags: dict[str, str], run_name: str, resume_id: str | None = None) -> str:
+        if resume_id is not None:
+            self.client.update_run(resume_id, status="RUNNING")
+            self.run_id = resume_id
+        else:
+            run = self.client.create_run(self.experiment_id, tags=tags, run_name=run_name)
+            self.run_id = run.info.run_id
+        return self.run_id
+
+    def end(self, status: str) -> None:
+        if self.run_id is None:
+            return
+        self.flush()
+        self.client.set_terminated(self.run_id, status=status)
+
+    # -- logging --------------------------------------------------------------------------------
+    def log_params(self, params: dict[str, Any]) -> None:
+        from mlflow.entities import Param
+
+        existing = self.client.get_run(self.run_id).data.params
+        items = [Param(k, str(v)) for k, v in params.items() if k not in existing]
+        for i in range(0, len(items), 100):  # MLflow takes at most 100 params per batch
+            self.client.log_batch(self.run_id, params=items[i : i + 100])
+
+    def set_tags(self, tags: dict[str, Any]) -> None:
+        from mlflow.entities import RunTag
+
+        self.client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        """Buffered; written by :meth:`flush` (at checkpoints and at the end)."""
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        self._buffer += [Metric(k, float(v), now, step) for k, v in metrics.items()]
+
+    def flush(self) -> None:
+        for i in range(0, len(self._buffer), 1000):
+            self.client.log_batch(self.run_id, metrics=self._buffer[i : i + 1000])
+        self._buffer = []
+
+    def drop_buffer(self) -> None:
+        """Forget buffered metrics past the last checkpoint (a resumed run logs them again)."""
+        self._buffer = []
+
+    def log_artifacts(self, paths: Iterable[tuple[Path, str | None]]) -> None:
+        for path, artifact_path in paths:
+            if path.is_dir():
+                self.client.log_artifacts(self.run_id, str(path), artifact_path)
+            else:
+                self.client.log_artifact(self.run_id, str(path), artifact_path)
+
+    # -- reading --------------------------------------------------------------------------------
+    def finished_runs(self, suite: str | None = None) -> list[Any]:
+        flt = "attributes.status = 'FINISHED'"
+        if suite:
+            flt += f" and tags.suite = '{suite}'"
+        out, token = [], None
+        while True:
+            page = self.client.search_runs([self.experiment_id], filter_string=flt, max_results=1000, page_token=token)
+            out += list(page)
+            token = page.token
+            if not token:
+                return out

@@ -1,0 +1,2 @@
+"""Adaptation methods. Importing this package registers them."""
+from methods import pseudoaction, supervised  # noqa: F401

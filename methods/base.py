@@ -1,0 +1,87 @@
+"""The method contract. Methods know nothing about simulators.
+
+A method owns the student backbone it is given, any teacher copies and its optimiser. The
+harness calls ``train_step(labeled_batch, unlabeled_batch, step)`` for ``step`` in
+``range(total_steps)`` and evaluates ``policy()`` afterwards.
+"""
+from __future__ import annotations
+
+import copy
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from adapters.base import Backbone
+
+
+@dataclass
+class OptimConfig:
+    """What the harness's training config tells a method about optimisation."""
+
+    lr: float = 5e-4
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    total_steps: int = 1000
+
+
+class Method(ABC):
+    """An adaptation method: one optimisation step at a time on labelled + unlabelled batches."""
+
+    Config: Any = None
+    uses_unlabeled: bool = False  # False: the harness does not build unlabelled batches
+
+    def __init__(self, student: Backbone, cfg: Any, optim: OptimConfig) -> None:
+        self.student, self.cfg, self.optim_cfg = student, cfg, optim
+        self.optimizer = torch.optim.AdamW(
+            [p for p in student.parameters() if p.requires_grad], lr=optim.lr, weight_decay=optim.weight_decay
+        )
+
+    @abstractmethod
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        """One update; returns scalars to log (losses, acceptance ratios ...)."""
+
+    def policy(self) -> Backbone:
+        """The network evaluated closed loop (the student, with no extra inference cost)."""
+        return self.student
+
+    def pseudo_actions(self, unlabeled: dict) -> torch.Tensor | None:
+        """The method's current pseudo-actions (B, A) for an unlabelled batch, for diagnostics."""
+        return None
+
+    # -- helpers shared by methods --------------------------------------------------------------
+    def optimize(self, loss: torch.Tensor) -> float:
+        """Backward, clip, step; returns the gradient norm before clipping."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [p for p in self.student.parameters() if p.requires_grad]
+        norm = torch.nn.utils.clip_grad_norm_(params, self.optim_cfg.grad_clip)
+        self.optimizer.step()
+        return float(norm)
+
+    @staticmethod
+    def frozen_copy(module: nn.Module) -> nn.Module:
+        """A teacher: a deep copy with gradients off, in eval mode."""
+        teacher = copy.deepcopy(module)
+        teacher.eval()
+        for p in teacher.parameters():
+            p.requires_grad_(False)
+        return teacher
+
+    # -- checkpointing ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: student, optimiser and the method's own state."""
+        return {"student": self.student.state_dict(), "optimizer": self.optimizer.state_dict(), "extra": self.extra_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.student.load_state_dict(state["student"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.load_extra_state(state["extra"])
+
+    def extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        pass

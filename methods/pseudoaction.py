@@ -1,0 +1,74 @@
+"""Pseudo-action self-training with a fixed teacher."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from harness.errors import UsageError
+from harness.registry import METHODS
+from methods.base import Method
+
+
+@dataclass
+class PseudoActionConfig:
+    """Warm-up length, unlabelled loss weight and an optional confidence threshold."""
+
+    warmup_fraction: float = 0.4  # share of the steps spent on labelled data before the teacher is frozen
+    lambda_u: float = 1.0
+    confidence_threshold: float = 0.0  # 0 keeps every pseudo-action
+
+    def validate(self) -> None:
+        if not 0.0 <= self.warmup_fraction < 1.0:
+            raise UsageError(f"method.warmup_fraction {self.warmup_fraction:g} must be in [0, 1)")
+        if self.lambda_u < 0:
+            raise UsageError(f"method.lambda_u {self.lambda_u:g} must be >= 0")
+
+
+@METHODS.register("pseudoaction")
+class PseudoAction(Method):
+    """PseudoAction: warm up on labels, freeze a teacher, train on its pseudo-actions for unlabelled data."""
+
+    Config = PseudoActionConfig
+    uses_unlabeled = True
+
+    def __init__(self, student, cfg: PseudoActionConfig, optim) -> None:
+        super().__init__(student, cfg, optim)
+        self.warmup_steps = int(round(cfg.warmup_fraction * optim.total_steps))
+        self.teacher = None
+
+    def _label(self, unlabeled: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        pred = self.teacher.predict(unlabeled)
+        conf = pred.confidence if pred.confidence is not None else torch.ones(pred.actions.shape[0])
+        return pred.actions, (conf >= self.cfg.confidence_threshold).float()
+
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        if step >= self.warmup_steps and self.teacher is None:
+            self.teacher = self.frozen_copy(self.student)  # the fixed teacher: copied once, never updated
+        self.student.train()
+        loss_sup = self.student.loss(labeled).mean()
+        out = {"loss_sup": float(loss_sup)}
+        loss = loss_sup
+        if self.teacher is not None and unlabeled is not None:
+            actions, keep = self._label(unlabeled)
+            pseudo = dict(unlabeled, actions=actions, action_mask=torch.ones(actions.shape[:2], dtype=torch.bool))
+            per_sample = self.student.loss(pseudo)
+            loss_u = (per_sample * keep).sum() / keep.sum().clamp(min=1)
+            loss = loss + self.cfg.lambda_u * loss_u
+            out.update(loss_unsup=float(loss_u), accept_ratio=float(keep.mean()))
+        out.update(loss=float(loss), grad_norm=self.optimize(loss))
+        return out
+
+    def pseudo_actions(self, unlabeled: dict) -> torch.Tensor | None:
+        if self.teacher is None:
+            return None
+        return self.teacher.predict(unlabeled).actions[:, 0]
+
+    def extra_state(self) -> dict[str, Any]:
+        return {"teacher": None if self.teacher is None else self.teacher.state_dict()}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        if state.get("teacher") is not None:
+            self.teacher = self.frozen_copy(self.student)
+            self.teacher.load_state_dict(state["teacher"])

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Installs everything the harness needs on a fresh Debian machine: the system libraries for
+# headless MuJoCo rendering (Mesa EGL / OSMesa) and a virtual environment in .venv.
+# Idempotent: a second run only checks what is there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+APT_PKGS=(libegl1 libgl1-mesa-dri libosmesa6 libglu1-mesa ffmpeg)
+missing=()
+for p in "${APT_PKGS[@]}"; do
+  dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "[setup] apt: installing ${missing[*]}"
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+VPY=.venv/bin/python
+"$VPY" -m pip install -q --upgrade pip
+# torch first, pinned exactly: anything that pulls torch in unpinned would fetch a CUDA build.
+"$VPY" -m pip install -q "torch==2.13.0"
+"$VPY" -m pip install -q -c constraints.txt -e ".[dev]"
+echo "[setup] done: $("$VPY" -c 'import torch, mujoco, dm_control, mlflow; print("torch", torch.__version__, "mujoco", mujoco.__version__, "mlflow", mlflow.__version__)')"

@@ -1,0 +1,100 @@
+"""The suite contract: tasks, environments, experts. Suites know nothing about models."""
+from __future__ import annotations
+
+import hashlib
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from harness.specs import ActionSpec, ObsSpec, Task
+
+SPLITS = ("demo", "eval")
+
+
+def init_seed(suite: str, task_id: str, split: str, index: int) -> int:
+    """Seed of one initial state: a pure function of (suite, task, split, index).
+
+    It depends on nothing else (not on batch size, not on when other episodes end), and the
+    demonstration and evaluation splits never share a state.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
+    digest = hashlib.sha256(f"{suite}/{task_id}/{split}/{index}".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+class Expert(Protocol):
+    """A scripted or planned controller with privileged access to its own suite's env."""
+
+    def reset(self, env: gym.Env) -> None: ...
+
+    def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray: ...
+
+
+@dataclass
+class SuiteConfig:
+    """Config every suite shares."""
+
+    cameras: tuple[str, ...] = ()  # empty: the suite's default cameras
+
+
+class Suite(ABC):
+    """A set of tasks with a gymnasium env per task and an expert that produces demonstrations.
+
+    The env's observation is ``{"images": {camera: HxWx3 uint8}, "state": float32 vector}``;
+    ``info["is_success"]`` is the simulator's own success check; ``env.unwrapped.instruction``
+    is the task's instruction. ``reset(options={"init_index": i, "split": "eval"})`` puts the
+    simulator in initial state ``i`` of that split, reproducibly.
+    """
+
+    Config = SuiteConfig
+    expert_version: str = "1"
+    control_hz: float = 0.0
+    num_eval_states: int = 50  # initial states available per task for evaluation
+
+    def __init__(self, cfg: Any = None) -> None:
+        self.cfg = cfg if cfg is not None else self.Config()
+
+    @property
+    def name(self) -> str:
+        return getattr(type(self), "registry_name", type(self).__name__)
+
+    @abstractmethod
+    def tasks(self) -> list[Task]:
+        """All tasks of the suite, in a fixed order (cheap: no simulator is loaded)."""
+
+    @abstractmethod
+    def action_spec(self) -> ActionSpec:
+        """The action space (dimension and bounds)."""
+
+    @abstractmethod
+    def obs_spec(self, image_size: int) -> ObsSpec:
+        """Cameras and state dimension of observations at this image size."""
+
+    @abstractmethod
+    def make_env(self, task: Task, image_size: int) -> gym.Env:
+        """A gymnasium env for ``task`` rendering ``image_size`` square images."""
+
+    @abstractmethod
+    def expert(self, task: Task) -> Expert:
+        """The expert for ``task``."""
+
+    def task(self, task_id: str) -> Task:
+        for t in self.tasks():
+            if t.id == task_id:
+                return t
+        from harness.errors import UsageError
+
+        raise UsageError(f"unknown task {task_id!r} in suite {self.name}; valid: {', '.join(t.id for t in self.tasks())}")
+
+    def protocol(self) -> dict[str, Any]:
+        """Protocol constants recorded with every result."""
+        return {
+            "control_hz": self.control_hz,
+            "expert_version": self.expert_version,
+            "num_eval_states": self.num_eval_states,
+            "max_episode_steps": {t.id: t.max_episode_steps for t in self.tasks()},
+        }

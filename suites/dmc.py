@@ -1,0 +1,326 @@
+"""dm-control suites: language-conditioned reacher and point-mass, rendered from MuJoCo.
+
+The env is a thin gymnasium wrapper over dm_control's own ``Physics`` and ``Task`` classes
+rather than shimmy's bridge: the harness must place the target per language task and restore
+exact initial states from an index, which the bridged ``dm_env`` interface does not expose.
+Success is the dm_control task's own reward check (finger / mass inside the target).
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from harness.registry import SUITES
+from harness.specs import ActionSpec, ObsSpec, Task
+from suites.base import Suite, SuiteConfig, init_seed
+
+_DIRECTIONS = {  # name -> (angle range in degrees, measured counter-clockwise from +x)
+    "upper right": (20.0, 70.0),
+    "upper left": (110.0, 160.0),
+    "lower left": (200.0, 250.0),
+    "lower right": (290.0, 340.0),
+}
+
+
+def ensure_mujoco_gl() -> None:
+    """Headless MuJoCo rendering: EGL (Mesa llvmpipe) unless the user chose a backend."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    if os.environ["MUJOCO_GL"] == "egl":
+        os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    elif os.environ["MUJOCO_GL"] == "osmesa":
+        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
+@dataclass
+class DMCConfig(SuiteConfig):
+    """Settings of the dm-control suites."""
+
+    max_episode_steps: int | None = None  # None: the suite's own limit (about 2x its expert's longest demo)
+    fast_render: bool = True  # offscreen buffer sized to the image and small shadow map
+
+
+class _DMCEnv(gym.Env):
+    """Gymnasium env around one dm_control physics + task, one language task."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+    render_mode = "rgb_array"
+
+    def __init__(self, suite: "_DMCSuite", task: Task, image_size: int) -> None:
+        ensure_mujoco_gl()
+        self.suite, self.task, self.image_size = suite, task, image_size
+        self.instruction = task.instruction
+        self.physics, self.dmc_task = suite._load(task)
+        if suite.cfg.fast_render:
+            # The default 640x480 offscreen buffer and 2048 shadow map dominate a 64 px render.
+            self.physics.model.vis.global_.offwidth = max(image_size, 16)
+            self.physics.model.vis.global_.offheight = max(image_size, 16)
+            self.physics.model.vis.quality.shadowsize = 512
+        self.cameras = suite.cameras()
+        self.max_episode_steps = task.max_episode_steps
+        state_dim = suite.obs_spec(image_size).state_dim
+        self.observation_space = gym.spaces.Dict(
+            {
+                "images": gym.spaces.Dict(
+                    {c: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in self.cameras}
+                ),
+                "state": gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32),
+            }
+        )
+        spec = suite.action_spec()
+        self.action_space = gym.spaces.Box(np.array(spec.low, np.float32), np.array(spec.high, np.float32))
+        self._t = 0
+
+    def _obs(self) -> dict[str, Any]:
+        images = {
+            c: self.physics.render(self.image_size, self.image_size, camera_id=c) for c in self.cameras
+        }
+        return {"images": images, "state": self.suite._state(self.physics).astype(np.float32)}
+
+    def is_success(self) -> bool:
+        return self.suite._success(self.physics, self.dmc_task)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = options or {}
+        index = int(options.get("init_index", 0))
+        split = options.get("split", "eval")
+        s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
+        super().reset(seed=s)
+        rng = np.random.default_rng(s)
+        with self.physics.reset_context():
+            self.suite._initialize(self.physics, self.dmc_task, self.task, rng)
+        self._t = 0
+        return self._obs(), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
+
+    def step(self, action: np.ndarray):
+        action = np.clip(np.asarray(action, np.float64), self.action_space.low, self.action_space.high)
+        self.physics.set_control(action)
+        self.physics.step()
+        self._t += 1
+        success = self.is_success()
+        reward = float(self.dmc_task.get_reward(self.physics))
+        truncated = self._t >= self.max_episode_steps and not success
+        return self._obs(), reward, success, truncated, {"is_success": success, "instruction": self.instruction}
+
+    def render(self) -> np.ndarray:
+        return self.physics.render(self.image_size, self.image_size, camera_id=self.cameras[0])
+
+    def close(self) -> None:
+        physics = getattr(self, "physics", None)
+        if physics is not None:
+            physics.free()  # release the GL context now, not at interpreter exit
+            self.physics = None
+
+
+class _DMCSuite(Suite):
+    Config = DMCConfig
+    control_hz = 50.0  # both tasks step physics at 0.02 s per action
+    default_max_steps = 100
+
+    @property
+    def max_steps(self) -> int:
+        return self.cfg.max_episode_steps or self.default_max_steps
+
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.cfg.cameras) or ("fixed",)
+
+    def make_env(self, task: Task, image_size: int) -> gym.Env:
+        return _DMCEnv(self, task, image_size)
+
+    # Simulator-specific hooks.
+    def _load(self, task: Task):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _state(self, physics) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _initialize(self, physics, dmc_task, task: Task, rng: np.random.Generator) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def _success(self, physics, dmc_task) -> bool:  # pragma: no cover
+        raise NotImplementedError
+
+
+# ----------------------------------------------------------------------------------------------
+# Reacher
+_L1, _L2 = 0.12, 0.12  # shoulder->wrist and wrist->finger lengths in reacher.xml
+
+
+@SUITES.register("dmc-reacher")
+class ReacherSuite(_DMCSuite):
+    """dm-control reacher: reach the target named by direction and distance (2 joint torques)."""
+
+    expert_version = "reacher-ik-pd-1"
+    default_max_steps = 60  # the expert needs at most ~32 steps
+    distances = {"close to the base": (0.07, 0.12), "far from the base": (0.15, 0.20)}
+    target_size = 0.05  # dm_control's "easy" target
+
+    def tasks(self) -> list[Task]:
+        out = []
+        for direction in _DIRECTIONS:
+            for distance, (r0, r1) in self.distances.items():
+                tid = f"{direction.replace(' ', '-')}-{distance.split()[0]}"
+                out.append(
+                    Task(
+                        tid,
+                        f"reach the target at the {direction}, {distance}",
+                        self.max_steps,
+                        {"angle_deg": _DIRECTIONS[direction], "radius": (r0, r1)},
+                    )
+                )
+        return out
+
+    def action_spec(self) -> ActionSpec:
+        return ActionSpec(2, (-1.0, -1.0), (1.0, 1.0))
+
+    def obs_spec(self, image_size: int) -> ObsSpec:
+        return ObsSpec(self.cameras(), image_size, 6)
+
+    def _load(self, task: Task):
+        from dm_control.suite import reacher
+
+        physics = reacher.Physics.from_xml_string(*reacher.get_model_and_assets())
+        return physics, reacher.Reacher(target_size=self.target_size, random=0)
+
+    def _state(self, physics) -> np.ndarray:
+        # Proprio only (joint angles as sin/cos, velocities): where the target is must be seen.
+        q, v = physics.data.qpos[:2], physics.data.qvel[:2]
+        return np.concatenate([np.sin(q), np.cos(q), v])
+
+    def _initialize(self, physics, dmc_task, task: Task, rng: np.random.Generator) -> None:
+        physics.named.model.geom_size["target", 0] = self.target_size
+        a0, a1 = task.params["angle_deg"]
+        angle = math.radians(rng.uniform(a0, a1))
+        radius = rng.uniform(*task.params["radius"])
+        physics.named.model.geom_pos["target", "x"] = radius * math.cos(angle)
+        physics.named.model.geom_pos["target", "y"] = radius * math.sin(angle)
+        physics.named.data.qpos["shoulder"] = rng.uniform(-math.pi, math.pi)
+        physics.named.data.qpos["wrist"] = rng.uniform(-2.5, 2.5)
+        physics.data.qvel[:] = 0.0
+
+    def _success(self, physics, dmc_task) -> bool:
+        return dmc_task.get_reward(physics) >= 1.0
+
+    def expert(self, task: Task) -> "ReacherExpert":
+        return ReacherExpert()
+
+
+class ReacherExpert:
+    """Analytic two-link inverse kinematics to the target, then a PD controller on the joints."""
+
+    kp, kd = 6.0, 0.6
+
+    def reset(self, env: gym.Env) -> None:
+        self._goal: np.ndarray | None = None
+
+    def _solve(self, physics) -> np.ndarray:
+        x, y = physics.named.model.geom_pos["target", ["x", "y"]]
+        d2 = min(x * x + y * y, (_L1 + _L2 - 1e-4) ** 2)
+        c2 = np.clip((d2 - _L1**2 - _L2**2) / (2 * _L1 * _L2), -1.0, 1.0)
+        q_now = physics.data.qpos[:2].copy()
+        best = None
+        for sign in (1.0, -1.0):  # both elbow branches; take the one closer to the current pose
+            q2 = sign * math.acos(c2)
+            q1 = math.atan2(y, x) - math.atan2(_L2 * math.sin(q2), _L1 + _L2 * math.cos(q2))
+            goal = np.array([q1, q2])
+            err = np.abs(_joint_error(goal, q_now)).sum()
+            if abs(q2) < math.radians(158) and (best is None or err < best[0]):
+                best = (err, goal)
+        return best[1]
+
+    def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
+        physics = env.unwrapped.physics
+        if self._goal is None:
+            self._goal = self._solve(physics)
+        err = _joint_error(self._goal, physics.data.qpos[:2])
+        return np.clip(self.kp * err - self.kd * physics.data.qvel[:2], -1.0, 1.0)
+
+
+def _joint_error(goal: np.ndarray, q: np.ndarray) -> np.ndarray:
+    # The shoulder turns freely (wrap the error); the wrist is limited to +-160 deg (do not).
+    err = goal - q
+    err[0] = (err[0] + np.pi) % (2 * np.pi) - np.pi
+    return err
+
+
+# ----------------------------------------------------------------------------------------------
+# Point mass
+_POINT_TARGETS = {
+    "top left corner": (-0.15, 0.15),
+    "top right corner": (0.15, 0.15),
+    "bottom left corner": (-0.15, -0.15),
+    "bottom right corner": (0.15, -0.15),
+    "centre": (0.0, 0.0),
+}
+
+
+@SUITES.register("dmc-point-mass")
+class PointMassSuite(_DMCSuite):
+    """dm-control point_mass: move the ball into the target named by its place (2 forces)."""
+
+    expert_version = "pointmass-pd-1"
+    default_max_steps = 200  # the expert needs at most ~100 steps
+    target_size = 0.03
+
+    def tasks(self) -> list[Task]:
+        return [
+            Task(
+                place.replace(" corner", "").replace(" ", "-"),
+                f"move the ball to the target in the {place}",
+                self.max_steps,
+                {"target": xy},
+            )
+            for place, xy in _POINT_TARGETS.items()
+        ]
+
+    def action_spec(self) -> ActionSpec:
+        return ActionSpec(2, (-1.0, -1.0), (1.0, 1.0))
+
+    def obs_spec(self, image_size: int) -> ObsSpec:
+        return ObsSpec(self.cameras(), image_size, 4)
+
+    def _load(self, task: Task):
+        from dm_control.suite import point_mass
+
+        physics = point_mass.Physics.from_xml_string(*point_mass.get_model_and_assets())
+        return physics, point_mass.PointMass(randomize_gains=False, random=0)
+
+    def _state(self, physics) -> np.ndarray:
+        return np.concatenate([physics.data.qpos[:2], physics.data.qvel[:2]])
+
+    def _initialize(self, physics, dmc_task, task: Task, rng: np.random.Generator) -> None:
+        physics.named.model.geom_size["target", 0] = self.target_size
+        tx, ty = task.params["target"]
+        physics.named.model.geom_pos["target", "x"] = tx
+        physics.named.model.geom_pos["target", "y"] = ty
+        while True:  # start 0.08-0.2 from the target, inside the arena
+            q = rng.uniform(-0.27, 0.27, size=2)
+            if 0.08 < math.hypot(q[0] - tx, q[1] - ty) < 0.2:
+                break
+        physics.data.qpos[:2] = q
+        physics.data.qvel[:] = 0.0
+
+    def _success(self, physics, dmc_task) -> bool:
+        return physics.mass_to_target_dist() <= physics.named.model.geom_size["target", 0]
+
+    def expert(self, task: Task) -> "PointMassExpert":
+        return PointMassExpert()
+
+
+class PointMassExpert:
+    """PD control of the ball towards the target."""
+
+    kp, kd = 100.0, 10.0
+
+    def reset(self, env: gym.Env) -> None:
+        pass
+
+    def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
+        physics = env.unwrapped.physics
+        target = physics.named.model.geom_pos["target", ["x", "y"]]
+        err = target - physics.data.qpos[:2]
+        return np.clip(self.kp * err - self.kd * physics.data.qvel[:2], -1.0, 1.0)
