@@ -71,7 +71,7 @@ PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
         "train.checkpoint_every": 20,
         "train.log_every": 10,
         "eval.episodes_per_task": 2,
-        "eval.parallel_envs": 4,
+        "eval.parallel_envs": 2,
         "eval.max_episode_steps": 40,
     },
     "default": {},

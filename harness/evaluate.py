@@ -92,7 +92,7 @@ def _evaluate_task(policy, suite, task, spec, n, parallel, image_size, max_steps
         slot.index = pending.popleft()
         slot.obs, _ = slot.env.reset(options={"init_index": slot.index, "split": "eval"})
         slot.steps, slot.queue = 0, deque()
-        slot.frames = [slot.env.render()] if slot.index < n_videos else None
+        slot.frames = [_frame(slot.obs, spec)] if slot.index < n_videos else None
         return True
 
     try:
@@ -110,7 +110,7 @@ def _evaluate_task(policy, suite, task, spec, n, parallel, image_size, max_steps
                 s.obs, _, terminated, truncated, info = s.env.step(action)
                 s.steps += 1
                 if s.frames is not None:
-                    s.frames.append(s.env.render())
+                    s.frames.append(_frame(s.obs, spec))
                 done = terminated or truncated or s.steps >= max_steps
                 if done:
                     records.append(
@@ -128,6 +128,11 @@ def _evaluate_task(policy, suite, task, spec, n, parallel, image_size, max_steps
     if video_dir is not None and videos:
         _write_videos(videos, task.id, video_dir, fps=min(30, int(suite.control_hz) or 20))
     return sorted(records, key=lambda r: r.init_index)
+
+
+def _frame(obs: dict, spec: PolicySpec) -> np.ndarray:
+    # The policy's own first camera image: no second render per step.
+    return obs["images"][spec.obs.cameras[0]]
 
 
 def _write_videos(videos: dict[int, list[np.ndarray]], task_id: str, out: Path, fps: int) -> None:

@@ -48,7 +48,7 @@ class PseudoAction(Method):
             self.teacher = self.frozen_copy(self.student)  # the fixed teacher: copied once, never updated
         self.student.train()
         loss_sup = self.student.loss(labeled).mean()
-        out = {"loss_sup": float(loss_sup)}
+        out = {"loss_sup": float(loss_sup.detach())}
         loss = loss_sup
         if self.teacher is not None and unlabeled is not None:
             actions, keep = self._label(unlabeled)
@@ -56,8 +56,8 @@ class PseudoAction(Method):
             per_sample = self.student.loss(pseudo)
             loss_u = (per_sample * keep).sum() / keep.sum().clamp(min=1)
             loss = loss + self.cfg.lambda_u * loss_u
-            out.update(loss_unsup=float(loss_u), accept_ratio=float(keep.mean()))
-        out.update(loss=float(loss), grad_norm=self.optimize(loss))
+            out.update(loss_unsup=float(loss_u.detach()), accept_ratio=float(keep.mean()))
+        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
         return out
 
     def pseudo_actions(self, unlabeled: dict) -> torch.Tensor | None:

@@ -22,4 +22,4 @@ class Supervised(Method):
         self.student.train()
         loss = self.student.loss(labeled).mean()
         grad = self.optimize(loss)
-        return {"loss": float(loss), "loss_sup": float(loss), "grad_norm": grad}
+        return {"loss": float(loss.detach()), "loss_sup": float(loss.detach()), "grad_norm": grad}

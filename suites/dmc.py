@@ -82,7 +82,7 @@ class _DMCEnv(gym.Env):
         return {"images": images, "state": self.suite._state(self.physics).astype(np.float32)}
 
     def is_success(self) -> bool:
-        return self.suite._success(self.physics, self.dmc_task)
+        return bool(self.suite._success(self.physics, self.dmc_task))
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = options or {}
@@ -147,6 +147,12 @@ class _DMCSuite(Suite):
 
 # ----------------------------------------------------------------------------------------------
 # Reacher
+@dataclass
+class ReacherConfig(DMCConfig):
+    """Reacher settings: the target radius (dm_control: easy 0.05, hard 0.015)."""
+
+    target_size: float = 0.05
+
 _L1, _L2 = 0.12, 0.12  # shoulder->wrist and wrist->finger lengths in reacher.xml
 
 
@@ -154,10 +160,10 @@ _L1, _L2 = 0.12, 0.12  # shoulder->wrist and wrist->finger lengths in reacher.xm
 class ReacherSuite(_DMCSuite):
     """dm-control reacher: reach the target named by direction and distance (2 joint torques)."""
 
-    expert_version = "reacher-ik-pd-1"
+    expert_version = "reacher-ik-pd-2"
     default_max_steps = 60  # the expert needs at most ~32 steps
     distances = {"close to the base": (0.07, 0.12), "far from the base": (0.15, 0.20)}
-    target_size = 0.05  # dm_control's "easy" target
+    Config = ReacherConfig
 
     def tasks(self) -> list[Task]:
         out = []
@@ -184,7 +190,7 @@ class ReacherSuite(_DMCSuite):
         from dm_control.suite import reacher
 
         physics = reacher.Physics.from_xml_string(*reacher.get_model_and_assets())
-        return physics, reacher.Reacher(target_size=self.target_size, random=0)
+        return physics, reacher.Reacher(target_size=self.cfg.target_size, random=0)
 
     def _state(self, physics) -> np.ndarray:
         # Proprio only (joint angles as sin/cos, velocities): where the target is must be seen.
@@ -192,14 +198,21 @@ class ReacherSuite(_DMCSuite):
         return np.concatenate([np.sin(q), np.cos(q), v])
 
     def _initialize(self, physics, dmc_task, task: Task, rng: np.random.Generator) -> None:
-        physics.named.model.geom_size["target", 0] = self.target_size
+        physics.named.model.geom_size["target", 0] = self.cfg.target_size
         a0, a1 = task.params["angle_deg"]
         angle = math.radians(rng.uniform(a0, a1))
         radius = rng.uniform(*task.params["radius"])
         physics.named.model.geom_pos["target", "x"] = radius * math.cos(angle)
         physics.named.model.geom_pos["target", "y"] = radius * math.sin(angle)
-        physics.named.data.qpos["shoulder"] = rng.uniform(-math.pi, math.pi)
-        physics.named.data.qpos["wrist"] = rng.uniform(-2.5, 2.5)
+        tx, ty = radius * math.cos(angle), radius * math.sin(angle)
+        while True:  # an initial state that already solves the task measures nothing: redraw it
+            q1, q2 = rng.uniform(-math.pi, math.pi), rng.uniform(-2.5, 2.5)
+            fx = _L1 * math.cos(q1) + _L2 * math.cos(q1 + q2)
+            fy = _L1 * math.sin(q1) + _L2 * math.sin(q1 + q2)
+            if math.hypot(fx - tx, fy - ty) > self.cfg.target_size + 0.05:
+                break
+        physics.named.data.qpos["shoulder"] = q1
+        physics.named.data.qpos["wrist"] = q2
         physics.data.qvel[:] = 0.0
 
     def _success(self, physics, dmc_task) -> bool:

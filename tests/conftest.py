@@ -1,0 +1,74 @@
+"""Shared fixtures: every test gets its own HARNESS_HOME; smoke demos are generated once and copied in."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ["MLFLOW_DISABLE_TELEMETRY"] = "true"
+os.environ.pop("MLFLOW_TRACKING_URI", None)
+
+REPO = Path(__file__).resolve().parent.parent
+SMOKE = ["--profile", "smoke"]
+
+
+@pytest.fixture(scope="session")
+def smoke_demo_cache(tmp_path_factory) -> Path:
+    """The smoke-profile demos of dmc-reacher, generated once per test session."""
+    home = tmp_path_factory.mktemp("demo-cache")
+    env = dict(os.environ, HARNESS_HOME=str(home))
+    subprocess.run([sys.executable, "-c", _GEN], env=env, check=True, cwd=REPO)
+    return home / "demos"
+
+
+_GEN = """
+from harness.registry import load_plugins; load_plugins()
+from harness.config import resolve
+from harness.registry import SUITES
+from harness import demos
+from harness.paths import sub
+for suite_name in ("dmc-reacher",):
+    cfg = resolve(profile="smoke", flags={"suite.name": suite_name})
+    suite = SUITES.get(suite_name).cls(cfg.suite_cfg)
+    demos.build_or_load(suite, suite.tasks(), cfg.data.demos_per_task, cfg.data.image_size, sub("demos"))
+"""
+
+
+@pytest.fixture
+def home(tmp_path, monkeypatch, smoke_demo_cache) -> Path:
+    """A fresh data directory holding a copy of the smoke demos."""
+    h = tmp_path / "home"
+    shutil.copytree(smoke_demo_cache, h / "demos")
+    monkeypatch.setenv("HARNESS_HOME", str(h))
+    return h
+
+
+@pytest.fixture
+def empty_home(tmp_path, monkeypatch) -> Path:
+    h = tmp_path / "empty-home"
+    monkeypatch.setenv("HARNESS_HOME", str(h))
+    return h
+
+
+def run_cli(*args: str) -> int:
+    from harness.cli import main
+
+    return main(list(args))
+
+
+def harness_subprocess(*args: str, env_extra: dict | None = None, **kw) -> subprocess.CompletedProcess:
+    env = dict(os.environ, **(env_extra or {}))
+    return subprocess.run([sys.executable, "-m", "harness.cli", *args], capture_output=True, text=True, env=env,
+                          cwd=REPO, **kw)
+
+
+def tracker():
+    from harness.paths import data_dir
+    from harness.tracking import Tracker
+
+    return Tracker(data_dir())

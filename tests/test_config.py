@@ -1,0 +1,69 @@
+import pytest
+
+from harness.config import parse_set, resolve
+from harness.errors import UsageError
+from harness.registry import load_plugins
+
+load_plugins()
+
+
+def test_resolution_order_default_profile_set_flag():
+    cfg = resolve(profile="smoke", overrides=parse_set(["train.steps=7", "seed=3"]), flags={"seed": 5})
+    assert cfg.train.steps == 7 and cfg.provenance["train.steps"] == "--set"
+    assert cfg.data.image_size == 32 and cfg.provenance["data.image_size"] == "profile:smoke"
+    assert cfg.train.lr == 5e-4 and cfg.provenance["train.lr"] == "default"
+    assert cfg.seed == 5 and cfg.provenance["seed"] == "flag"
+    assert cfg.backbone_cfg.d_model == 32  # the backbone's own smoke profile
+
+
+def test_flag_beats_set_for_plugin_names_and_values():
+    cfg = resolve(overrides=parse_set(["method.name=supervised", "data.label_ratio=0.3"]),
+                  flags={"method.name": "pseudoaction", "data.label_ratio": 0.1})
+    assert cfg.method == "pseudoaction" and cfg.data.label_ratio == 0.1
+
+
+def test_plugin_config_values_are_typed():
+    cfg = resolve(flags={"method.name": "pseudoaction"}, overrides=parse_set(["method.warmup_fraction=0.25"]))
+    assert cfg.method_cfg.warmup_fraction == 0.25
+    cfg = resolve(overrides=parse_set(["backbone.vision_channels=8,8,16"]))
+    assert cfg.backbone_cfg.vision_channels == (8, 8, 16)
+
+
+def test_shots_replace_ratio_and_regime_label():
+    cfg = resolve(flags={"data.shots": 3})
+    assert cfg.data.label_ratio is None and cfg.label_regime == "shots=3"
+    assert resolve(flags={"data.label_ratio": 0.1}).label_regime == "ratio=0.1"
+
+
+@pytest.mark.parametrize(
+    "kw, needle",
+    [
+        ({"flags": {"data.label_ratio": 0.0}}, "label ratio 0 is outside (0, 1]"),
+        ({"flags": {"data.label_ratio": 1.2}}, "label ratio 1.2"),
+        ({"flags": {"data.shots": 0}}, "shots 0 must be >= 1"),
+        ({"overrides": {"train.steps": "0"}}, "train.steps 0"),
+        ({"overrides": {"eval.episodes_per_task": "-1"}}, "eval.episodes_per_task -1"),
+        ({"overrides": {"train.steps": "ten"}}, "train.steps='ten'"),
+        ({"overrides": {"train.stepz": "3"}}, "did you mean 'train.steps'"),
+        ({"profile": "fast"}, "unknown profile 'fast'"),
+        ({"flags": {"suite.name": "libero"}}, "unknown suite 'libero'"),
+    ],
+)
+def test_bad_values_one_clear_line(kw, needle):
+    with pytest.raises(UsageError) as exc:
+        resolve(**kw)
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("item", ["train.steps", "=3", "steps=3"])
+def test_malformed_set(item):
+    with pytest.raises(UsageError, match="malformed --set"):
+        parse_set([item])
+
+
+def test_config_hash_ignores_presentation_only():
+    a = resolve(profile="smoke")
+    b = resolve(profile="smoke", overrides={"eval.videos_per_task": "0", "train.log_every": "5"})
+    c = resolve(profile="smoke", overrides={"train.steps": "41"})
+    assert a.config_hash() == b.config_hash() != c.config_hash()
+    assert resolve(flags={"seed": 1}).config_hash() != resolve(flags={"seed": 2}).config_hash()

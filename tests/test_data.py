@@ -1,0 +1,134 @@
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from harness import demos
+from harness.data import BatchSampler, LabeledDataset, UnlabeledDataset, split
+from harness.demos import Trajectory
+from harness.errors import UsageError
+from harness.registry import SUITES, load_plugins
+
+load_plugins()
+
+
+def _trajs(n_tasks=3, per_task=10, T=5, A=2):
+    rng = np.random.default_rng(0)
+    out = []
+    for k in range(n_tasks):
+        for i in range(per_task):
+            out.append(Trajectory(f"task{k}", f"do thing {k}", {"fixed": rng.integers(0, 255, (T, 8, 8, 3), np.uint8)},
+                                  rng.normal(size=(T, 4)).astype(np.float32),
+                                  rng.normal(size=(T, A)).astype(np.float32), i, 1000 + i))
+    return out
+
+
+def test_split_ratio_and_shots_per_task():
+    trajs = _trajs()
+    s = split(trajs, seed=0, label_ratio=0.2)
+    assert len(s.labeled) == 3 * 2 and len(s.unlabeled) == 3 * 8
+    s = split(trajs, seed=0, shots=1)
+    assert sorted(t.task_id for t in s.labeled) == ["task0", "task1", "task2"]
+    assert split(trajs, seed=0, label_ratio=0.01).labeled  # at least one labelled per task
+    assert len(split(trajs, seed=0, label_ratio=1.0).unlabeled) == 0
+
+
+def test_split_depends_on_seed_only():
+    trajs = _trajs()
+    a = [t.init_index for t in split(trajs, seed=1, label_ratio=0.3).labeled]
+    b = [t.init_index for t in split(list(reversed(trajs)), seed=1, label_ratio=0.3).labeled]
+    c = [t.init_index for t in split(trajs, seed=2, label_ratio=0.3).labeled]
+    assert sorted(a) == sorted(b) and a != c
+
+
+def test_too_many_shots_is_a_clear_error():
+    with pytest.raises(UsageError, match="--shots 11 exceeds the 10 demonstrations"):
+        split(_trajs(), seed=0, shots=11)
+
+
+def _arrays(obj, seen=None):
+    """Every array/tensor reachable from an object through containers and instance attributes."""
+    seen = seen if seen is not None else set()
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        yield obj
+    elif isinstance(obj, torch.Tensor):
+        yield obj.numpy()
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            yield from _arrays(v, seen)
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            yield from _arrays(v, seen)
+    elif hasattr(obj, "__dict__") and not isinstance(obj, type):
+        yield from _arrays(vars(obj), seen)
+
+
+def test_unlabeled_data_physically_holds_no_actions():
+    trajs = _trajs()
+    hidden = {(t.task_id, t.init_index): t.actions.copy() for t in trajs}
+    s = split(trajs, seed=0, label_ratio=0.2)
+    ds = UnlabeledDataset(s.unlabeled, ("do thing 0", "do thing 1", "do thing 2"), ("fixed",))
+    batch = BatchSampler(ds, 16, seed=0).next()
+    assert "actions" not in batch and not hasattr(ds, "actions")
+    assert all(t.actions is None for t in s.unlabeled)
+    secret = [hidden[(t.task_id, t.init_index)] for t in s.unlabeled]
+    for arr in [*_arrays(ds), *_arrays(batch), *_arrays(s.unlabeled)]:
+        if arr.dtype.kind == "f" and arr.ndim >= 1:
+            flat = arr.reshape(-1)
+            for h in secret:
+                # no array contains any hidden action row as a contiguous run of values
+                assert not any(np.array_equal(flat[i:i + h.shape[1]], h[0]) for i in range(0, len(flat) - 1))
+    # the harness still holds them, for diagnostics
+    np.testing.assert_array_equal(s.hidden.lookup(np.array([0]), np.array([1])), secret[0][1:2])
+    with pytest.raises(ValueError):
+        UnlabeledDataset(s.labeled, ("do thing 0", "do thing 1", "do thing 2"), ("fixed",))
+
+
+def test_labeled_batch_action_chunks_and_mask():
+    trajs = _trajs(n_tasks=1, per_task=1, T=5)
+    ds = LabeledDataset(trajs, ("do thing 0",), ("fixed",), action_horizon=3)
+    b = ds.batch(np.array([0, 3, 4]))
+    assert b["images"].shape == (3, 1, 8, 8, 3) and b["actions"].shape == (3, 3, 2)
+    np.testing.assert_array_equal(b["actions"][0].numpy(), trajs[0].actions[0:3])
+    assert b["action_mask"].tolist() == [[True, True, True], [True, True, False], [True, False, False]]
+
+
+def test_sampler_state_round_trip():
+    ds = LabeledDataset(_trajs(), ("do thing 0", "do thing 1", "do thing 2"), ("fixed",))
+    s = BatchSampler(ds, 4, seed=3)
+    s.next()
+    state = s.state_dict()
+    a = s.next()["state"]
+    s.load_state_dict(state)
+    assert torch.equal(a, s.next()["state"])
+
+
+def test_demo_cache_layout_and_corrupt_file_regenerated(tmp_path):
+    suite = SUITES.get("dmc-reacher").cls()
+    tasks = suite.tasks()[:2]
+    logs = []
+    trajs, rates, path = demos.build_or_load(suite, tasks, 2, 16, tmp_path, log=logs.append)
+    assert len(trajs) == 4 and set(rates) == {t.id for t in tasks} and all(0 < r <= 1 for r in rates.values())
+    with h5py.File(path) as f:
+        g = f["data/demo_0"]
+        assert g["obs/image_fixed"].shape[1:] == (16, 16, 3) and g["obs/image_fixed"].dtype == np.uint8
+        assert g["actions"].shape == (g.attrs["num_samples"], 2)
+        assert g.attrs["success"] and g.attrs["instruction"] == tasks[0].instruction
+        assert g.attrs["task_id"] == tasks[0].id and "seed" in g.attrs
+    # cached: no regeneration, same content key
+    again, _, path2 = demos.build_or_load(suite, tasks, 2, 16, tmp_path, log=logs.append)
+    assert path2 == path and "cached" in logs[-1]
+    np.testing.assert_array_equal(again[0].actions, trajs[0].actions)
+    # a different image size is a different key
+    assert demos.cache_key(suite, tasks, 2, 32) != demos.cache_key(suite, tasks, 2, 16)
+    # corrupt: truncated file is detected and regenerated
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    with pytest.raises(demos.CorruptDemoFile):
+        demos.load(path)
+    regen, _, _ = demos.build_or_load(suite, tasks, 2, 16, tmp_path, log=logs.append)
+    assert any("corrupt" in line for line in logs)
+    np.testing.assert_array_equal(regen[0].actions, trajs[0].actions)  # the expert is deterministic

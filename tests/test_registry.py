@@ -1,0 +1,57 @@
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO, harness_subprocess, run_cli
+from harness.errors import HarnessError, UsageError
+from harness.registry import METHODS, Registry, load_plugins
+
+load_plugins()
+
+
+def test_unknown_name_is_one_line_with_valid_names_and_closest_match():
+    with pytest.raises(UsageError) as exc:
+        METHODS.get("pseudo-action")
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert "'pseudo-action'" in msg and "supervised" in msg and "did you mean 'pseudoaction'" in msg
+
+
+def test_unknown_name_exits_2(capsys, empty_home):
+    assert run_cli("run", "--backbone", "openvlaa") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "openvlaa" in err[0] and "did you mean 'openvla'" in err[0]
+
+
+def test_duplicate_registration_refused():
+    reg = Registry("thing")
+
+    @reg.register("a")
+    class A:
+        """An A."""
+
+    with pytest.raises(HarnessError):
+        @reg.register("a")
+        class B:
+            """Another."""
+
+    assert reg.get("a").description == "An A."
+
+
+def test_list_shows_builtins_without_importing_simulators():
+    code = (
+        "import sys; from harness.cli import main; main(['list']);"
+        "bad=[m for m in ('mujoco','dm_control','robosuite','mani_skill','sapien') if m in sys.modules];"
+        "print('IMPORTED', bad)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True).stdout
+    for name in ("openvla", "supervised", "pseudoaction", "dmc-reacher", "dmc-point-mass"):
+        assert name in out
+    assert "IMPORTED []" in out
+
+
+def test_list_one_kind():
+    r = harness_subprocess("list", "suites")
+    assert r.returncode == 0
+    assert "dmc-reacher" in r.stdout and "supervised" not in r.stdout

@@ -1,0 +1,97 @@
+import numpy as np
+import pytest
+
+from harness.registry import SUITES, load_plugins
+from suites.base import init_seed
+
+load_plugins()
+DMC = ["dmc-reacher", "dmc-point-mass"]
+
+
+@pytest.fixture(params=DMC)
+def suite(request):
+    return SUITES.get(request.param).cls()
+
+
+def test_tasks_have_instructions_and_limits(suite):
+    tasks = suite.tasks()
+    assert len(tasks) >= 4
+    assert len({t.id for t in tasks}) == len(tasks)
+    assert len({t.instruction for t in tasks}) == len(tasks)
+    assert all(t.max_episode_steps > 0 for t in tasks)
+
+
+def test_env_contract(suite):
+    task = suite.tasks()[0]
+    env = suite.make_env(task, 48)
+    try:
+        obs, info = env.reset(options={"init_index": 3, "split": "eval"})
+        assert env.observation_space.contains(obs)
+        for img in obs["images"].values():
+            assert img.shape == (48, 48, 3) and img.dtype == np.uint8 and img.std() > 1  # a real picture
+        assert obs["state"].shape == (suite.obs_spec(48).state_dim,)
+        assert env.unwrapped.instruction == task.instruction == info["instruction"]
+        spec = suite.action_spec()
+        assert env.action_space.shape == (spec.dim,)
+        _, _, term, trunc, info = env.step(np.zeros(spec.dim))
+        assert isinstance(info["is_success"], bool)
+    finally:
+        env.close()
+
+
+def test_initial_states_reproducible_from_index_and_splits_disjoint(suite):
+    task = suite.tasks()[1]
+    env = suite.make_env(task, 32)
+    try:
+        a, _ = env.reset(options={"init_index": 7, "split": "eval"})
+        env.reset(options={"init_index": 2, "split": "eval"})
+        b, _ = env.reset(options={"init_index": 7, "split": "eval"})
+        c, _ = env.reset(options={"init_index": 7, "split": "demo"})
+    finally:
+        env.close()
+    np.testing.assert_array_equal(a["images"]["fixed"], b["images"]["fixed"])
+    np.testing.assert_array_equal(a["state"], b["state"])
+    assert not np.array_equal(a["state"], c["state"])
+    eval_seeds = {init_seed(suite.name, task.id, "eval", i) for i in range(suite.num_eval_states)}
+    demo_seeds = {init_seed(suite.name, task.id, "demo", i) for i in range(200)}
+    assert len(eval_seeds) == suite.num_eval_states and not eval_seeds & demo_seeds
+
+
+def test_expert_succeeds_and_zero_policy_does_not(suite):
+    """The expert solves >= 90% of episodes; doing nothing solves almost none (the task is real)."""
+    expert_ok = zero_ok = n = 0
+    for task in suite.tasks():
+        env = suite.make_env(task, 16)
+        try:
+            for i in range(3):
+                for policy in ("expert", "zero"):
+                    obs, _ = env.reset(options={"init_index": i, "split": "demo"})
+                    expert = suite.expert(task)
+                    expert.reset(env)
+                    for _ in range(task.max_episode_steps):
+                        act = expert.act(env, obs) if policy == "expert" else np.zeros(2)
+                        obs, _, term, trunc, info = env.step(act)
+                        if term or trunc:
+                            break
+                    if policy == "expert":
+                        expert_ok += info["is_success"]
+                    else:
+                        zero_ok += info["is_success"]
+                n += 1
+        finally:
+            env.close()
+    assert expert_ok / n >= 0.9
+    assert zero_ok / n <= 0.1
+
+
+def test_reacher_instruction_matches_target_direction():
+    suite = SUITES.get("dmc-reacher").cls()
+    for task in suite.tasks():
+        env = suite.make_env(task, 16)
+        env.reset(options={"init_index": 0})
+        x, y = env.unwrapped.physics.named.model.geom_pos["target", ["x", "y"]]
+        env.close()
+        assert ("upper" in task.instruction) == (y > 0)
+        assert ("left" in task.instruction) == (x < 0)
+        r = np.hypot(x, y)
+        assert (r > 0.14) == ("far" in task.instruction)
