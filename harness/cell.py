@@ -128,7 +128,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             metrics.update(success_metrics(records))
             tracker.log_metrics(metrics, step=cfg.train.steps)
             write_artifacts(out, cfg, records, method, suite)
-            tracker.log_artifacts([(p, None) for p in sorted(out.iterdir())])
+            tracker.log_artifacts([(p, p.name if p.is_dir() else None) for p in sorted(out.iterdir())])
         tracker.end("FINISHED")
     except KeyboardInterrupt:
         tracker.end("KILLED")

@@ -26,11 +26,11 @@ class Tracker:
     """One experiment in one tracking store; creates, reopens, logs to and ends runs."""
 
     def __init__(self, data_dir: Path, experiment: str = EXPERIMENT) -> None:
-        import mlflow
         from mlflow.tracking import MlflowClient
 
+        # No mlflow.set_tracking_uri: it writes MLFLOW_TRACKING_URI into os.environ, which would
+        # leak this store into every later Tracker of the process (and its subprocesses).
         self.uri = tracking_uri(data_dir)
-        mlflow.set_tracking_uri(self.uri)
         self.client = MlflowClient(self.uri)
         exp = self.client.get_experiment_by_name(experiment)
         if exp is None:

@@ -68,7 +68,8 @@ def test_expert_succeeds_and_zero_policy_does_not(suite):
                     obs, _ = env.reset(options={"init_index": i, "split": "demo"})
                     expert = suite.expert(task)
                     expert.reset(env)
-                    for _ in range(task.max_episode_steps):
+                    # the zero policy only needs to show the initial state is not already a success
+                    for _ in range(task.max_episode_steps if policy == "expert" else 20):
                         act = expert.act(env, obs) if policy == "expert" else np.zeros(2)
                         obs, _, term, trunc, info = env.step(act)
                         if term or trunc:

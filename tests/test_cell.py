@@ -1,0 +1,155 @@
+"""End-to-end cells on the real dm-control simulator, logged to a real MLflow store."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO, SMOKE, run_cli, tracker
+
+ARTIFACTS = {"config.json", "protocol.json", "episodes.csv", "policy.safetensors", "videos"}
+
+
+def _runs(status=None):
+    t = tracker()
+    runs = t.client.search_runs([t.experiment_id])
+    return [r for r in runs if status is None or r.info.status == status]
+
+
+def _final_metrics(run_id):
+    t = tracker()
+    m = t.client.get_run(run_id).data.metrics
+    hist = {k: [(x.step, x.value) for x in t.client.get_metric_history(run_id, k)] for k in m if k.startswith("train/")}
+    results = {k: v for k, v in m.items() if not k.endswith("_time_s")}
+    return results, hist
+
+
+def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
+    assert run_cli("run", *SMOKE, "--method", "supervised", "--seed", "0") == 0
+    assert run_cli("run", *SMOKE, "--method", "pseudoaction", "--seed", "0") == 0
+    out = capsys.readouterr().out
+    assert "mean success" in out and "95% CI" in out
+
+    runs = _runs("FINISHED")
+    assert sorted(r.data.tags["method"] for r in runs) == ["pseudoaction", "supervised"]
+    t = tracker()
+    for r in runs:
+        tags, metrics, params = r.data.tags, r.data.metrics, r.data.params
+        for key in ("method", "backbone", "suite", "labels", "seed", "config_hash", "git_commit",
+                    "version.torch", "version.mujoco", "version.robosuite", "version.dm-control", "version.mani-skill"):
+            assert key in tags, key
+        assert tags["suite"] == "dmc-reacher" and tags["labels"] == "ratio=0.5"
+        assert params["train.steps"] == "40" and params["backbone.name"] == "openvla"
+        assert "protocol.control_hz" in params
+        tasks = [k for k in metrics if k.startswith("success/")]
+        assert len(tasks) == 8 and 0.0 <= metrics["success_mean"] <= 1.0
+        assert metrics["episodes_total"] == 16
+        assert len(t.client.get_metric_history(r.info.run_id, "train/loss")) == 4  # every 10 of 40 steps
+        names = {a.path for a in t.client.list_artifacts(r.info.run_id)}
+        assert ARTIFACTS <= names, names
+        videos = t.client.list_artifacts(r.info.run_id, "videos")
+        assert len(videos) == 8 and all(v.file_size > 0 for v in videos)
+        local = Path(t.client.download_artifacts(r.info.run_id, "episodes.csv"))
+        lines = local.read_text().strip().splitlines()
+        assert lines[0] == "task,init_index,seed,steps,success" and len(lines) == 17
+    pa = next(r for r in runs if r.data.tags["method"] == "pseudoaction")
+    assert 0.0 <= pa.data.metrics["pseudo_action_mae"] <= 2.0
+
+    assert run_cli("leaderboard") == 0
+    table = capsys.readouterr().out
+    assert "pseudoaction" in table and "supervised" in table and "dmc-reacher" in table
+    assert run_cli("leaderboard", "--format", "csv") == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("method,backbone,suite,labels,seeds,success_mean,ci_low,ci_high")
+    assert len(lines) == 3
+    for fmt in ("md", "html", "latex"):
+        target = home / f"board.{fmt}"
+        assert run_cli("leaderboard", "--format", fmt, "--out", str(target)) == 0
+        assert "supervised" in target.read_text()
+    assert run_cli("leaderboard", "--format", "xml") == 2
+
+    # determinism: the same config and seed give identical metrics
+    assert run_cli("run", *SMOKE, "--method", "pseudoaction", "--seed", "0") == 0
+    pas = [r for r in _runs("FINISHED") if r.data.tags["method"] == "pseudoaction"]
+    assert len(pas) == 2
+    a, b = (_final_metrics(r.info.run_id) for r in pas)
+    assert a == b
+    # the leaderboard counts a repeated cell once
+    capsys.readouterr()
+    assert run_cli("leaderboard", "--format", "csv") == 0
+    rows = capsys.readouterr().out.strip().splitlines()[1:]
+    assert all(row.split(",")[4] == "1" for row in rows)
+
+
+def _checkpoint_step(home: Path) -> int:
+    import torch
+
+    steps = []
+    for p in home.glob("checkpoints/*/*/last.pt"):
+        try:
+            steps.append(torch.load(p, weights_only=False)["step"])
+        except Exception:
+            pass
+    return max(steps, default=0)
+
+
+def test_killed_cell_resumes_to_the_same_metrics(home):
+    args = ["run", *SMOKE, "--method", "pseudoaction", "--set", "train.steps=240", "--set", "train.checkpoint_every=40",
+            "--set", "eval.episodes_per_task=1"]
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=dict(os.environ),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while _checkpoint_step(home) < 80 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    at_kill = _checkpoint_step(home)
+    assert proc.returncode == 130, err[-2000:]
+    assert 80 <= at_kill < 240
+    killed = _runs("KILLED")
+    assert len(killed) == 1 and not _runs("FINISHED")
+
+    assert run_cli(*args, "--resume") == 0
+    resumed = _runs("FINISHED")
+    assert len(resumed) == 1 and resumed[0].info.run_id == killed[0].info.run_id  # the same MLflow run
+
+    assert run_cli(*args) == 0  # an uninterrupted run of the same cell
+    fresh = [r for r in _runs("FINISHED") if r.info.run_id != killed[0].info.run_id]
+    assert len(fresh) == 1
+    assert _final_metrics(resumed[0].info.run_id) == _final_metrics(fresh[0].info.run_id)
+
+
+def test_failures_end_failed_and_bad_input_logs_nothing(home, monkeypatch, capsys):
+    import harness.cell as cell
+
+    def boom(*a, **k):
+        raise RuntimeError("simulated crash in evaluation")
+
+    monkeypatch.setattr(cell, "evaluate", boom)
+    with pytest.raises(RuntimeError):
+        run_cli("run", *SMOKE, "--set", "train.steps=2")
+    assert [r.info.status for r in _runs()] == ["FAILED"]
+    monkeypatch.undo()
+    monkeypatch.setenv("HARNESS_HOME", str(home))
+
+    for bad in (["--label-ratio", "0"], ["--label-ratio", "1.5"], ["--shots", "0"], ["--set", "train.steps=-1"],
+                ["--set", "eval.episodes_per_task=0"], ["--set", "nonsense"], ["--shots", "99"],
+                ["--method", "nope"], ["--label-ratio", "0.5", "--shots", "2"]):
+        capsys.readouterr()
+        code = run_cli("run", *SMOKE, *bad)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code != 0 and len(err) == 1 and err[0].startswith("error:"), (bad, err)
+    assert not _runs("FINISHED")
+
+
+def test_unwritable_data_directory(tmp_path, monkeypatch, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    monkeypatch.setenv("HARNESS_HOME", str(blocker / "home"))
+    assert run_cli("run", *SMOKE) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not writable" in err[0] and "HARNESS_HOME" in err[0]
