@@ -166,7 +166,7 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
             if step % t.log_every == 0 or step == t.steps:
                 means = {f"train/{k}": float(np.mean(v)) for k, v in window.items()}
                 tracker.log_metrics(means, step)
-                bar.set_postfix(loss=f"{means.get('train/loss', float('nan')):.3f}")
+                bar.set_postfix(loss=f"{means.get('train/loss', float('nan')):.3f}", refresh=False)
                 window.clear()
             if step % t.checkpoint_every == 0 or step == t.steps:
                 checkpoint.save(
