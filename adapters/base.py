@@ -24,6 +24,8 @@ class Prediction:
     actions: torch.Tensor
     confidence: torch.Tensor | None = None
     normalized: torch.Tensor | None = None  # the same actions in the head's [-1, 1] space
+    entropy: torch.Tensor | None = None  # token heads: mean per-token entropy / log(n_bins), in [0, 1]
+    features: dict[str, torch.Tensor] | None = None  # what ``features`` returns, when asked for
 
 
 class ActionNormalizer(nn.Module):
@@ -70,14 +72,25 @@ class Backbone(nn.Module, ABC):
     def loss(self, batch: dict) -> torch.Tensor:
         """Per-sample training loss (B,) against ``batch["actions"]`` (suite units)."""
 
+    def loss_and_features(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``loss(batch)`` and ``features(batch)`` together; heads override it to share one trunk pass."""
+        return self.loss(batch), self.features(batch)
+
     @abstractmethod
-    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None) -> Prediction:
-        """Actions for the observations in ``batch`` (no ``actions`` key needed)."""
+    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
+                with_features: bool = False) -> Prediction:
+        """Actions for the observations in ``batch`` (no ``actions`` key needed); with
+        ``with_features`` the prediction also carries the trunk's ``features``."""
 
     @abstractmethod
     def features(self, batch: dict) -> dict[str, torch.Tensor]:
         """``z_q`` (B, d) instruction embedding, ``z_o`` (B, d) instruction-relevant visual
         features, ``visual_tokens`` (B, N, d)."""
+
+    @abstractmethod
+    def image_features(self, images: torch.Tensor) -> torch.Tensor:
+        """Per-token visual features (B, N, d) of (B, cameras, H, W, 3) uint8 images, before
+        any fusion with language (what a frozen visual encoder h(o) is built from)."""
 
     @abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:

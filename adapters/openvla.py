@@ -1,6 +1,7 @@
 """OpenVLA-style backbone: 256-bin action tokens per dimension, decoded autoregressively."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -77,21 +78,27 @@ class OpenVLABackbone(Backbone):
 
     def token_logits(self, batch: dict, target_tokens: torch.Tensor) -> torch.Tensor:
         """(B, A, n_bins) logits with teacher forcing on ``target_tokens`` (B, A)."""
-        ctx = self.trunk(batch)
-        return self._logits(ctx, target_tokens[:, :-1])
+        return self._logits(self.trunk(batch), target_tokens[:, :-1])
 
-    def loss(self, batch: dict) -> torch.Tensor:
+    def _loss(self, ctx: dict, batch: dict) -> torch.Tensor:
         tokens = self.to_tokens(batch["actions"][:, 0])
-        logits = self.token_logits(batch, tokens)
+        logits = self._logits(ctx, tokens[:, :-1])
         ce = F.cross_entropy(
             logits.reshape(-1, self.cfg.n_bins), tokens.reshape(-1), reduction="none",
             label_smoothing=self.cfg.label_smoothing,
         )
         return ce.view(tokens.shape).mean(-1)
 
+    def loss(self, batch: dict) -> torch.Tensor:
+        return self._loss(self.trunk(batch), batch)
+
+    def loss_and_features(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        ctx = self.trunk(batch)
+        return self._loss(ctx, batch), {k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")}
+
     @torch.no_grad()
     def decode(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None):
-        """Autoregressive decoding: tokens (B, A) and their probabilities (B, A, n_bins)."""
+        """Autoregressive decoding: tokens (B, A), their probabilities (B, A, n_bins), trunk context."""
         ctx = self.trunk(batch)
         b = batch["state"].shape[0]
         tokens = torch.zeros(b, 0, dtype=torch.long)
@@ -101,21 +108,28 @@ class OpenVLABackbone(Backbone):
             nxt = torch.multinomial(p, 1, generator=generator) if sample else p.argmax(-1, keepdim=True)
             tokens = torch.cat([tokens, nxt], 1)
             probs.append(p)
-        return tokens, torch.stack(probs, 1)
+        return tokens, torch.stack(probs, 1), ctx
 
-    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None) -> Prediction:
-        tokens, probs = self.decode(batch, sample=sample, generator=generator)
+    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
+                with_features: bool = False) -> Prediction:
+        tokens, probs, ctx = self.decode(batch, sample=sample, generator=generator)
         norm = self.from_tokens(tokens)
         chosen = probs.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)
+        entropy = -(probs * probs.clamp(min=1e-12).log()).sum(-1) / math.log(self.cfg.n_bins)
         return Prediction(
             actions=self.normalizer.unnormalize(norm).unsqueeze(1),
             confidence=chosen.mean(-1),
             normalized=norm.unsqueeze(1),
+            entropy=entropy.mean(-1),
+            features={k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")} if with_features else None,
         )
 
     def features(self, batch: dict) -> dict[str, torch.Tensor]:
         ctx = self.trunk(batch)
         return {k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")}
+
+    def image_features(self, images: torch.Tensor) -> torch.Tensor:
+        return self.trunk.encode_images(images)
 
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
         action = [*self.token_embed.parameters(), self.dim_pos, *self.decoder.parameters(), *self.head.parameters()]

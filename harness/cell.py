@@ -69,7 +69,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     torch.manual_seed(cfg.seed)
     backbone = BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg)
     backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
-    optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps)
+    optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed)
     method: Method = METHODS.get(cfg.method).cls(backbone, cfg.method_cfg, optim)
 
     cams = spec.obs.cameras
@@ -105,15 +105,15 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             tracker.log_params(cfg.flat())
             tracker.log_params({f"protocol.{k}": v for k, v in suite.protocol().items()})
             tracker.log_params({"data.demo_file": str(demo_path), "model.trainable_params": backbone.num_trainable()})
+        diagnose = (PseudoDiagnostics(unlabeled, parts.hidden, backbone.normalizer, cfg.seed)
+                    if unlabeled is not None and method.uses_unlabeled else None)
         t0 = time.time()
-        train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log)
+        train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log, diagnose)
         train_time = time.time() - t0
         metrics = {"train_time_s": train_time, "trainable_params": float(backbone.num_trainable())}
         metrics.update({f"expert_success/{k}": v for k, v in expert_rates.items()})
-        if unlabeled is not None:
-            err = pseudo_action_error(method, unlabeled, parts.hidden, backbone)
-            if err is not None:
-                metrics["pseudo_action_mae"] = err
+        if diagnose is not None:
+            metrics.update(diagnose(method))
 
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp)
@@ -140,7 +140,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
 
 
 def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunConfig, tracker: Tracker,
-          ckpt_dir: Path, log: Callable[[str], None]) -> None:
+          ckpt_dir: Path, log: Callable[[str], None], diagnose: Callable | None = None) -> None:
     """The training loop: checkpoints every ``train.checkpoint_every`` steps, resumable exactly."""
     t = cfg.train
     window: dict[str, list[float]] = defaultdict(list)
@@ -164,10 +164,14 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
             step += 1
             bar.update(1)
             if step % t.log_every == 0 or step == t.steps:
-                means = {f"train/{k}": float(np.mean(v)) for k, v in window.items()}
+                # names with a namespace (reliability/vl, bpa/rho_sem ...) are logged as they are
+                means = {(k if "/" in k else f"train/{k}"): float(np.mean(v)) for k, v in window.items()}
                 tracker.log_metrics(means, step)
                 bar.set_postfix(loss=f"{means.get('train/loss', float('nan')):.3f}", refresh=False)
                 window.clear()
+            every = t.diagnose_every or t.checkpoint_every
+            if diagnose is not None and step % every == 0 and step < t.steps:
+                tracker.log_metrics(diagnose(method), step)  # the final step is diagnosed after training
             if step % t.checkpoint_every == 0 or step == t.steps:
                 checkpoint.save(
                     {
@@ -180,20 +184,33 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
                 tracker.flush()  # what is logged never runs ahead of the last checkpoint
 
 
-def pseudo_action_error(method: Method, unlabeled: UnlabeledDataset, hidden: HiddenActions, backbone) -> float | None:
-    """Mean absolute error of the method's pseudo-actions against the hidden actions,
-    in the backbone's normalised [-1, 1] units (comparable across dimensions and suites)."""
-    errs = []
-    with torch.no_grad():
-        for start in range(0, len(unlabeled), 256):
-            idx = np.arange(start, min(start + 256, len(unlabeled)))
-            batch = unlabeled.batch(idx)
-            pseudo = method.pseudo_actions(batch)
-            if pseudo is None:
-                return None
-            truth = torch.from_numpy(hidden.lookup(batch["traj_index"], batch["t"]))
-            errs.append((backbone.normalizer.normalize(pseudo) - backbone.normalizer.normalize(truth)).abs().mean(-1))
-    return float(torch.cat(errs).mean())
+class PseudoDiagnostics:
+    """Pseudo-action quality against the hidden actions, on a fixed subset of unlabelled frames.
+
+    Lives in the harness: the method only returns its pseudo-actions; the comparison with the
+    true actions happens here. Errors are in the backbone's normalised [-1, 1] units.
+    """
+
+    def __init__(self, unlabeled: UnlabeledDataset, hidden: HiddenActions, normalizer, seed: int,
+                 max_frames: int = 512) -> None:
+        rng = np.random.default_rng(seed + 4242)
+        n = len(unlabeled)
+        self.idx = np.sort(rng.choice(n, size=min(n, max_frames), replace=False))
+        self.batch = unlabeled.batch(self.idx)
+        self.truth = torch.from_numpy(hidden.lookup(self.batch["traj_index"], self.batch["t"]))
+        self.normalizer = normalizer
+
+    def __call__(self, method: Method) -> dict[str, float]:
+        with torch.no_grad():
+            labels = method.pseudo_actions(self.batch)
+        if labels is None:
+            return {}
+        err = (self.normalizer.normalize(labels.actions) - self.normalizer.normalize(self.truth)).abs().mean(-1)
+        acc = labels.accepted.bool()
+        out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean())}
+        if acc.any():
+            out["pseudo/action_error_accepted"] = float(err[acc].mean())
+        return out
 
 
 def success_metrics(records: list[EpisodeRecord]) -> dict[str, float]:

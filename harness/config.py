@@ -42,6 +42,7 @@ class TrainConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     checkpoint_every: int = 250
+    diagnose_every: int | None = None  # pseudo-action diagnostics; None: at every checkpoint
     log_every: int = 25
     threads: int = 2
 
@@ -92,7 +93,8 @@ DEFAULT_CELL = {"method.name": "supervised", "backbone.name": "openvla", "suite.
 
 # Keys that change how a run is presented or checkpointed, not its numbers: left out of the hash.
 NON_RESULT_KEYS = frozenset(
-    {"profile", "eval.videos_per_task", "eval.parallel_envs", "train.log_every", "train.checkpoint_every"}
+    {"profile", "eval.videos_per_task", "eval.parallel_envs", "train.log_every", "train.checkpoint_every",
+     "train.diagnose_every"}
 )
 
 
@@ -321,6 +323,7 @@ def validate(cfg: RunConfig) -> None:
     _require(t.unlabeled_batch_size >= 1, f"train.unlabeled_batch_size {t.unlabeled_batch_size} must be >= 1")
     _require(t.lr > 0, f"train.lr {t.lr:g} must be > 0")
     _require(t.checkpoint_every >= 1, f"train.checkpoint_every {t.checkpoint_every} must be >= 1")
+    _require(t.diagnose_every is None or t.diagnose_every >= 1, f"train.diagnose_every {t.diagnose_every} must be >= 1")
     _require(t.log_every >= 1, f"train.log_every {t.log_every} must be >= 1")
     _require(t.threads >= 1, f"train.threads {t.threads} must be >= 1")
     _require(e.episodes_per_task >= 1, f"eval.episodes_per_task {e.episodes_per_task} must be >= 1")

@@ -25,6 +25,15 @@ class OptimConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     total_steps: int = 1000
+    seed: int = 0
+
+
+@dataclass
+class PseudoLabels:
+    """A method's pseudo-actions for an unlabelled batch and which of them it trains on."""
+
+    actions: torch.Tensor  # (B, A) suite units, first step of the chunk
+    accepted: torch.Tensor  # (B,) bool
 
 
 class Method(ABC):
@@ -35,9 +44,13 @@ class Method(ABC):
 
     def __init__(self, student: Backbone, cfg: Any, optim: OptimConfig) -> None:
         self.student, self.cfg, self.optim_cfg = student, cfg, optim
-        self.optimizer = torch.optim.AdamW(
-            [p for p in student.parameters() if p.requires_grad], lr=optim.lr, weight_decay=optim.weight_decay
-        )
+        self.optimizer = torch.optim.AdamW(self.trainable_parameters(), lr=optim.lr, weight_decay=optim.weight_decay)
+        # Randomness of the method itself (views, sampling), checkpointed with it.
+        self.generator = torch.Generator().manual_seed(optim.seed + 7919)
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """What the optimiser updates (subclasses add their own modules, e.g. a predictor)."""
+        return [p for p in self.student.parameters() if p.requires_grad]
 
     @abstractmethod
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
@@ -47,8 +60,9 @@ class Method(ABC):
         """The network evaluated closed loop (the student, with no extra inference cost)."""
         return self.student
 
-    def pseudo_actions(self, unlabeled: dict) -> torch.Tensor | None:
-        """The method's current pseudo-actions (B, A) for an unlabelled batch, for diagnostics."""
+    def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
+        """The method's current pseudo-actions for an unlabelled batch (for the harness's
+        diagnostics against the hidden actions); None when it has none yet."""
         return None
 
     # -- helpers shared by methods --------------------------------------------------------------
@@ -56,7 +70,7 @@ class Method(ABC):
         """Backward, clip, step; returns the gradient norm before clipping."""
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        params = [p for p in self.student.parameters() if p.requires_grad]
+        params = [p for g in self.optimizer.param_groups for p in g["params"]]
         norm = torch.nn.utils.clip_grad_norm_(params, self.optim_cfg.grad_clip)
         self.optimizer.step()
         return float(norm)
@@ -73,12 +87,14 @@ class Method(ABC):
     # -- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: student, optimiser and the method's own state."""
-        return {"student": self.student.state_dict(), "optimizer": self.optimizer.state_dict(), "extra": self.extra_state()}
+        return {"student": self.student.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state(), "extra": self.extra_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.student.load_state_dict(state["student"])
+        self.load_extra_state(state["extra"])  # may add modules whose parameters the optimiser holds
         self.optimizer.load_state_dict(state["optimizer"])
-        self.load_extra_state(state["extra"])
+        self.generator.set_state(state["generator"])
 
     def extra_state(self) -> dict[str, Any]:
         return {}

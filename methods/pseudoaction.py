@@ -8,7 +8,7 @@ import torch
 
 from harness.errors import UsageError
 from harness.registry import METHODS
-from methods.base import Method
+from methods.base import Method, PseudoLabels
 
 
 @dataclass
@@ -60,10 +60,11 @@ class PseudoAction(Method):
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
         return out
 
-    def pseudo_actions(self, unlabeled: dict) -> torch.Tensor | None:
+    def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         if self.teacher is None:
             return None
-        return self.teacher.predict(unlabeled).actions[:, 0]
+        actions, keep = self._label(unlabeled)
+        return PseudoLabels(actions[:, 0], keep.bool())
 
     def extra_state(self) -> dict[str, Any]:
         return {"teacher": None if self.teacher is None else self.teacher.state_dict()}

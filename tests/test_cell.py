@@ -57,7 +57,10 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
         lines = local.read_text().strip().splitlines()
         assert lines[0] == "task,init_index,seed,steps,success" and len(lines) == 17
     pa = next(r for r in runs if r.data.tags["method"] == "pseudoaction")
-    assert 0.0 <= pa.data.metrics["pseudo_action_mae"] <= 2.0
+    assert 0.0 <= pa.data.metrics["pseudo/action_error"] <= 2.0
+    assert pa.data.metrics["pseudo/accept_ratio"] == 1.0  # no threshold by default
+    history = tracker().client.get_metric_history(pa.info.run_id, "pseudo/action_error")
+    assert [m.step for m in history] == [20, 40]  # at the checkpoint after warm-up, and at the end
 
     assert run_cli("leaderboard") == 0
     table = capsys.readouterr().out

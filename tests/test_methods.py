@@ -59,5 +59,5 @@ def test_method_state_round_trip_includes_teacher():
     other.load_state_dict(state)
     assert other.teacher is not None
     u = _unlabeled()
-    assert torch.equal(other.pseudo_actions(u), method.pseudo_actions(u))
+    assert torch.equal(other.pseudo_actions(u).actions, method.pseudo_actions(u).actions)
     assert np.isfinite(other.train_step(_batch(), u, 1)["loss"])

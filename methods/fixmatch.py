@@ -1,0 +1,64 @@
+"""FixMatch (Sohn et al., 2020) for action prediction."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from harness.errors import UsageError
+from harness.registry import METHODS
+from methods.base import Method, PseudoLabels
+from methods.ssl import confidence_mask, pseudo_batch, weighted_mean
+from methods.views import ViewConfig, strong_view, weak_view, with_images
+
+
+@dataclass
+class FixMatchConfig(ViewConfig):
+    """Confidence threshold and unlabelled weight; view strengths from ViewConfig."""
+
+    threshold: float = 0.7  # on the head's confidence (token heads: mean probability of the chosen bins)
+    lambda_u: float = 1.0
+    warmup_fraction: float = 0.2  # labelled-only steps first, so early pseudo-actions are not noise
+
+    def validate(self) -> None:
+        if not 0.0 <= self.threshold <= 1.0:
+            raise UsageError(f"method.threshold {self.threshold:g} must be in [0, 1]")
+
+
+@METHODS.register("fixmatch")
+class FixMatch(Method):
+    """FixMatch: pseudo-action from the weak view, kept above a confidence threshold, learnt on the strong view."""
+
+    Config = FixMatchConfig
+    uses_unlabeled = True
+
+    def __init__(self, student, cfg: FixMatchConfig, optim) -> None:
+        super().__init__(student, cfg, optim)
+        self.warmup_steps = int(cfg.warmup_fraction * optim.total_steps)
+
+    def label(self, weak: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pseudo-actions of the current model (no gradient) and the threshold mask."""
+        was_training = self.student.training
+        self.student.eval()
+        pred = self.student.predict(weak)
+        self.student.train(was_training)
+        return pred.actions, confidence_mask(pred.confidence, self.cfg.threshold, pred.actions.shape[0])
+
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        self.student.train()
+        loss_sup = self.student.loss(labeled).mean()
+        loss, out = loss_sup, {"loss_sup": float(loss_sup.detach())}
+        if unlabeled is not None and step >= self.warmup_steps:
+            weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, self.generator))
+            strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, self.generator,
+                                                        unlabeled.get("next_images")))
+            actions, mask = self.label(weak)
+            loss_u = weighted_mean(self.student.loss(pseudo_batch(strong, actions)), mask)
+            loss = loss + self.cfg.lambda_u * loss_u
+            out.update(loss_unsup=float(loss_u.detach()), accept_ratio=float(mask.mean()))
+        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+        return out
+
+    def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
+        actions, mask = self.label(unlabeled)
+        return PseudoLabels(actions[:, 0], mask.bool())

@@ -1,0 +1,349 @@
+"""SemiVLA (section 3 of the reference paper): reliable self-distilled pseudo-action learning with
+a vision-language-action reliability controller and the Bottleneck-Projected Alignment update.
+
+Choices the paper leaves open, and why:
+
+- The temporal neighbour for r_act is o_{t+1} (the batch already carries it), not o_{t-1}:
+  smoothness is symmetric in time. Actions are compared in the head's normalised [-1, 1] units so
+  ``tau_a`` and ``delta_a`` mean the same on every suite.
+- Token heads (``Prediction.entropy`` present) multiply r_act by (1 - normalised entropy): the
+  paper's "entropy of the action-token distribution plus neighbour consistency".
+- h(.) is a frozen snapshot of the student's pre-fusion visual encoder taken when warm-up ends
+  (trained on target images, never updated again), mean-pooled over tokens. F_psi predicts the
+  change h(o_{t+1}) - h(o_t); its error is divided by the batch's mean squared change so
+  r_temp = exp(-err / tau_temp) is scale free. F_psi also trains on labelled frames with their
+  true actions, so r_temp is calibrated on real dynamics rather than only on its own pseudo-labels.
+- L_align: r_vl comes from the student's features on the strong view, so (1 - r_vl) trains the
+  student's grounding; r_temp's term trains F_psi; r_act is a function of the teacher's output, so
+  its term is a logged constant with no gradient (there is nothing differentiable to move).
+- BPA gates: per view, the channel energy profile A = diag(Cov(tokens)) / max diag; the channel
+  gate is 1 - |A_w - A_s| (channels whose energy survives the perturbation), r_ib =
+  exp(-||A_w - A_s|| / tau_ib). A semantic parameter whose first (or last) dimension is the
+  feature width is gated per channel; any other semantic parameter by the gate's mean.
+- e_g is the mean self-distillation distance d(student(o^s), teacher(o^w)) (the token CE for token
+  heads), shared by both groups: it is a property of the predictions, not of a parameter group.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from harness.errors import UsageError
+from harness.registry import METHODS
+from methods.base import Method, PseudoLabels
+from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
+from methods.views import ViewConfig, strong_view, weak_view, with_images
+
+RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")
+TEACHER_UPDATES = ("frozen", "ema", "reliability-ema", "bpa")
+
+
+@dataclass
+class SemiVLAConfig(ViewConfig):
+    """Every weight, temperature, stage boundary and ablation switch of SemiVLA."""
+
+    warmup_fraction: float = 0.3  # stage 1: supervised only
+    bpa_start_fraction: float = 0.6  # stage 3 (teacher updates) starts here; stage 2 in between
+    self_distill: bool = True
+    reliability: str = "vl,act,temp"  # any subset of confidence,vl,act,temp ("" = trust everything)
+    teacher_update: str = "bpa"  # frozen | ema | reliability-ema | bpa
+    lambda_sd: float = 1.0
+    lambda_align: float = 0.1
+    lambda_trans: float = 1.0
+    lambda_a: float = 1.0
+    lambda_t: float = 1.0
+    rampup_fraction: float = 0.2  # R_u ramps over this share of the steps after warm-up
+    tau_r: float = 0.1
+    tau_vl: float = 0.2
+    tau_a: float = 0.5
+    delta_a: float = 1.0
+    tau_temp: float = 1.0
+    ema_decay: float = 0.99  # for ema and reliability-ema
+    rho_max: float = 0.05
+    rho_rampup_fraction: float = 0.1
+    w1: float = 6.0
+    w2: float = 1.0
+    w3: float = 1.0
+    tau_ib: float = 1.0
+    volatility_momentum: float = 0.9
+    predictor_hidden: int = 256
+
+    def terms(self) -> tuple[str, ...]:
+        return tuple(t.strip() for t in self.reliability.split(",") if t.strip())
+
+    def validate(self) -> None:
+        bad = [t for t in self.terms() if t not in RELIABILITY_TERMS]
+        if bad:
+            raise UsageError(f"method.reliability term {bad[0]!r} is unknown; valid terms: {', '.join(RELIABILITY_TERMS)}")
+        if self.teacher_update not in TEACHER_UPDATES:
+            raise UsageError(f"method.teacher_update {self.teacher_update!r} is unknown; valid: {', '.join(TEACHER_UPDATES)}")
+        if not 0.0 <= self.warmup_fraction <= self.bpa_start_fraction <= 1.0:
+            raise UsageError("method.warmup_fraction <= method.bpa_start_fraction must both lie in [0, 1]")
+
+
+class TransitionPredictor(nn.Module):
+    """F_psi(h(o_t), a_t, z_q) -> h(o_{t+1}), as a residual on h(o_t)."""
+
+    def __init__(self, d_h: int, d_a: int, d_q: int, hidden: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(d_h + d_a + d_q, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(),
+                                 nn.Linear(hidden, d_h))
+
+    def forward(self, h: torch.Tensor, a: torch.Tensor, z_q: torch.Tensor) -> torch.Tensor:
+        return h + self.net(torch.cat([h, a.flatten(1), z_q], -1))
+
+
+# -- reliability terms (pure functions of tensors, unit-tested) ----------------------------------
+def r_vl(z_q: torch.Tensor, z_o: torch.Tensor, tau: float) -> torch.Tensor:
+    return torch.sigmoid(F.cosine_similarity(z_q, z_o, dim=-1) / tau)
+
+
+def r_act(a_t: torch.Tensor, a_next: torch.Tensor, tau: float, delta: float,
+          entropy: torch.Tensor | None = None) -> torch.Tensor:
+    """exp(-||a_t - a_{t+1}||_1 / tau) * 1[||a_t||_inf < delta] (* (1 - entropy) for token heads)."""
+    smooth = torch.exp(-(a_t - a_next).abs().flatten(1).sum(-1) / tau)
+    bounded = (a_t.abs().flatten(1).amax(-1) < delta).float()
+    out = smooth * bounded
+    if entropy is not None:
+        out = out * (1 - entropy.clamp(0, 1))
+    return out
+
+
+def transition_error(h_next: torch.Tensor, pred: torch.Tensor, h_t: torch.Tensor) -> torch.Tensor:
+    """Per-sample squared error, relative to the batch's mean squared change of h."""
+    scale = (h_next - h_t).pow(2).sum(-1).mean().clamp(min=1e-6)
+    return (h_next - pred).pow(2).sum(-1) / scale
+
+
+def r_temp(err: torch.Tensor, tau: float) -> torch.Tensor:
+    return torch.exp(-err / tau)
+
+
+def channel_profile(tokens: torch.Tensor) -> torch.Tensor:
+    """(B, N, d) tokens -> (B, d) channel energies of the token covariance, scaled to max 1."""
+    centred = tokens - tokens.mean(1, keepdim=True)
+    energy = centred.pow(2).mean(1)
+    return energy / energy.amax(-1, keepdim=True).clamp(min=1e-8)
+
+
+def bottleneck_gate(tokens_w: torch.Tensor, tokens_s: torch.Tensor, tau_ib: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sample r_ib (B,) and the batch-averaged channel gate (d,) in [0, 1]."""
+    a_w, a_s = channel_profile(tokens_w), channel_profile(tokens_s)
+    diff = a_w - a_s
+    r_ib = torch.exp(-diff.norm(dim=-1) / tau_ib)
+    gate = (1 - diff.abs()).clamp(0, 1).mean(0)
+    return r_ib, gate
+
+
+def project(delta: torch.Tensor, gate: torch.Tensor | float) -> torch.Tensor:
+    """P(Delta): per-channel gating where a dimension matches the gate's width, else its mean."""
+    if not torch.is_tensor(gate):
+        return delta * gate
+    d = gate.shape[0]
+    if delta.dim() >= 1 and delta.shape[0] == d:
+        return delta * gate.view(d, *[1] * (delta.dim() - 1))
+    if delta.dim() >= 2 and delta.shape[-1] == d:
+        return delta * gate
+    return delta * gate.mean()
+
+
+@torch.no_grad()
+def bpa_update(teacher: dict[str, nn.Parameter], student: dict[str, nn.Parameter], groups: dict[str, list[str]],
+               rho: dict[str, float], gates: dict[str, torch.Tensor | float]) -> None:
+    """xi_g <- xi_g + rho_g * P_g(theta_g - xi_g) for every group g."""
+    for g, names in groups.items():
+        for name in names:
+            xi = teacher[name]
+            xi.add_(rho[g] * project(student[name].detach() - xi, gates[g]))
+
+
+@METHODS.register("semivla")
+class SemiVLA(Method):
+    """SemiVLA: reliability-weighted self-distillation with a teacher updated by Bottleneck-Projected Alignment."""
+
+    Config = SemiVLAConfig
+    uses_unlabeled = True
+
+    def __init__(self, student, cfg: SemiVLAConfig, optim) -> None:
+        self.student = student
+        spec = student.spec
+        with torch.no_grad():
+            probe = {"images": torch.zeros(1, len(spec.obs.cameras), spec.obs.image_size, spec.obs.image_size, 3,
+                                           dtype=torch.uint8),
+                     "state": torch.zeros(1, spec.obs.state_dim), "instruction": torch.zeros(1, dtype=torch.long)}
+            d_h = student.image_features(probe["images"]).shape[-1]
+            d_q = student.features(probe)["z_q"].shape[-1]
+        self.predictor = TransitionPredictor(d_h, student.action_horizon * spec.action.dim, d_q, cfg.predictor_hidden)
+        super().__init__(student, cfg, optim)
+        n = optim.total_steps
+        self.warmup_steps = int(round(cfg.warmup_fraction * n))
+        self.bpa_start = int(round(cfg.bpa_start_fraction * n))
+        self.rampup_steps = int(round(cfg.rampup_fraction * n))
+        self.rho_rampup_steps = int(round(cfg.rho_rampup_fraction * n))
+        self.terms = cfg.terms()
+        self.teacher = None
+        self.h_model = None
+        self.delta_mean: dict[str, torch.Tensor] = {}
+        groups = student.param_groups()
+        by_id = {id(p): name for name, p in student.named_parameters()}
+        self.groups = {"sem": [by_id[id(p)] for p in groups["semantic"] if p.requires_grad],
+                       "act": [by_id[id(p)] for p in groups["action"] if p.requires_grad]}
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [*super().trainable_parameters(), *self.predictor.parameters()]
+
+    # -- pieces -----------------------------------------------------------------------------------
+    def _h(self, images: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.h_model.image_features(images).mean(1)
+
+    def _start_teacher(self) -> None:
+        self.teacher = self.frozen_copy(self.student)  # xi <- theta
+        self.h_model = self.frozen_copy(self.student)
+
+    def reliability(self, weak: dict, next_weak: dict | None, with_grad_predictor: bool = False) -> dict[str, Any]:
+        """The teacher's pseudo-actions on the weak view and every reliability term."""
+        b = weak["state"].shape[0]
+        both = weak if next_weak is None else {k: torch.cat([weak[k], next_weak[k]]) for k in ("images", "state", "instruction")}
+        pred = self.teacher.predict(both, with_features=True)
+        norm = pred.normalized if pred.normalized is not None else self.teacher.normalizer.normalize(pred.actions)
+        a_t, a_next = norm[:b], norm[b:] if next_weak is not None else norm[:b]
+        feats = {k: v[:b] for k, v in pred.features.items()}
+        terms: dict[str, torch.Tensor] = {}
+        terms["vl"] = r_vl(feats["z_q"], feats["z_o"], self.cfg.tau_vl)
+        entropy = pred.entropy[:b] if pred.entropy is not None else None
+        terms["act"] = r_act(a_t, a_next, self.cfg.tau_a, self.cfg.delta_a, entropy)
+        terms["confidence"] = pred.confidence[:b] if pred.confidence is not None else torch.ones(b)
+        h_t, h_next = self._h(weak["images"]), self._h(weak["next_images"])
+        with torch.set_grad_enabled(with_grad_predictor):
+            f = self.predictor(h_t, a_t, feats["z_q"])
+            err = transition_error(h_next, f, h_t)
+        terms["temp"] = r_temp(err.detach(), self.cfg.tau_temp)
+        r = torch.ones(b)
+        for t in self.terms:
+            r = r * terms[t]
+        mask = (r >= self.cfg.tau_r).float()
+        return {"actions": pred.actions[:b], "norm": a_t, "terms": terms, "r": r, "mask": mask, "trans_err": err}
+
+    # -- the step --------------------------------------------------------------------------------
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        self.student.train()
+        loss_sup = self.student.loss(labeled).mean()
+        out: dict[str, float] = {"loss_sup": float(loss_sup.detach()), "stage": 1.0}
+        loss = loss_sup
+        if step >= self.warmup_steps and self.teacher is None:
+            self._start_teacher()
+        if self.teacher is not None and unlabeled is not None:
+            stage3 = step >= self.bpa_start
+            out["stage"] = 3.0 if stage3 else 2.0
+            g = self.generator
+            weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, g))
+            next_weak = with_images(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
+            next_weak["next_images"] = next_weak["images"]
+            strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
+            rel = self.reliability(weak, next_weak, with_grad_predictor=True)
+            w = (rel["mask"] * rel["r"]).detach()
+
+            dist, feats_s = self.student.loss_and_features(pseudo_batch(strong, rel["actions"]))
+            loss_sd = weighted_mean(dist, w)
+            ramp = sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
+            if self.cfg.self_distill:
+                loss = loss + self.cfg.lambda_sd * ramp * loss_sd
+
+            # L_trans: pseudo-labelled transitions weighted by reliability, plus labelled ones.
+            trans_u = weighted_mean(rel["trans_err"], w)
+            h_l, h_l_next = self._h(labeled["images"]), self._h(labeled["next_images"])
+            with torch.no_grad():
+                z_q_l = self.student.features(labeled)["z_q"]
+            a_l = self.student.normalizer.normalize(labeled["actions"][:, : self.student.action_horizon])
+            trans_l = transition_error(h_l_next, self.predictor(h_l, a_l, z_q_l), h_l).mean()
+            loss_trans = trans_u + trans_l
+            loss = loss + self.cfg.lambda_trans * loss_trans
+
+            # L_align = M[(1 - r_vl) + lambda_a (1 - r_act) + lambda_t (1 - r_temp)]
+            m = rel["mask"]
+            vl_student = r_vl(feats_s["z_q"], feats_s["z_o"], self.cfg.tau_vl)
+            temp_grad = r_temp(rel["trans_err"], self.cfg.tau_temp)
+            align = m * ((1 - vl_student) + self.cfg.lambda_a * (1 - rel["terms"]["act"])
+                         + self.cfg.lambda_t * (1 - temp_grad))
+            loss_align = align.mean()
+            loss = loss + self.cfg.lambda_align * loss_align
+
+            out.update(loss_sd=float(loss_sd.detach()), loss_trans=float(loss_trans.detach()),
+                       loss_align=float(loss_align.detach()), unsup_weight=ramp,
+                       **{"pseudo/train_accept_ratio": float(m.mean()), "reliability/r": float(rel["r"].mean())},
+                       **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()})
+            out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+            if stage3:
+                out.update(self._teacher_update(step, rel, weak, strong, dist.detach()))
+            return out
+        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+        return out
+
+    def _teacher_update(self, step: int, rel: dict, weak: dict, strong: dict, dist: torch.Tensor) -> dict[str, float]:
+        kind = self.cfg.teacher_update
+        if kind == "frozen":
+            return {}
+        if kind == "ema":
+            ema_update(self.teacher, self.student, self.cfg.ema_decay)
+            return {}
+        accepted_r = float((rel["r"] * rel["mask"]).mean())
+        if kind == "reliability-ema":
+            ema_update(self.teacher, self.student, 1 - (1 - self.cfg.ema_decay) * accepted_r)
+            return {"bpa/effective_decay": 1 - (1 - self.cfg.ema_decay) * accepted_r}
+        # Bottleneck-Projected Alignment: channel gates from the student's tokens on both views.
+        with torch.no_grad():
+            both = {k: torch.cat([weak[k], strong[k]]) for k in ("images", "state", "instruction")}
+            tokens = self.student.features(both)["visual_tokens"]
+        b = weak["state"].shape[0]
+        tokens_w, tokens_s = tokens[:b], tokens[b:]
+        r_ib, gate = bottleneck_gate(tokens_w, tokens_s, self.cfg.tau_ib)
+        terms = rel["terms"]
+        omega = {"sem": float((r_ib * terms["vl"]).mean()), "act": float((terms["act"] * terms["temp"]).mean())}
+        deviation = float(dist.mean())
+        s_params = dict(self.student.named_parameters())
+        t_params = dict(self.teacher.named_parameters())
+        rho_max = self.cfg.rho_max * sigmoid_rampup(step - self.bpa_start, self.rho_rampup_steps)
+        rho, vol = {}, {}
+        for g, names in self.groups.items():
+            delta = torch.cat([(s_params[n].detach() - t_params[n]).flatten() for n in names])
+            mean = self.delta_mean.get(g)
+            vol[g] = 0.0 if mean is None else float((delta - mean).norm() / (mean.norm() + 1e-8))
+            m = self.cfg.volatility_momentum
+            self.delta_mean[g] = delta.clone() if mean is None else m * mean + (1 - m) * delta
+            rho[g] = rho_max * float(torch.sigmoid(torch.tensor(self.cfg.w1 * omega[g] - self.cfg.w2 * deviation
+                                                                 - self.cfg.w3 * vol[g])))
+        bpa_update(t_params, s_params, self.groups, rho, {"sem": gate, "act": omega["act"]})
+        for tb, sb in zip(self.teacher.buffers(), self.student.buffers()):
+            tb.copy_(sb)
+        return {"bpa/rho_sem": rho["sem"], "bpa/rho_act": rho["act"], "bpa/deviation": deviation,
+                "bpa/omega_sem": omega["sem"], "bpa/omega_act": omega["act"], "bpa/r_ib": float(r_ib.mean()),
+                "bpa/volatility_sem": vol["sem"], "bpa/volatility_act": vol["act"], "bpa/gate_mean": float(gate.mean())}
+
+    def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
+        if self.teacher is None:
+            return None
+        nxt = with_images(unlabeled, unlabeled["next_images"])
+        rel = self.reliability(unlabeled, nxt)
+        return PseudoLabels(rel["actions"][:, 0], rel["mask"].bool())
+
+    # -- checkpointing ------------------------------------------------------------------------------
+    def extra_state(self) -> dict[str, Any]:
+        return {
+            "predictor": self.predictor.state_dict(),
+            "teacher": None if self.teacher is None else self.teacher.state_dict(),
+            "h_model": None if self.h_model is None else self.h_model.state_dict(),
+            "delta_mean": dict(self.delta_mean),
+        }
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self.predictor.load_state_dict(state["predictor"])
+        if state["teacher"] is not None:
+            self._start_teacher()
+            self.teacher.load_state_dict(state["teacher"])
+            self.h_model.load_state_dict(state["h_model"])
+        self.delta_mean = dict(state["delta_mean"])
