@@ -232,7 +232,8 @@ class SemiVLA(Method):
     # -- the step --------------------------------------------------------------------------------
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         self.student.train()
-        loss_sup = self.student.loss(labeled).mean()
+        per_sample, feats_l = self.student.loss_and_features(labeled)  # z_q of labelled frames for F_psi, free
+        loss_sup = per_sample.mean()
         out: dict[str, float] = {"loss_sup": float(loss_sup.detach()), "stage": 1.0}
         loss = loss_sup
         if step >= self.warmup_steps and self.teacher is None:
@@ -257,8 +258,7 @@ class SemiVLA(Method):
             # L_trans: pseudo-labelled transitions weighted by reliability, plus labelled ones.
             trans_u = weighted_mean(rel["trans_err"], w)
             h_l, h_l_next = self._h(labeled["images"]), self._h(labeled["next_images"])
-            with torch.no_grad():
-                z_q_l = self.student.features(labeled)["z_q"]
+            z_q_l = feats_l["z_q"].detach()
             a_l = self.student.normalizer.normalize(labeled["actions"][:, : self.student.action_horizon])
             trans_l = transition_error(h_l_next, self.predictor(h_l, a_l, z_q_l), h_l).mean()
             loss_trans = trans_u + trans_l
@@ -279,12 +279,13 @@ class SemiVLA(Method):
                        **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()})
             out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
             if stage3:
-                out.update(self._teacher_update(step, rel, weak, strong, dist.detach()))
+                out.update(self._teacher_update(step, rel, weak, feats_s["visual_tokens"].detach(), dist.detach()))
             return out
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
         return out
 
-    def _teacher_update(self, step: int, rel: dict, weak: dict, strong: dict, dist: torch.Tensor) -> dict[str, float]:
+    def _teacher_update(self, step: int, rel: dict, weak: dict, tokens_s: torch.Tensor, dist: torch.Tensor
+                        ) -> dict[str, float]:
         kind = self.cfg.teacher_update
         if kind == "frozen":
             return {}
@@ -295,12 +296,10 @@ class SemiVLA(Method):
         if kind == "reliability-ema":
             ema_update(self.teacher, self.student, 1 - (1 - self.cfg.ema_decay) * accepted_r)
             return {"bpa/effective_decay": 1 - (1 - self.cfg.ema_decay) * accepted_r}
-        # Bottleneck-Projected Alignment: channel gates from the student's tokens on both views.
+        # Bottleneck-Projected Alignment: channel gates from the student's tokens on both views
+        # (the strong view's come from the distillation pass, before this step's update).
         with torch.no_grad():
-            both = {k: torch.cat([weak[k], strong[k]]) for k in ("images", "state", "instruction")}
-            tokens = self.student.features(both)["visual_tokens"]
-        b = weak["state"].shape[0]
-        tokens_w, tokens_s = tokens[:b], tokens[b:]
+            tokens_w = self.student.features(weak)["visual_tokens"]
         r_ib, gate = bottleneck_gate(tokens_w, tokens_s, self.cfg.tau_ib)
         terms = rel["terms"]
         omega = {"sem": float((r_ib * terms["vl"]).mean()), "act": float((terms["act"] * terms["temp"]).mean())}

@@ -1,0 +1,65 @@
+"""Training-step time of each method against `supervised`, same backbone and batches, one run.
+
+Run: .venv/bin/python benchmarks/bench_methods.py [--steps 30] [--image-size 64]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from harness.registry import BACKBONES, METHODS, load_plugins
+from harness.specs import ActionSpec, ObsSpec, PolicySpec
+from methods.base import OptimConfig
+
+
+def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
+    images = torch.randint(0, 255, (n, 1, size, size, 3), dtype=torch.uint8, generator=g)
+    out = {"images": images, "next_images": torch.roll(images, 1, 0), "state": torch.randn(n, 6, generator=g),
+           "instruction": torch.randint(0, 8, (n,), generator=g)}
+    if labeled:
+        out["actions"] = torch.rand(n, 1, 2, generator=g) * 2 - 1
+        out["action_mask"] = torch.ones(n, 1, dtype=torch.bool)
+    return out
+
+
+def step_time(method_name: str, backbone: str, steps: int, size: int) -> float:
+    torch.manual_seed(0)
+    spec = PolicySpec(ObsSpec(("fixed",), size, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
+                      tuple(f"instruction {i}" for i in range(8)))
+    entry = BACKBONES.get(backbone)
+    model = entry.cls(spec, entry.config_cls())
+    model.set_action_stats(np.random.default_rng(0).uniform(-1, 1, (500, 2)))
+    m_entry = METHODS.get(method_name)
+    cfg = m_entry.config_cls()
+    for field in ("warmup_fraction", "bpa_start_fraction"):  # time the full (last-stage) step
+        if hasattr(cfg, field):
+            setattr(cfg, field, 0.0)
+    method = m_entry.cls(model, cfg, OptimConfig(total_steps=steps))
+    g = torch.Generator().manual_seed(0)
+    lab = [batch(32, size, g, True) for _ in range(4)]
+    unl = [batch(32, size, g, False) for _ in range(4)]
+    method.train_step(lab[0], unl[0], 0)  # warm caches
+    t = time.perf_counter()
+    for s in range(1, steps + 1):
+        method.train_step(lab[s % 4], unl[s % 4] if method.uses_unlabeled else None, s)
+    return (time.perf_counter() - t) / steps
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    p.add_argument("--steps", type=int, default=30)
+    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--backbone", default="openvla")
+    args = p.parse_args()
+    load_plugins()
+    torch.set_num_threads(2)
+    base = step_time("supervised", args.backbone, args.steps, args.image_size)
+    print(f"{'supervised':<14} {1000 * base:7.1f} ms/step  1.00x")
+    for name in METHODS.names():
+        if name == "supervised":
+            continue
+        t = step_time(name, args.backbone, args.steps, args.image_size)
+        print(f"{name:<14} {1000 * t:7.1f} ms/step  {t / base:.2f}x")
