@@ -107,6 +107,7 @@ class FrameDataset:
             "state": torch.from_numpy(self.state[idx]),
             "instruction": torch.from_numpy(self.instruction[idx]).long(),
             "next_images": torch.from_numpy(self.images[nxt]),
+            "next_state": torch.from_numpy(self.state[nxt]),
             "traj_index": self.traj_index[idx],
             "t": self.t[idx],
         }

@@ -36,6 +36,14 @@ class PseudoLabels:
     accepted: torch.Tensor  # (B,) bool
 
 
+def probe_batch(backbone: Backbone) -> dict:
+    """A one-frame dummy batch of the backbone's observation spec (to read feature widths)."""
+    spec = backbone.spec
+    size = spec.obs.image_size
+    return {"images": torch.zeros(1, len(spec.obs.cameras), size, size, 3, dtype=torch.uint8),
+            "state": torch.zeros(1, spec.obs.state_dim), "instruction": torch.zeros(1, dtype=torch.long)}
+
+
 class Method(ABC):
     """An adaptation method: one optimisation step at a time on labelled + unlabelled batches."""
 

@@ -34,7 +34,7 @@ from torch import nn
 
 from harness.errors import UsageError
 from harness.registry import METHODS
-from methods.base import Method, PseudoLabels
+from methods.base import Method, PseudoLabels, probe_batch
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
 from methods.views import ViewConfig, strong_view, weak_view, with_images
 
@@ -172,9 +172,7 @@ class SemiVLA(Method):
         self.student = student
         spec = student.spec
         with torch.no_grad():
-            probe = {"images": torch.zeros(1, len(spec.obs.cameras), spec.obs.image_size, spec.obs.image_size, 3,
-                                           dtype=torch.uint8),
-                     "state": torch.zeros(1, spec.obs.state_dim), "instruction": torch.zeros(1, dtype=torch.long)}
+            probe = probe_batch(student)
             d_h = student.image_features(probe["images"]).shape[-1]
             d_q = student.features(probe)["z_q"].shape[-1]
         self.predictor = TransitionPredictor(d_h, student.action_horizon * spec.action.dim, d_q, cfg.predictor_hidden)

@@ -37,9 +37,18 @@ def weighted_mean(per_sample: torch.Tensor, weight: torch.Tensor) -> torch.Tenso
     return (per_sample * weight).sum() / max(per_sample.shape[0], 1)
 
 
-def pseudo_batch(unlabeled: dict, actions: torch.Tensor) -> dict:
-    """An unlabelled batch carrying pseudo-actions (B, horizon, A) as if they were labels."""
+def pseudo_batch(unlabeled: dict, actions: torch.Tensor, horizon: int | None = None) -> dict:
+    """An unlabelled batch carrying pseudo-actions (B, k, A) as if they were labels.
+
+    With ``horizon`` > k (a labeller that gives one step for a chunk head), the chunk is padded
+    with the last step and the padding is masked out of the loss.
+    """
+    actions = actions.detach()
+    b, k = actions.shape[:2]
+    mask = torch.ones(b, k, dtype=torch.bool)
+    if horizon is not None and horizon > k:
+        actions = torch.cat([actions, actions[:, -1:].expand(-1, horizon - k, -1)], 1)
+        mask = torch.cat([mask, torch.zeros(b, horizon - k, dtype=torch.bool)], 1)
     out = dict(unlabeled)
-    out["actions"] = actions.detach()
-    out["action_mask"] = torch.ones(actions.shape[:2], dtype=torch.bool)
+    out["actions"], out["action_mask"] = actions, mask
     return out

@@ -158,14 +158,17 @@ def test_unwritable_data_directory(tmp_path, monkeypatch, capsys):
     assert len(err) == 1 and "not writable" in err[0] and "HARNESS_HOME" in err[0]
 
 
-@pytest.mark.parametrize("method", ["meanteacher", "fixmatch", "semivla"])
+@pytest.mark.parametrize("method", ["meanteacher", "fixmatch", "semivla", "idm-pseudo", "lam-pseudo", "lara-align"])
 def test_semi_supervised_methods_run_a_smoke_cell(home, method):
     assert run_cli("run", *SMOKE, "--method", method, "--set", "eval.episodes_per_task=1",
                    "--set", "eval.videos_per_task=0") == 0
     (run,) = _runs("FINISHED")
     m = run.data.metrics
     assert run.data.tags["method"] == method and 0.0 <= m["success_mean"] <= 1.0
-    assert 0.0 <= m["pseudo/accept_ratio"] <= 1.0 and m["pseudo/action_error"] >= 0.0
+    if method == "lara-align":  # aligns features, makes no pseudo-actions
+        assert "pseudo/action_error" not in m and "lam/perplexity" in m
+    else:
+        assert 0.0 <= m["pseudo/accept_ratio"] <= 1.0 and m["pseudo/action_error"] >= 0.0
     if method == "semivla":
         for key in ("reliability/vl", "reliability/act", "reliability/temp", "bpa/rho_sem", "bpa/rho_act",
                     "bpa/deviation"):

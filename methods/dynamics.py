@@ -1,0 +1,121 @@
+"""Models of observed dynamics that need no actions, or only labelled ones:
+
+- :class:`InverseDynamics`: (o_t, o_{t+1}, s_t, s_{t+1}) -> a_t, trained on labelled frames (VPT's IDM);
+- :class:`LatentActionModel`: a vector-quantised inverse-dynamics encoder (o_t, o_{t+1}) -> code,
+  with a forward decoder (o_t, code) -> o_{t+1}, trained on the frames of *all* trajectories
+  without actions (the latent-action recipe of LAPA / Genie), and a small latent -> action decoder
+  trained on labelled frames.
+
+Images are compared at a reduced resolution (``recon_size``): the forward decoder must explain
+motion, not texture.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def _frames(images: torch.Tensor, size: int) -> torch.Tensor:
+    """(B, C, H, W, 3) uint8 -> (B, C*3, size, size) float in [0, 1]."""
+    b, c = images.shape[:2]
+    x = images.reshape(b * c, *images.shape[2:]).permute(0, 3, 1, 2).float() / 255.0
+    x = F.interpolate(x, size=(size, size), mode="area")
+    return x.reshape(b, c * 3, size, size)
+
+
+class PairEncoder(nn.Module):
+    """Conv net over two channel-stacked frames (and optional state), to a vector."""
+
+    def __init__(self, in_channels: int, out_dim: int, size: int, extra_dim: int = 0, width: int = 32) -> None:
+        super().__init__()
+        layers, c = [], 2 * in_channels
+        for w in (width, 2 * width, 2 * width):
+            layers += [nn.Conv2d(c, w, 3, stride=2, padding=1), nn.GELU()]
+            c = w
+        self.conv = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(2), nn.Flatten())
+        self.head = nn.Sequential(nn.Linear(c * 4 + extra_dim, 128), nn.GELU(), nn.Linear(128, out_dim))
+        self.size = size
+
+    def forward(self, images: torch.Tensor, next_images: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        x = torch.cat([_frames(images, self.size), _frames(next_images, self.size)], 1)
+        h = self.conv(x)
+        return self.head(h if extra is None else torch.cat([h, extra], -1))
+
+
+class InverseDynamics(nn.Module):
+    """a_t (normalised, horizon 1) from two consecutive observations and their proprio states."""
+
+    def __init__(self, cameras: int, state_dim: int, action_dim: int, size: int = 32) -> None:
+        super().__init__()
+        self.net = PairEncoder(3 * cameras, action_dim, size, extra_dim=2 * state_dim)
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        extra = torch.cat([batch["state"], batch["next_state"]], -1)
+        return torch.tanh(self.net(batch["images"], batch["next_images"], extra))
+
+
+class VectorQuantizer(nn.Module):
+    """Nearest-code quantisation with a straight-through gradient, codebook + commitment losses,
+    and restarts of codes unused for a while (so the codebook does not collapse to a few codes)."""
+
+    def __init__(self, codes: int, dim: int, beta: float = 0.25) -> None:
+        super().__init__()
+        self.codebook = nn.Embedding(codes, dim)
+        nn.init.uniform_(self.codebook.weight, -1.0 / codes, 1.0 / codes)
+        self.beta = beta
+        self.register_buffer("usage", torch.zeros(codes))
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        dist = torch.cdist(z, self.codebook.weight)
+        idx = dist.argmin(-1)
+        q = self.codebook(idx)
+        loss = F.mse_loss(q, z.detach()) + self.beta * F.mse_loss(z, q.detach())
+        if self.training:
+            with torch.no_grad():
+                self.usage.mul_(0.99).index_add_(0, idx, torch.ones_like(idx, dtype=torch.float))
+        return z + (q - z).detach(), idx, loss
+
+    @torch.no_grad()
+    def restart_dead(self, z: torch.Tensor, generator: torch.Generator, threshold: float = 0.05) -> int:
+        """Move codes whose usage decayed below ``threshold`` onto random encoder outputs."""
+        dead = (self.usage < threshold).nonzero().flatten()
+        if len(dead) == 0 or len(z) == 0:
+            return 0
+        pick = torch.randint(0, len(z), (len(dead),), generator=generator)
+        self.codebook.weight[dead] = z[pick].detach()
+        self.usage[dead] = 1.0
+        return len(dead)
+
+
+class LatentActionModel(nn.Module):
+    """VQ inverse-dynamics encoder + forward decoder on low-resolution frames, plus latent -> action."""
+
+    def __init__(self, cameras: int, state_dim: int, action_dim: int, codes: int = 16, dim: int = 16,
+                 size: int = 16) -> None:
+        super().__init__()
+        self.size, self.cameras = size, cameras
+        self.encoder = PairEncoder(3 * cameras, dim, size)
+        self.vq = VectorQuantizer(codes, dim)
+        c = 3 * cameras
+        self.decoder = nn.Sequential(  # (o_t, code) -> o_{t+1} as a residual image
+            nn.Conv2d(c + dim, 64, 3, padding=1), nn.GELU(), nn.Conv2d(64, 64, 3, padding=1), nn.GELU(),
+            nn.Conv2d(64, c, 3, padding=1),
+        )
+        self.to_action = nn.Sequential(nn.Linear(dim + state_dim, 128), nn.GELU(), nn.Linear(128, action_dim))
+
+    def encode(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Pre-quantisation latent, quantised latent, code index, VQ loss."""
+        z = self.encoder(batch["images"], batch["next_images"])
+        q, idx, vq_loss = self.vq(z)
+        return z, q, idx, vq_loss
+
+    def reconstruction_loss(self, batch: dict, q: torch.Tensor) -> torch.Tensor:
+        now, nxt = _frames(batch["images"], self.size), _frames(batch["next_images"], self.size)
+        cond = q[:, :, None, None].expand(-1, -1, self.size, self.size)
+        pred = now + self.decoder(torch.cat([now, cond], 1))
+        return F.mse_loss(pred, nxt)
+
+    def decode_action(self, q: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Normalised action (B, A) from a latent action and the proprio state."""
+        return torch.tanh(self.to_action(torch.cat([q, state], -1)))

@@ -1,0 +1,172 @@
+"""Methods built on a latent action model learnt from all trajectories without actions."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from harness.registry import METHODS
+from methods.base import Method, PseudoLabels, probe_batch
+from methods.dynamics import LatentActionModel
+from methods.ssl import pseudo_batch, sigmoid_rampup
+
+
+@dataclass
+class LatentConfig:
+    """The latent action model: codebook, latent width, frame size, learning rate, code restarts."""
+
+    codes: int = 16
+    code_dim: int = 16
+    recon_size: int = 16
+    lam_lr: float = 1e-3
+    restart_every: int = 50  # steps between restarts of unused codes
+
+
+def _pairs(*batches: dict | None) -> dict:
+    """The (o_t, o_{t+1}) pairs of several batches, stacked; actions are not part of it."""
+    present = [b for b in batches if b is not None]
+    return {k: torch.cat([b[k] for b in present]) for k in ("images", "next_images", "state")}
+
+
+class _LatentActions(Method):
+    """Shared: trains the latent action model on the frame pairs of every batch it is shown."""
+
+    uses_unlabeled = True
+
+    def __init__(self, student, cfg: LatentConfig, optim) -> None:
+        spec = student.spec
+        self.lam = LatentActionModel(len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim,
+                                     cfg.codes, cfg.code_dim, cfg.recon_size)
+        super().__init__(student, cfg, optim)
+        self.lam_opt = torch.optim.AdamW(self.lam.parameters(), lr=cfg.lam_lr, weight_decay=1e-4)
+        self.warmup_steps = int(round(getattr(cfg, "warmup_fraction", 0.0) * optim.total_steps))
+
+    def lam_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        self.lam.train()
+        pairs = _pairs(labeled, unlabeled)
+        z, q, idx, vq_loss = self.lam.encode(pairs)
+        recon = self.lam.reconstruction_loss(pairs, q)
+        # latent -> action on labelled frames only; the latent itself is learnt without actions
+        n_lab = labeled["state"].shape[0]
+        target = self.student.normalizer.normalize(labeled["actions"][:, 0])
+        act_loss = F.l1_loss(self.lam.decode_action(q[:n_lab].detach(), labeled["state"]), target)
+        loss = recon + vq_loss + act_loss
+        self.lam_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.lam_opt.step()
+        restarted = 0
+        if self.cfg.restart_every and (step + 1) % self.cfg.restart_every == 0:
+            restarted = self.lam.vq.restart_dead(z.detach(), self.generator)
+        counts = torch.bincount(idx, minlength=self.cfg.codes).float()
+        p = counts / counts.sum()
+        perplexity = float(torch.exp(-(p[p > 0] * p[p > 0].log()).sum()))
+        return {"lam/recon": float(recon.detach()), "lam/vq": float(vq_loss.detach()),
+                "lam/action_l1": float(act_loss.detach()), "lam/perplexity": perplexity,
+                "lam/codes_used": float((counts > 0).sum()), "lam/restarted": float(restarted)}
+
+    def latent(self, batch: dict) -> torch.Tensor:
+        self.lam.eval()
+        with torch.no_grad():
+            _, q, _, _ = self.lam.encode(batch)
+        return q
+
+    def decoded_actions(self, batch: dict) -> torch.Tensor:
+        with torch.no_grad():
+            norm = self.lam.decode_action(self.latent(batch), batch["state"])
+        return self.student.normalizer.unnormalize(norm).unsqueeze(1)
+
+    def extra_state(self) -> dict[str, Any]:
+        return {"lam": self.lam.state_dict(), "lam_opt": self.lam_opt.state_dict()}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self.lam.load_state_dict(state["lam"])
+        self.lam_opt.load_state_dict(state["lam_opt"])
+
+
+@dataclass
+class LAMPseudoConfig(LatentConfig):
+    """Latent action model settings, warm-up and pseudo-label weight."""
+
+    warmup_fraction: float = 0.3
+    lambda_u: float = 1.0
+
+
+@METHODS.register("lam-pseudo")
+class LAMPseudo(_LatentActions):
+    """LAM-Pseudo: a VQ latent action model on all (o_t, o_t+1) pairs, decoded to actions, labels unlabelled data."""
+
+    Config = LAMPseudoConfig
+
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        out = self.lam_step(labeled, unlabeled, step)
+        self.student.train()
+        loss_sup = self.student.loss(labeled).mean()
+        loss = loss_sup
+        out["loss_sup"] = float(loss_sup.detach())
+        if unlabeled is not None and step >= self.warmup_steps:
+            pseudo = pseudo_batch(unlabeled, self.decoded_actions(unlabeled), self.student.action_horizon)
+            loss_u = self.student.loss(pseudo).mean()
+            loss = loss + self.cfg.lambda_u * loss_u
+            out["loss_unsup"] = float(loss_u.detach())
+        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+        return out
+
+    def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
+        actions = self.decoded_actions(unlabeled)[:, 0]
+        return PseudoLabels(actions, torch.ones(actions.shape[0], dtype=torch.bool))
+
+
+@dataclass
+class LARAAlignConfig(LatentConfig):
+    """Latent action model settings and the feature-alignment weight and its ramp-up."""
+
+    warmup_fraction: float = 0.2  # the latent actions settle before the policy aligns to them
+    lambda_align: float = 0.5
+    rampup_fraction: float = 0.2
+
+
+@METHODS.register("lara-align")
+class LARAAlign(_LatentActions):
+    """LARA-Align: the policy's instruction-relevant features learn to predict the latent action of each unlabelled step.
+
+    No pseudo-actions: the unlabelled dynamics shape the policy's representation through a
+    projection head (trained with the policy) that regresses the detached, normalised latent.
+    """
+
+    Config = LARAAlignConfig
+
+    def __init__(self, student, cfg: LARAAlignConfig, optim) -> None:
+        with torch.no_grad():
+            d = student.features(probe_batch(student))["z_o"].shape[-1]
+        self.head = nn.Sequential(nn.Linear(d, 128), nn.GELU(), nn.Linear(128, cfg.code_dim))
+        super().__init__(student, cfg, optim)
+        self.rampup_steps = int(round(cfg.rampup_fraction * optim.total_steps))
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [*super().trainable_parameters(), *self.head.parameters()]
+
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        out = self.lam_step(labeled, unlabeled, step)
+        self.student.train()
+        loss_sup = self.student.loss(labeled).mean()
+        loss = loss_sup
+        out["loss_sup"] = float(loss_sup.detach())
+        if unlabeled is not None and step >= self.warmup_steps:
+            target = F.normalize(self.latent(unlabeled), dim=-1)
+            pred = F.normalize(self.head(self.student.features(unlabeled)["z_o"]), dim=-1)
+            loss_align = (1 - (pred * target).sum(-1)).mean()
+            weight = self.cfg.lambda_align * sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
+            loss = loss + weight * loss_align
+            out.update(loss_align=float(loss_align.detach()), align_weight=weight)
+        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+        return out
+
+    def extra_state(self) -> dict[str, Any]:
+        return {**super().extra_state(), "head": self.head.state_dict()}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        super().load_extra_state(state)
+        self.head.load_state_dict(state["head"])
