@@ -1,2 +1,2 @@
 """Backbones (VLA policies). Importing this package registers them."""
-from adapters import openvla  # noqa: F401
+from adapters import continuous, openvla  # noqa: F401

@@ -58,6 +58,7 @@ class Backbone(nn.Module, ABC):
     """A VLA policy: loss on a labelled batch, ``predict`` for closed loop, parameter groups."""
 
     action_horizon: int = 1  # actions predicted per call (1, or a chunk)
+    execute_steps: int = 1  # actions of each predicted chunk executed before the next call
 
     def __init__(self, spec: PolicySpec, cfg) -> None:
         super().__init__()

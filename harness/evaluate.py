@@ -104,7 +104,7 @@ def _evaluate_task(policy, suite, task, spec, n, parallel, image_size, max_steps
                     pred = policy.predict(obs_to_batch([s.obs for s in need], spec, [instruction_id] * len(need)))
                 chunks = pred.actions.cpu().numpy()
                 for s, chunk in zip(need, chunks):
-                    s.queue.extend(chunk)
+                    s.queue.extend(chunk[: policy.execute_steps])
             for s in list(active):
                 action = suite.action_spec().clip(s.queue.popleft())
                 s.obs, _, terminated, truncated, info = s.env.step(action)

@@ -173,3 +173,11 @@ def test_semi_supervised_methods_run_a_smoke_cell(home, method):
         for key in ("reliability/vl", "reliability/act", "reliability/temp", "bpa/rho_sem", "bpa/rho_act",
                     "bpa/deviation"):
             assert key in m, key
+
+
+@pytest.mark.parametrize("backbone", ["openvla-oft", "octo", "pi0"])
+def test_every_backbone_runs_a_supervised_smoke_cell(home, backbone):
+    assert run_cli("run", *SMOKE, "--backbone", backbone, "--set", "eval.episodes_per_task=1",
+                   "--set", "eval.videos_per_task=0") == 0
+    (run,) = _runs("FINISHED")
+    assert run.data.tags["backbone"] == backbone and 0.0 <= run.data.metrics["success_mean"] <= 1.0

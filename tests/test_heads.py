@@ -1,0 +1,68 @@
+"""Every backbone head: the loss falls on a tiny fixed batch, predict has the right shape and bounds,
+sampling is seeded."""
+import pytest
+import torch
+
+from harness.registry import BACKBONES, load_plugins
+from harness.specs import ActionSpec, ObsSpec, PolicySpec
+
+load_plugins()
+SPEC = PolicySpec(ObsSpec(("fixed",), 32, 4), ActionSpec(3, (-1.0, -2.0, 0.0), (1.0, 2.0, 5.0)),
+                  ("reach the red target", "reach the blue target"))
+HEADS = ["openvla", "openvla-oft", "octo", "pi0"]
+
+
+def _model(name):
+    torch.manual_seed(0)
+    entry = BACKBONES.get(name)
+    cfg = entry.config_cls(**entry.config_cls.PROFILES["smoke"])
+    return entry.cls(SPEC, cfg)
+
+
+def _batch(model, n=8):
+    g = torch.Generator().manual_seed(0)
+    h = model.action_horizon
+    low, high = torch.tensor(SPEC.action.low), torch.tensor(SPEC.action.high)
+    images = torch.randint(0, 255, (n, 1, 32, 32, 3), dtype=torch.uint8, generator=g)
+    state = torch.randn(n, 4, generator=g)
+    return {"images": images, "next_images": images, "state": state, "next_state": state,
+            "instruction": torch.randint(0, 2, (n,), generator=g),
+            "actions": torch.rand(n, h, 3, generator=g) * (high - low) + low,
+            "action_mask": torch.ones(n, h, dtype=torch.bool)}
+
+
+@pytest.mark.parametrize("name", HEADS)
+def test_loss_falls_on_a_tiny_batch(name):
+    m = _model(name)
+    b = _batch(m)
+    m.set_action_stats(b["actions"].reshape(-1, 3).numpy())
+    opt = torch.optim.Adam(m.parameters(), lr=2e-3)
+    torch.manual_seed(1)
+    first = sum(m.loss(b).mean().item() for _ in range(5)) / 5
+    for _ in range(120):
+        loss = m.loss(b).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    last = sum(m.loss(b).mean().item() for _ in range(5)) / 5
+    assert last < 0.6 * first, (first, last)
+
+
+@pytest.mark.parametrize("name", HEADS)
+def test_predict_shapes_bounds_and_seeded_sampling(name):
+    m = _model(name).eval()
+    b = _batch(m)
+    m.set_action_stats(b["actions"].reshape(-1, 3).numpy())
+    obs = {k: b[k] for k in ("images", "state", "instruction")}
+    p1 = m.predict(obs, generator=torch.Generator().manual_seed(3), with_features=True)
+    p2 = m.predict(obs, generator=torch.Generator().manual_seed(3))
+    assert p1.actions.shape == (8, m.action_horizon, 3)
+    assert 1 <= m.execute_steps <= m.action_horizon
+    low, high = torch.tensor(SPEC.action.low), torch.tensor(SPEC.action.high)
+    assert ((p1.actions >= low - 1e-4) & (p1.actions <= high + 1e-4)).all()
+    assert torch.equal(p1.actions, p2.actions)  # same seed, same sample
+    assert p1.features["z_o"].shape == (8, 32)
+    if p1.confidence is not None:
+        assert ((p1.confidence > 0) & (p1.confidence <= 1)).all()
+    groups = m.param_groups()
+    assert sum(len(v) for v in groups.values()) == len(list(m.parameters()))
