@@ -175,7 +175,7 @@ def test_semi_supervised_methods_run_a_smoke_cell(home, method):
             assert key in m, key
 
 
-@pytest.mark.parametrize("backbone", ["openvla-oft", "octo", "pi0"])
+@pytest.mark.parametrize("backbone", ["openvla-oft", "octo", "pi0", "pi0-fast"])
 def test_every_backbone_runs_a_supervised_smoke_cell(home, backbone):
     assert run_cli("run", *SMOKE, "--backbone", backbone, "--set", "eval.episodes_per_task=1",
                    "--set", "eval.videos_per_task=0") == 0

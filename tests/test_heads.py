@@ -9,7 +9,7 @@ from harness.specs import ActionSpec, ObsSpec, PolicySpec
 load_plugins()
 SPEC = PolicySpec(ObsSpec(("fixed",), 32, 4), ActionSpec(3, (-1.0, -2.0, 0.0), (1.0, 2.0, 5.0)),
                   ("reach the red target", "reach the blue target"))
-HEADS = ["openvla", "openvla-oft", "octo", "pi0"]
+HEADS = ["openvla", "openvla-oft", "octo", "pi0", "pi0-fast"]
 
 
 def _model(name):
@@ -66,3 +66,21 @@ def test_predict_shapes_bounds_and_seeded_sampling(name):
         assert ((p1.confidence > 0) & (p1.confidence <= 1)).all()
     groups = m.param_groups()
     assert sum(len(v) for v in groups.values()) == len(list(m.parameters()))
+
+
+def test_dct_tokenizer_round_trip_within_documented_bound():
+    from adapters.openvla import dct_matrix
+
+    d = dct_matrix(8)
+    assert torch.allclose(d @ d.T, torch.eye(8), atol=1e-5)  # orthonormal
+    m = _model("pi0-fast")
+    g = torch.Generator().manual_seed(0)
+    t = torch.linspace(0, 1, m.action_horizon)
+    acts = torch.stack([torch.sin(6 * t + p) * 0.8 for p in torch.rand(64, generator=g) * 6]).unsqueeze(-1)
+    acts = acts.expand(-1, -1, 3) * torch.tensor([1.0, 2.0, 2.5]) + torch.tensor([0.0, 0.0, 2.5])
+    m.set_action_stats(acts.reshape(-1, 3).numpy())
+    tokens = m.encode_actions(acts)
+    assert tokens.shape == (64, m.n_tokens) and tokens.min() >= 0 and tokens.max() < m.vocab
+    back = m.decode_tokens(tokens)
+    err = (back - m.normalizer.normalize(acts)).abs().max()
+    assert err <= m.roundtrip_bound() + 1e-5, (err, m.roundtrip_bound())
