@@ -20,7 +20,9 @@ from harness import checkpoint, demos
 from harness.config import RunConfig
 from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
 from harness.evaluate import EpisodeRecord, evaluate
+from harness.errors import UsageError
 from harness.paths import data_dir, sub
+from harness.pretrain import ensure_pretrained, load_pretrained
 from harness.progress import progress
 from harness.provenance import git_commit, package_versions
 from harness.registry import BACKBONES, METHODS, SUITES
@@ -63,14 +65,24 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     )
     parts = split(trajs, seed=cfg.seed, label_ratio=cfg.data.label_ratio, shots=cfg.data.shots)
     del trajs  # from here on the harness holds the hidden actions only inside `parts.hidden`
-    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), tuple(t.instruction for t in tasks))
+    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
     log(f"split: {len(parts.labeled)} labelled / {len(parts.unlabeled)} unlabelled trajectories ({cfg.label_regime})")
 
+    method_cls = METHODS.get(cfg.method).cls
+    backbone_cls = BACKBONES.get(cfg.backbone).cls
+    pretrained_key = "none"
     torch.manual_seed(cfg.seed)
-    backbone = BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg)
-    backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
+    backbone = backbone_cls(spec, cfg.backbone_cfg)
+    if cfg.pretrain.use:
+        path, pretrained_key = ensure_pretrained(cfg, suite, spec, lambda: backbone_cls(spec, cfg.backbone_cfg), log)
+        load_pretrained(backbone, path)
+    elif method_cls.needs_pretrained:
+        raise UsageError(f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false")
+    if method_cls.fits_action_stats:
+        backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
+    set_determinism(cfg.seed, cfg.train.threads)  # pretraining (when it ran) must not shift this cell's randomness
     optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed)
-    method: Method = METHODS.get(cfg.method).cls(backbone, cfg.method_cfg, optim)
+    method: Method = method_cls(backbone, cfg.method_cfg, optim)
 
     cams = spec.obs.cameras
     labeled = LabeledDataset(parts.labeled, spec.instructions, cams, backbone.action_horizon)
@@ -93,6 +105,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     tags = {
         "method": cfg.method, "backbone": cfg.backbone, "suite": cfg.suite, "labels": cfg.label_regime,
         "seed": str(cfg.seed), "config_hash": chash, "profile": cfg.profile, "variant": "none",
+        "pretrained": pretrained_key,
         "git_commit": commit, "git_dirty": str(dirty),
         **{f"version.{k}": v for k, v in package_versions().items()},
     }
@@ -155,6 +168,8 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
         window = defaultdict(list, state["window"])
         step = state["step"]
         log(f"resume: continuing from the checkpoint at step {step}")
+    if not method.trains:
+        return
     with progress(total=t.steps, desc=f"train {cfg.method}") as bar:
         bar.update(step)
         while step < t.steps:

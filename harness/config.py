@@ -57,7 +57,18 @@ class EvalConfig:
     max_episode_steps: int | None = None  # None: the suite's own per-task limit
 
 
-SECTIONS: dict[str, type] = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig}
+@dataclass
+class PretrainConfig:
+    """Pretraining of the backbone on the suite's source tasks (all labels), cached by config key."""
+
+    use: bool = True  # adapt from the pretrained checkpoint (pretrained first when missing)
+    demos_per_task: int = 10
+    steps: int = 1000
+    batch_size: int = 32
+    lr: float = 5e-4
+
+
+SECTIONS: dict[str, type] = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "pretrain": PretrainConfig}
 PLUGIN_KINDS: dict[str, Registry] = {"method": METHODS, "backbone": BACKBONES, "suite": SUITES}
 
 # Harness-level profile overrides. Plug-ins add their own through ``Config.PROFILES``.
@@ -74,6 +85,9 @@ PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
         "eval.episodes_per_task": 2,
         "eval.parallel_envs": 2,
         "eval.max_episode_steps": 40,
+        "pretrain.demos_per_task": 2,
+        "pretrain.steps": 30,
+        "pretrain.batch_size": 16,
     },
     "default": {},
     "paper": {
@@ -86,6 +100,9 @@ PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
         "train.log_every": 100,
         "eval.episodes_per_task": 50,
         "eval.parallel_envs": 25,
+        "pretrain.demos_per_task": 50,
+        "pretrain.steps": 20000,
+        "pretrain.batch_size": 64,
     },
 }
 
@@ -161,6 +178,7 @@ class RunConfig:
     data: DataConfig
     train: TrainConfig
     eval: EvalConfig
+    pretrain: PretrainConfig
     method_cfg: Any
     backbone_cfg: Any
     suite_cfg: Any
@@ -294,6 +312,7 @@ def resolve(
         data=data,
         train=build("train", TrainConfig),
         eval=build("eval", EvalConfig),
+        pretrain=build("pretrain", PretrainConfig),
         method_cfg=build("method", plugin_classes["method"]),
         backbone_cfg=build("backbone", plugin_classes["backbone"]),
         suite_cfg=build("suite", plugin_classes["suite"]),
@@ -326,6 +345,11 @@ def validate(cfg: RunConfig) -> None:
     _require(t.diagnose_every is None or t.diagnose_every >= 1, f"train.diagnose_every {t.diagnose_every} must be >= 1")
     _require(t.log_every >= 1, f"train.log_every {t.log_every} must be >= 1")
     _require(t.threads >= 1, f"train.threads {t.threads} must be >= 1")
+    p = cfg.pretrain
+    _require(p.demos_per_task >= 1, f"pretrain.demos_per_task {p.demos_per_task} must be >= 1")
+    _require(p.steps >= 1, f"pretrain.steps {p.steps} must be >= 1")
+    _require(p.batch_size >= 1, f"pretrain.batch_size {p.batch_size} must be >= 1")
+    _require(p.lr > 0, f"pretrain.lr {p.lr:g} must be > 0")
     _require(e.episodes_per_task >= 1, f"eval.episodes_per_task {e.episodes_per_task} must be >= 1")
     _require(e.parallel_envs >= 1, f"eval.parallel_envs {e.parallel_envs} must be >= 1")
     _require(e.videos_per_task >= 0, f"eval.videos_per_task {e.videos_per_task} must be >= 0")

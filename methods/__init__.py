@@ -1,2 +1,2 @@
 """Adaptation methods. Importing this package registers them."""
-from methods import fixmatch, idm, latent, meanteacher, pseudoaction, semivla, supervised  # noqa: F401
+from methods import fixmatch, idm, latent, meanteacher, pseudoaction, semivla, supervised, zeroshot  # noqa: F401

@@ -66,6 +66,15 @@ class Suite(ABC):
     def tasks(self) -> list[Task]:
         """All tasks of the suite, in a fixed order (cheap: no simulator is loaded)."""
 
+    def source_tasks(self) -> list[Task]:
+        """Tasks for pretraining backbones, disjoint from :meth:`tasks` (the adaptation targets).
+        Empty when the suite defines none."""
+        return []
+
+    def all_instructions(self) -> tuple[str, ...]:
+        """Every instruction a policy of this suite may see: targets first, then sources."""
+        return tuple(t.instruction for t in [*self.tasks(), *self.source_tasks()])
+
     @abstractmethod
     def action_spec(self) -> ActionSpec:
         """The action space (dimension and bounds)."""
@@ -83,7 +92,7 @@ class Suite(ABC):
         """The expert for ``task``."""
 
     def task(self, task_id: str) -> Task:
-        for t in self.tasks():
+        for t in [*self.tasks(), *self.source_tasks()]:
             if t.id == task_id:
                 return t
         from harness.errors import UsageError

@@ -27,6 +27,14 @@ _DIRECTIONS = {  # name -> (angle range in degrees, measured counter-clockwise f
 }
 
 
+_SOURCE_DIRECTIONS = {  # pretraining tasks, between the target quadrants
+    "top": (80.0, 100.0),
+    "left side": (170.0, 190.0),
+    "bottom": (260.0, 280.0),
+    "right side": (-10.0, 10.0),
+}
+
+
 def ensure_mujoco_gl() -> None:
     """Headless MuJoCo rendering: EGL (Mesa llvmpipe) unless the user chose a backend."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -165,20 +173,21 @@ class ReacherSuite(_DMCSuite):
     distances = {"close to the base": (0.07, 0.12), "far from the base": (0.15, 0.20)}
     Config = ReacherConfig
 
-    def tasks(self) -> list[Task]:
+    def _tasks(self, directions: dict[str, tuple[float, float]], prefix: str = "") -> list[Task]:
         out = []
-        for direction in _DIRECTIONS:
+        for direction, angles in directions.items():
             for distance, (r0, r1) in self.distances.items():
-                tid = f"{direction.replace(' ', '-')}-{distance.split()[0]}"
-                out.append(
-                    Task(
-                        tid,
-                        f"reach the target at the {direction}, {distance}",
-                        self.max_steps,
-                        {"angle_deg": _DIRECTIONS[direction], "radius": (r0, r1)},
-                    )
-                )
+                tid = f"{prefix}{direction.replace(' ', '-')}-{distance.split()[0]}"
+                out.append(Task(tid, f"reach the target at the {direction}, {distance}", self.max_steps,
+                                {"angle_deg": angles, "radius": (r0, r1)}))
         return out
+
+    def tasks(self) -> list[Task]:
+        return self._tasks(_DIRECTIONS)
+
+    def source_tasks(self) -> list[Task]:
+        # Straight directions between the target quadrants: same arm, same words for distance.
+        return self._tasks(_SOURCE_DIRECTIONS, prefix="source-")
 
     def action_spec(self) -> ActionSpec:
         return ActionSpec(2, (-1.0, -1.0), (1.0, 1.0))
@@ -271,6 +280,10 @@ _POINT_TARGETS = {
 }
 
 
+_SOURCE_POINT_TARGETS = {"top edge": (0.0, 0.2), "bottom edge": (0.0, -0.2), "left edge": (-0.2, 0.0),
+                         "right edge": (0.2, 0.0)}
+
+
 @SUITES.register("dmc-point-mass")
 class PointMassSuite(_DMCSuite):
     """dm-control point_mass: move the ball into the target named by its place (2 forces)."""
@@ -281,13 +294,16 @@ class PointMassSuite(_DMCSuite):
 
     def tasks(self) -> list[Task]:
         return [
-            Task(
-                place.replace(" corner", "").replace(" ", "-"),
-                f"move the ball to the target in the {place}",
-                self.max_steps,
-                {"target": xy},
-            )
+            Task(place.replace(" corner", "").replace(" ", "-"), f"move the ball to the target in the {place}",
+                 self.max_steps, {"target": xy})
             for place, xy in _POINT_TARGETS.items()
+        ]
+
+    def source_tasks(self) -> list[Task]:
+        return [
+            Task(f"source-{place.replace(' ', '-')}", f"move the ball to the target at the {place}",
+                 self.max_steps, {"target": xy})
+            for place, xy in _SOURCE_POINT_TARGETS.items()
         ]
 
     def action_spec(self) -> ActionSpec:

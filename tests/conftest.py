@@ -19,31 +19,38 @@ SMOKE = ["--profile", "smoke"]
 
 @pytest.fixture(scope="session")
 def smoke_demo_cache(tmp_path_factory) -> Path:
-    """The smoke-profile demos of dmc-reacher, generated once per test session."""
+    """The smoke-profile demos of dmc-reacher (target and source tasks) and the smoke-pretrained
+    openvla checkpoint, made once per test session."""
     home = tmp_path_factory.mktemp("demo-cache")
     env = dict(os.environ, HARNESS_HOME=str(home))
     subprocess.run([sys.executable, "-c", _GEN], env=env, check=True, cwd=REPO)
-    return home / "demos"
+    return home
 
 
 _GEN = """
 from harness.registry import load_plugins; load_plugins()
 from harness.config import resolve
-from harness.registry import SUITES
+from harness.registry import BACKBONES, SUITES
 from harness import demos
 from harness.paths import sub
+from harness.pretrain import ensure_pretrained
+from harness.specs import PolicySpec
 for suite_name in ("dmc-reacher",):
     cfg = resolve(profile="smoke", flags={"suite.name": suite_name})
     suite = SUITES.get(suite_name).cls(cfg.suite_cfg)
     demos.build_or_load(suite, suite.tasks(), cfg.data.demos_per_task, cfg.data.image_size, sub("demos"))
+    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
+    ensure_pretrained(cfg, suite, spec, lambda: BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg))
 """
 
 
 @pytest.fixture
 def home(tmp_path, monkeypatch, smoke_demo_cache) -> Path:
-    """A fresh data directory holding a copy of the smoke demos."""
+    """A fresh data directory holding a copy of the smoke demos and pretrained openvla weights
+    (not the MLflow store: runs never leak between tests)."""
     h = tmp_path / "home"
-    shutil.copytree(smoke_demo_cache, h / "demos")
+    for part in ("demos", "pretrained"):
+        shutil.copytree(smoke_demo_cache / part, h / part)
     monkeypatch.setenv("HARNESS_HOME", str(h))
     return h
 

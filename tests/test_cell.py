@@ -181,3 +181,26 @@ def test_every_backbone_runs_a_supervised_smoke_cell(home, backbone):
                    "--set", "eval.videos_per_task=0") == 0
     (run,) = _runs("FINISHED")
     assert run.data.tags["backbone"] == backbone and 0.0 <= run.data.metrics["success_mean"] <= 1.0
+
+
+def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys):
+    from harness.tracking import Tracker
+    from harness.paths import data_dir
+
+    args = ["run", *SMOKE, "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0"]
+    assert run_cli(*args, "--method", "zero-shot") == 0
+    out = capsys.readouterr().out
+    assert "pretrained: cached" in out and "pretraining it" not in out  # the session fixture made it
+    assert run_cli(*args, "--backbone", "pi0-fast") == 0  # a backbone without a checkpoint: pretrained now
+    assert "pretraining it on 8 source tasks" in capsys.readouterr().out
+    runs = {r.data.tags["method"] + "/" + r.data.tags["backbone"]: r for r in _runs("FINISHED")}
+    assert set(runs) == {"zero-shot/openvla", "supervised/pi0-fast"}
+    assert all(r.data.tags["pretrained"] != "none" for r in runs.values())
+    assert runs["zero-shot/openvla"].data.metrics.get("train_time_s", 0.0) < 1.0  # nothing trained
+    pre = Tracker(data_dir(), experiment="vla-harness-pretrain")
+    pre_runs = pre.finished_runs()
+    assert [r.data.tags["backbone"] for r in pre_runs] == ["pi0-fast"]
+    assert "pretrain/loss" in pre_runs[0].data.metrics
+    capsys.readouterr()
+    assert run_cli(*args, "--method", "zero-shot", "--set", "pretrain.use=false") == 2
+    assert "pretrain.use=false" in capsys.readouterr().err

@@ -13,7 +13,7 @@ load_plugins()
 
 
 @pytest.mark.parametrize("backbone", ["openvla", "openvla-oft", "octo", "pi0", "pi0-fast"])
-@pytest.mark.parametrize("method", [m for m in METHODS.names()])
+@pytest.mark.parametrize("method", [e.name for e in METHODS if e.cls.trains])
 def test_method_trains_on_backbone(method, backbone):
     model = _model(backbone)
     b = _batch(model)

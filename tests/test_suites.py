@@ -21,6 +21,17 @@ def test_tasks_have_instructions_and_limits(suite):
     assert all(t.max_episode_steps > 0 for t in tasks)
 
 
+def test_source_tasks_are_disjoint_from_targets(suite):
+    targets, sources = suite.tasks(), suite.source_tasks()
+    assert len(sources) >= 4
+    assert not {t.id for t in targets} & {t.id for t in sources}
+    assert not {t.instruction for t in targets} & {t.instruction for t in sources}
+    env = suite.make_env(sources[0], 16)
+    obs, info = env.reset(options={"init_index": 0})
+    env.close()
+    assert info["instruction"] == sources[0].instruction
+
+
 def test_env_contract(suite):
     task = suite.tasks()[0]
     env = suite.make_env(task, 48)

@@ -1,0 +1,25 @@
+"""Zero-shot: the pretrained backbone, evaluated on the target tasks without adaptation."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from harness.registry import METHODS
+from methods.base import Method
+
+
+@dataclass
+class ZeroShotConfig:
+    """No hyperparameters: nothing is trained."""
+
+
+@METHODS.register("zero-shot")
+class ZeroShot(Method):
+    """Zero-shot: the pretrained backbone on the target tasks, no adaptation (the paper's first row)."""
+
+    Config = ZeroShotConfig
+    trains = False
+    fits_action_stats = False  # the pretrained head keeps the normalisation it was trained with
+    needs_pretrained = True
+
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        raise RuntimeError("zero-shot does not train")
