@@ -73,12 +73,15 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     pretrained_key = "none"
     torch.manual_seed(cfg.seed)
     backbone = backbone_cls(spec, cfg.backbone_cfg)
+    if method_cls.needs_pretrained and not cfg.pretrain.use:
+        raise UsageError(f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false")
     if cfg.pretrain.use:
         path, pretrained_key = ensure_pretrained(cfg, suite, spec, lambda: backbone_cls(spec, cfg.backbone_cfg), log)
         load_pretrained(backbone, path)
-    elif method_cls.needs_pretrained:
-        raise UsageError(f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false")
-    if method_cls.fits_action_stats:
+    else:
+        # From scratch: q01/q99 from the labelled target actions. A pretrained backbone keeps the
+        # statistics of its (fully labelled) source data: same robot, same action space, and its
+        # head's bins keep their meaning.
         backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
     set_determinism(cfg.seed, cfg.train.threads)  # pretraining (when it ran) must not shift this cell's randomness
     optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed)

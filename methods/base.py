@@ -50,7 +50,6 @@ class Method(ABC):
     Config: Any = None
     uses_unlabeled: bool = False  # False: the harness does not build unlabelled batches
     trains: bool = True  # False: the harness skips the training loop (zero-shot)
-    fits_action_stats: bool = True  # False: keep the pretrained action normalisation
     needs_pretrained: bool = False
 
     def __init__(self, student: Backbone, cfg: Any, optim: OptimConfig) -> None:

@@ -18,7 +18,6 @@ class ZeroShot(Method):
 
     Config = ZeroShotConfig
     trains = False
-    fits_action_stats = False  # the pretrained head keeps the normalisation it was trained with
     needs_pretrained = True
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
