@@ -11,6 +11,10 @@ from harness.specs import PolicySpec
 
 PAD, UNK = 0, 1
 
+# PyTorch's fused inference path for nn.TransformerEncoderLayer reads linear1/linear2 weights
+# directly, which would silently skip LoRA factors and adapter hooks at evaluation time.
+torch.backends.mha.set_fastpath_enabled(False)
+
 
 @dataclass
 class TrunkConfig:

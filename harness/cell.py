@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import resource
 import tempfile
 import time
 from collections import defaultdict
@@ -25,7 +26,7 @@ from harness.paths import data_dir, sub
 from harness.pretrain import ensure_pretrained, load_pretrained
 from harness.progress import progress
 from harness.provenance import git_commit, package_versions
-from harness.registry import BACKBONES, METHODS, SUITES
+from harness.registry import BACKBONES, METHODS, PEFT, SUITES
 from harness.specs import PolicySpec
 from harness.stats import wilson
 from harness.tracking import Tracker
@@ -83,12 +84,14 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         # statistics of its (fully labelled) source data: same robot, same action space, and its
         # head's bins keep their meaning.
         backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
+    cams = spec.obs.cameras
+    labeled = LabeledDataset(parts.labeled, spec.instructions, cams, backbone.action_horizon)
     set_determinism(cfg.seed, cfg.train.threads)  # pretraining (when it ran) must not shift this cell's randomness
+    strategy = PEFT.get(cfg.peft).cls(cfg.peft_cfg)
+    strategy.apply(backbone, BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 3).next)
     optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed)
     method: Method = method_cls(backbone, cfg.method_cfg, optim)
 
-    cams = spec.obs.cameras
-    labeled = LabeledDataset(parts.labeled, spec.instructions, cams, backbone.action_horizon)
     unlabeled = (
         UnlabeledDataset(parts.unlabeled, spec.instructions, cams, backbone.action_horizon)
         if parts.unlabeled else None
@@ -107,6 +110,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     commit, dirty = git_commit()
     tags = {
         "method": cfg.method, "backbone": cfg.backbone, "suite": cfg.suite, "labels": cfg.label_regime,
+        "peft": cfg.peft,
         "seed": str(cfg.seed), "config_hash": chash, "profile": cfg.profile, "variant": "none",
         "pretrained": pretrained_key,
         "git_commit": commit, "git_dirty": str(dirty),
@@ -120,13 +124,16 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         if resume_id is None:
             tracker.log_params(cfg.flat())
             tracker.log_params({f"protocol.{k}": v for k, v in suite.protocol().items()})
-            tracker.log_params({"data.demo_file": str(demo_path), "model.trainable_params": backbone.num_trainable()})
+            tracker.log_params({"data.demo_file": str(demo_path), "model.trainable_params": backbone.num_trainable(),
+                                "peft.selected_layers": ",".join(getattr(strategy, "selected", [])) or "-"})
         diagnose = (PseudoDiagnostics(unlabeled, parts.hidden, backbone.normalizer, cfg.seed)
                     if unlabeled is not None and method.uses_unlabeled else None)
         t0 = time.time()
         train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log, diagnose)
         train_time = time.time() - t0
-        metrics = {"train_time_s": train_time, "trainable_params": float(backbone.num_trainable())}
+        metrics = {"train_time_s": train_time, "trainable_params": float(backbone.num_trainable()),
+                   "trainable_ratio": backbone.num_trainable() / backbone.num_parameters(),
+                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
         metrics.update({f"expert_success/{k}": v for k, v in expert_rates.items()})
         if diagnose is not None:
             metrics.update(diagnose(method))

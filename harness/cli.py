@@ -22,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--method")
     run.add_argument("--backbone")
     run.add_argument("--suite")
+    run.add_argument("--peft", help="adaptation strategy: full | linear-probe | adapter | lora | selective-lora")
     regime = run.add_mutually_exclusive_group()
     regime.add_argument("--label-ratio", type=float, help="fraction of trajectories per task with actions, in (0, 1]")
     regime.add_argument("--shots", type=int, help="labelled trajectories per task (>= 1)")
@@ -32,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
 
     ls = sub.add_parser("list", help="list registered backbones, methods, suites")
-    ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites"])
+    ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites", "peft"])
 
     lb = sub.add_parser("leaderboard", help="the comparison matrix of finished runs")
     lb.add_argument("--suite")
@@ -68,7 +69,7 @@ def cmd_run(args) -> int:
     from harness.config import parse_set, resolve
 
     flags = {
-        "method.name": args.method, "backbone.name": args.backbone, "suite.name": args.suite,
+        "method.name": args.method, "backbone.name": args.backbone, "suite.name": args.suite, "peft.name": args.peft,
         "data.label_ratio": args.label_ratio, "data.shots": args.shots, "seed": args.seed,
     }
     cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)

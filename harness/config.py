@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from harness.errors import UsageError
-from harness.registry import BACKBONES, METHODS, SUITES, Registry
+from harness.registry import BACKBONES, METHODS, PEFT, SUITES, Registry
 
 PROFILES = ("smoke", "default", "paper")
 
@@ -69,7 +69,7 @@ class PretrainConfig:
 
 
 SECTIONS: dict[str, type] = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "pretrain": PretrainConfig}
-PLUGIN_KINDS: dict[str, Registry] = {"method": METHODS, "backbone": BACKBONES, "suite": SUITES}
+PLUGIN_KINDS: dict[str, Registry] = {"method": METHODS, "backbone": BACKBONES, "suite": SUITES, "peft": PEFT}
 
 # Harness-level profile overrides. Plug-ins add their own through ``Config.PROFILES``.
 PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
@@ -106,7 +106,8 @@ PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
     },
 }
 
-DEFAULT_CELL = {"method.name": "supervised", "backbone.name": "openvla", "suite.name": "dmc-reacher"}
+DEFAULT_CELL = {"method.name": "supervised", "backbone.name": "openvla", "suite.name": "dmc-reacher",
+                "peft.name": "full"}
 
 # Keys that change how a run is presented or checkpointed, not its numbers: left out of the hash.
 NON_RESULT_KEYS = frozenset(
@@ -173,6 +174,7 @@ class RunConfig:
     method: str
     backbone: str
     suite: str
+    peft: str
     seed: int
     profile: str
     data: DataConfig
@@ -182,6 +184,7 @@ class RunConfig:
     method_cfg: Any
     backbone_cfg: Any
     suite_cfg: Any
+    peft_cfg: Any
     provenance: dict[str, str] = field(default_factory=dict)  # key -> where its value came from
 
     def to_dict(self) -> dict[str, Any]:
@@ -307,6 +310,7 @@ def resolve(
         method=names["method"],
         backbone=names["backbone"],
         suite=names["suite"],
+        peft=names["peft"],
         seed=int(values["seed"]),
         profile=profile,
         data=data,
@@ -316,6 +320,7 @@ def resolve(
         method_cfg=build("method", plugin_classes["method"]),
         backbone_cfg=build("backbone", plugin_classes["backbone"]),
         suite_cfg=build("suite", plugin_classes["suite"]),
+        peft_cfg=build("peft", plugin_classes["peft"]),
         provenance=provenance,
     )
     validate(cfg)

@@ -38,7 +38,10 @@ def collect(runs: list[Any]) -> list[Row]:
     groups: dict[tuple, list[Any]] = {}
     for run in latest.values():
         t = run.data.tags
-        key = (t.get("method", "?"), t.get("backbone", "?"), t.get("suite", "?"), t.get("labels", "?"))
+        method = t.get("method", "?")
+        if t.get("peft", "full") != "full":
+            method = f"{method}+{t['peft']}"
+        key = (method, t.get("backbone", "?"), t.get("suite", "?"), t.get("labels", "?"))
         groups.setdefault(key, []).append(run)
     rows = []
     for (method, backbone, suite, labels), group in sorted(groups.items()):

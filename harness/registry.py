@@ -99,7 +99,8 @@ class Registry:
 BACKBONES = Registry("backbone")
 METHODS = Registry("method")
 SUITES = Registry("suite")
-KINDS: dict[str, Registry] = {"backbones": BACKBONES, "methods": METHODS, "suites": SUITES}
+PEFT = Registry("peft strategy")
+KINDS: dict[str, Registry] = {"backbones": BACKBONES, "methods": METHODS, "suites": SUITES, "peft": PEFT}
 
 # Built-in plug-in modules. Importing them must stay cheap: suites import their simulator only
 # when an environment is made, so `harness list` never loads MuJoCo or SAPIEN.

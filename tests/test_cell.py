@@ -24,7 +24,7 @@ def _final_metrics(run_id):
     t = tracker()
     m = t.client.get_run(run_id).data.metrics
     hist = {k: [(x.step, x.value) for x in t.client.get_metric_history(run_id, k)] for k in m if k.startswith("train/")}
-    results = {k: v for k, v in m.items() if not k.endswith("_time_s")}
+    results = {k: v for k, v in m.items() if not k.endswith(("_time_s", "peak_rss_mb"))}  # machine load, not results
     return results, hist
 
 
@@ -204,3 +204,12 @@ def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys
     capsys.readouterr()
     assert run_cli(*args, "--method", "zero-shot", "--set", "pretrain.use=false") == 2
     assert "pretrain.use=false" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("peft", ["linear-probe", "adapter", "lora", "selective-lora"])
+def test_every_peft_strategy_runs_a_smoke_cell(home, peft):
+    assert run_cli("run", *SMOKE, "--peft", peft, "--set", "eval.episodes_per_task=1",
+                   "--set", "eval.videos_per_task=0") == 0
+    (run,) = _runs("FINISHED")
+    m = run.data.metrics
+    assert run.data.tags["peft"] == peft and 0 < m["trainable_ratio"] < 1 and m["peak_rss_mb"] > 0

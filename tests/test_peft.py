@@ -1,0 +1,91 @@
+"""PEFT strategies: trainable counts as claimed, LoRA really changes outputs in eval, merge exact."""
+import pytest
+import torch
+
+from harness.registry import PEFT, load_plugins
+from test_heads import _batch, _model
+
+load_plugins()
+
+
+def _apply(name, backbone="openvla", **cfg):
+    m = _model(backbone)
+    b = _batch(m)
+    m.set_action_stats(b["actions"].reshape(-1, 3).numpy())
+    entry = PEFT.get(name)
+    strategy = entry.cls(entry.config_cls(**cfg))
+    strategy.apply(m, lambda: b)
+    return m, b, strategy
+
+
+def _trainable(m):
+    return {n for n, p in m.named_parameters() if p.requires_grad}
+
+
+@pytest.mark.parametrize("backbone", ["openvla", "pi0"])
+def test_trainable_counts_match_each_claim(backbone):
+    full, _, _ = _apply("full", backbone)
+    assert full.num_trainable() == full.num_parameters()
+    probe, _, _ = _apply("linear-probe", backbone)
+    action = {id(p) for p in probe.param_groups()["action"]}
+    assert probe.num_trainable() == sum(p.numel() for p in probe.parameters() if id(p) in action)
+    assert 0 < probe.num_trainable() < full.num_trainable()
+    adapter, _, _ = _apply("adapter", backbone, bottleneck=4)
+    extra = {n for n in _trainable(adapter) if ".adapter." in n}
+    d, layers = adapter.cfg.d_model, len(adapter.trunk.fusion.layers)
+    assert sum(dict(adapter.named_parameters())[n].numel() for n in extra) == layers * (2 * d * 4 + 4 + d)
+    lora, _, _ = _apply("lora", backbone, rank=2)
+    names = _trainable(lora)
+    assert any("lora_A" in n for n in names) and not any("base_layer" in n for n in names)
+    assert lora.num_trainable() < full.num_trainable()
+    sel, _, strategy = _apply("selective-lora", backbone, rank=2, fraction=0.5)
+    lora_layers = {n.split(".lora_A")[0] for n in _trainable(sel) if "lora_A" in n}
+    assert lora_layers == set(strategy.selected) and 0 < len(lora_layers) < len(
+        {n.split(".lora_A")[0] for n in names if "lora_A" in n})
+
+
+def test_lora_and_adapter_act_at_evaluation_and_merge_is_exact():
+    m, b, _ = _apply("lora", rank=4)
+    obs = {k: b[k] for k in ("images", "state", "instruction")}
+    m.eval()
+    with torch.no_grad():
+        before = m.features(obs)["z_o"].clone()
+        for n, p in m.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.5)  # zero-initialised B: make the adapter matter
+        after = m.features(obs)["z_o"].clone()
+    assert not torch.allclose(before, after, atol=1e-4)  # eval really goes through LoRA
+    from peft.tuners.lora import LoraLayer
+
+    layers = [mod for mod in m.modules() if isinstance(mod, LoraLayer)]
+    with torch.no_grad():
+        for mod in layers:
+            mod.merge()
+        merged = m.features(obs)["z_o"].clone()
+        for mod in layers:
+            mod.unmerge()
+        unmerged = m.features(obs)["z_o"].clone()
+    assert torch.allclose(merged, after, atol=1e-4) and torch.allclose(unmerged, after, atol=1e-5)
+
+    a, b2, _ = _apply("adapter", bottleneck=4)
+    a.eval()
+    obs = {k: b2[k] for k in ("images", "state", "instruction")}
+    with torch.no_grad():
+        base = a.features(obs)["z_o"].clone()  # zero-initialised up-projection: unchanged
+        for n, p in a.named_parameters():
+            if ".adapter.up" in n:
+                p.normal_(0, 0.5)
+        assert not torch.allclose(base, a.features(obs)["z_o"], atol=1e-4)
+
+
+def test_teacher_copy_of_an_adapted_model_uses_its_own_adapters():
+    import copy
+
+    a, b, _ = _apply("adapter", bottleneck=4)
+    t = copy.deepcopy(a)
+    obs = {k: b[k] for k in ("images", "state", "instruction")}
+    with torch.no_grad():
+        for n, p in a.named_parameters():
+            if ".adapter.up" in n:
+                p.normal_(0, 0.5)
+        assert not torch.allclose(a.features(obs)["z_o"], t.features(obs)["z_o"], atol=1e-4)
