@@ -1,0 +1,88 @@
+"""Per backbone and per PEFT strategy: training samples/s and inference latency; and the harness's
+training loop against a bare forward/backward/step loop on the same model and batches.
+Ratios are measured in one run on this machine.
+
+Run: .venv/bin/python benchmarks/bench_backbones.py [--steps 20]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from harness.registry import BACKBONES, PEFT, load_plugins
+from harness.specs import ActionSpec, ObsSpec, PolicySpec
+from methods.base import OptimConfig
+from methods.supervised import Supervised
+
+SPEC = PolicySpec(ObsSpec(("fixed",), 64, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
+                  tuple(f"instruction {i}" for i in range(8)))
+
+
+def model(name: str, peft: str = "full"):
+    torch.manual_seed(0)
+    entry = BACKBONES.get(name)
+    m = entry.cls(SPEC, entry.config_cls())
+    m.set_action_stats(np.random.default_rng(0).uniform(-1, 1, (500, 2)))
+    b = batch(m)
+    strategy = PEFT.get(peft)
+    strategy.cls(strategy.config_cls()).apply(m, lambda: b)
+    return m, b
+
+
+def batch(m, n: int = 32) -> dict:
+    g = torch.Generator().manual_seed(0)
+    images = torch.randint(0, 255, (n, 1, 64, 64, 3), dtype=torch.uint8, generator=g)
+    return {"images": images, "next_images": images, "state": torch.randn(n, 6, generator=g),
+            "instruction": torch.randint(0, 8, (n,), generator=g),
+            "actions": torch.rand(n, m.action_horizon, 2, generator=g) * 2 - 1,
+            "action_mask": torch.ones(n, m.action_horizon, dtype=torch.bool)}
+
+
+def bare_loop(m, b, steps: int) -> float:
+    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=1e-4)
+    t = time.perf_counter()
+    for _ in range(steps):
+        loss = m.loss(b).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return (time.perf_counter() - t) / steps
+
+
+def harness_loop(m, b, steps: int) -> float:
+    method = Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=steps))
+    t = time.perf_counter()
+    for s in range(steps):
+        method.train_step(b, None, s)
+    return (time.perf_counter() - t) / steps
+
+
+def latency(m, b, calls: int = 10) -> float:
+    obs = {k: b[k][:1] for k in ("images", "state", "instruction")}
+    m.eval()
+    t = time.perf_counter()
+    for _ in range(calls):
+        m.predict(obs)
+    m.train()
+    return (time.perf_counter() - t) / calls
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser()
+    p.add_argument("--steps", type=int, default=20)
+    args = p.parse_args()
+    load_plugins()
+    torch.set_num_threads(2)
+    print(f"{'backbone':<12} {'peft':<15} {'trainable':>10} {'samples/s':>10} {'latency ms':>11} {'harness/bare':>13}")
+    for name in BACKBONES.names():
+        for peft in ("full", "linear-probe", "adapter", "lora", "selective-lora"):
+            m, b = model(name, peft)
+            bare_loop(m, b, 2)  # warm up
+            bare = bare_loop(m, b, args.steps)
+            ours = harness_loop(m, b, args.steps) if peft == "full" else float("nan")
+            lat = latency(m, b)
+            ratio = f"{ours / bare:.2f}x" if peft == "full" else "-"
+            print(f"{name:<12} {peft:<15} {m.num_trainable():>10} {32 / bare:>10.1f} {1000 * lat:>11.1f} {ratio:>13}")
