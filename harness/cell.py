@@ -120,7 +120,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                            resume_id=resume_id)
     ckpt_dir = sub("checkpoints") / chash / run_id
     log(f"mlflow run {run_id} ({'resumed' if resume_id else 'new'}) in {tracker.uri}")
-    try:
+    with tracker.ending():
         if resume_id is None:
             tracker.log_params(cfg.flat())
             tracker.log_params({f"protocol.{k}": v for k, v in suite.protocol().items()})
@@ -152,13 +152,6 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             tracker.log_metrics(metrics, step=cfg.train.steps)
             write_artifacts(out, cfg, records, method, suite)
             tracker.log_artifacts([(p, p.name if p.is_dir() else None) for p in sorted(out.iterdir())])
-        tracker.end("FINISHED")
-    except KeyboardInterrupt:
-        tracker.end("KILLED")
-        raise
-    except BaseException:
-        tracker.end("FAILED")
-        raise
     return CellResult(run_id, records, metrics, chash)
 
 

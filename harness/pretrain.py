@@ -64,7 +64,7 @@ def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.pretrain.lr, weight_decay=cfg.train.weight_decay)
     tracker = Tracker(data_dir(), experiment=EXPERIMENT)
     run_id = tracker.start({"backbone": cfg.backbone, "suite": suite.name, "pretrain_key": key}, f"pretrain-{cfg.backbone}-{suite.name}")
-    try:
+    with tracker.ending():
         tracker.log_params({f"pretrain.{k}": v for k, v in asdict(cfg.pretrain).items()}
                            | {"source_tasks": ",".join(t.id for t in sources), "demo_file": str(demo_path)})
         t0, losses = time.time(), []
@@ -90,13 +90,6 @@ def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[
         save_file({k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
         tmp.replace(path)
         tracker.log_artifacts([(path, None)])
-        tracker.end("FINISHED")
-    except KeyboardInterrupt:
-        tracker.end("KILLED")
-        raise
-    except BaseException:
-        tracker.end("FAILED")
-        raise
     return path, key
 
 

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 # Telemetry stays off unless the user turned it on explicitly.
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -61,6 +62,19 @@ class Tracker:
             run = self.client.create_run(self.experiment_id, tags=tags, run_name=run_name)
             self.run_id = run.info.run_id
         return self.run_id
+
+    @contextmanager
+    def ending(self) -> Iterator[None]:
+        """Ends the run FINISHED when the block completes, KILLED on an interrupt, FAILED otherwise."""
+        try:
+            yield
+        except KeyboardInterrupt:
+            self.end("KILLED")
+            raise
+        except BaseException:
+            self.end("FAILED")
+            raise
+        self.end("FINISHED")
 
     def end(self, status: str) -> None:
         if self.run_id is None:

@@ -76,6 +76,21 @@ class Method(ABC):
         return None
 
     # -- helpers shared by methods --------------------------------------------------------------
+    def supervised_plus_pseudo(self, labeled: dict, pseudo: dict | None, weight: float,
+                               out: dict[str, float] | None = None) -> dict[str, float]:
+        """One update on L_sup + weight * L_pseudo (the pseudo-labelled batch may be None)."""
+        out = dict(out or {})
+        self.student.train()
+        loss_sup = self.student.loss(labeled).mean()
+        loss = loss_sup
+        out["loss_sup"] = float(loss_sup.detach())
+        if pseudo is not None:
+            loss_u = self.student.loss(pseudo).mean()
+            loss = loss + weight * loss_u
+            out["loss_unsup"] = float(loss_u.detach())
+        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+        return out
+
     def optimize(self, loss: torch.Tensor) -> float:
         """Backward, clip, step; returns the gradient norm before clipping."""
         self.optimizer.zero_grad(set_to_none=True)

@@ -55,16 +55,10 @@ class IDMPseudo(Method):
         idm_loss.backward()
         self.idm_opt.step()
 
-        self.student.train()
-        loss_sup = self.student.loss(labeled).mean()
-        loss, out = loss_sup, {"loss_sup": float(loss_sup.detach()), "loss_idm": float(idm_loss.detach())}
+        pseudo = None
         if unlabeled is not None and step >= self.warmup_steps:
             pseudo = pseudo_batch(unlabeled, self._label(unlabeled), self.student.action_horizon)
-            loss_u = self.student.loss(pseudo).mean()
-            loss = loss + self.cfg.lambda_u * loss_u
-            out["loss_unsup"] = float(loss_u.detach())
-        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
-        return out
+        return self.supervised_plus_pseudo(labeled, pseudo, self.cfg.lambda_u, {"loss_idm": float(idm_loss.detach())})
 
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         actions = self._label(unlabeled)[:, 0]

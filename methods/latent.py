@@ -102,17 +102,10 @@ class LAMPseudo(_LatentActions):
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         out = self.lam_step(labeled, unlabeled, step)
-        self.student.train()
-        loss_sup = self.student.loss(labeled).mean()
-        loss = loss_sup
-        out["loss_sup"] = float(loss_sup.detach())
+        pseudo = None
         if unlabeled is not None and step >= self.warmup_steps:
             pseudo = pseudo_batch(unlabeled, self.decoded_actions(unlabeled), self.student.action_horizon)
-            loss_u = self.student.loss(pseudo).mean()
-            loss = loss + self.cfg.lambda_u * loss_u
-            out["loss_unsup"] = float(loss_u.detach())
-        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
-        return out
+        return self.supervised_plus_pseudo(labeled, pseudo, self.cfg.lambda_u, out)
 
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         actions = self.decoded_actions(unlabeled)[:, 0]
