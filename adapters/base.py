@@ -79,9 +79,10 @@ class Backbone(nn.Module, ABC):
 
     @abstractmethod
     def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False) -> Prediction:
+                with_features: bool = False, with_confidence: bool = True) -> Prediction:
         """Actions for the observations in ``batch`` (no ``actions`` key needed); with
-        ``with_features`` the prediction also carries the trunk's ``features``."""
+        ``with_features`` the prediction also carries the trunk's ``features``. Heads whose
+        confidence costs extra work (K samples) skip it when ``with_confidence`` is False."""
 
     @abstractmethod
     def features(self, batch: dict) -> dict[str, torch.Tensor]:

@@ -52,7 +52,7 @@ class OFTBackbone(ChunkBackbone):
 
     @torch.no_grad()
     def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False) -> Prediction:
+                with_features: bool = False, with_confidence: bool = True) -> Prediction:
         ctx, norm = self._chunk(batch)
         return self._prediction(norm, ctx, with_features)
 
@@ -95,13 +95,13 @@ class _SampledBackbone(ChunkBackbone):
 
     @torch.no_grad()
     def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False) -> Prediction:
+                with_features: bool = False, with_confidence: bool = True) -> Prediction:
         g = generator if generator is not None else torch.Generator().manual_seed(self.cfg.sample_seed)
         ctx, cond = self._cond(batch)
-        k = max(1, self.cfg.confidence_samples)
+        k = max(1, self.cfg.confidence_samples) if with_confidence else 1
         b = cond.shape[0]
         samples = self.sample(cond.repeat(k, 1), g).view(k, b, self.action_horizon, -1)
-        conf = spread_confidence(samples, self.cfg.confidence_scale) if self.cfg.confidence_samples > 1 else None
+        conf = spread_confidence(samples, self.cfg.confidence_scale) if k > 1 else None
         return self._prediction(samples[0], ctx, with_features, conf)
 
 

@@ -102,7 +102,7 @@ class TokenBackbone(Backbone):
         return tokens, torch.stack(probs, 1), ctx
 
     def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False) -> Prediction:
+                with_features: bool = False, with_confidence: bool = True) -> Prediction:
         tokens, probs, ctx = self.decode(batch, sample=sample, generator=generator)
         norm = self.decode_tokens(tokens)
         chosen = probs.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)

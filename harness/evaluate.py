@@ -101,7 +101,8 @@ def _evaluate_task(policy, suite, task, spec, n, parallel, image_size, max_steps
             need = [s for s in active if not s.queue]
             if need:
                 with torch.no_grad():
-                    pred = policy.predict(obs_to_batch([s.obs for s in need], spec, [instruction_id] * len(need)))
+                    pred = policy.predict(obs_to_batch([s.obs for s in need], spec, [instruction_id] * len(need)),
+                                          with_confidence=False)
                 chunks = pred.actions.cpu().numpy()
                 for s, chunk in zip(need, chunks):
                     s.queue.extend(chunk[: policy.execute_steps])
