@@ -32,7 +32,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--resume", action="store_true", help="continue this cell's interrupted run from its last checkpoint")
     run.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
 
-    ls = sub.add_parser("list", help="list registered backbones, methods, suites")
+    pre = sub.add_parser("pretrain", help="pretrain a backbone on a suite's source tasks (cached; cells reuse it)")
+    pre.add_argument("--backbone")
+    pre.add_argument("--suite")
+    pre.add_argument("--profile", default="default", help="smoke | default | paper")
+    pre.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config value")
+
+    ls = sub.add_parser("list", help="list registered backbones, methods, suites, peft strategies")
     ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites", "peft"])
 
     lb = sub.add_parser("leaderboard", help="the comparison matrix of finished runs")
@@ -49,7 +55,11 @@ def cmd_list(args) -> int:
     for kind in kinds:
         print(f"{kind}:")
         for entry in KINDS[kind]:
-            print(f"  {entry.name:<16} {entry.description}")
+            extra = ""
+            if kind == "suites":  # tasks are listed without loading the simulator
+                suite = entry.cls()
+                extra = f" [{len(suite.tasks())} tasks, {len(suite.source_tasks())} source tasks]"
+            print(f"  {entry.name:<16} {entry.description}{extra}")
     return 0
 
 
@@ -93,6 +103,21 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_pretrain(args) -> int:
+    from harness.config import parse_set, resolve
+    from harness.pretrain import ensure_pretrained
+    from harness.registry import BACKBONES, SUITES
+    from harness.specs import PolicySpec
+
+    cfg = resolve(profile=args.profile, overrides=parse_set(args.set),
+                  flags={"backbone.name": args.backbone, "suite.name": args.suite})
+    suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
+    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
+    path, key = ensure_pretrained(cfg, suite, spec, lambda: BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg))
+    print(f"pretrained {cfg.backbone} on {cfg.suite} source tasks: key {key}, weights {path}")
+    return 0
+
+
 def cmd_leaderboard(args) -> int:
     from harness.leaderboard import FORMATS, collect, render
     from harness.paths import data_dir
@@ -128,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         command = args.command or "run"
         if args.command is None:
             args = build_parser().parse_args(["run", *(argv or [])])
-        handler = {"run": cmd_run, "list": cmd_list, "leaderboard": cmd_leaderboard}[command]
+        handler = {"run": cmd_run, "list": cmd_list, "leaderboard": cmd_leaderboard, "pretrain": cmd_pretrain}[command]
         return handler(args)
     except HarnessError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -202,6 +202,9 @@ def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys
     assert [r.data.tags["backbone"] for r in pre_runs] == ["pi0-fast"]
     assert "pretrain/loss" in pre_runs[0].data.metrics
     capsys.readouterr()
+    assert run_cli("pretrain", *SMOKE, "--backbone", "pi0-fast") == 0  # the subcommand finds the same key
+    assert "pretrained pi0-fast on dmc-reacher" in capsys.readouterr().out
+    assert len(pre.finished_runs()) == 1
     assert run_cli(*args, "--method", "zero-shot", "--set", "pretrain.use=false") == 2
     assert "pretrain.use=false" in capsys.readouterr().err
 
