@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from adapters.base import Prediction
+from adapters.trunk import public_features
 from adapters.heads import ChunkBackbone, ChunkConfig, MLPResNet, chunk_loss, spread_confidence, time_embedding
 from harness.registry import BACKBONES
 from harness.specs import PolicySpec
@@ -48,7 +49,7 @@ class OFTBackbone(ChunkBackbone):
     def loss_and_features(self, batch: dict):
         ctx, pred = self._chunk(batch)
         target, mask = self.target(batch)
-        return chunk_loss(F.l1_loss(pred, target, reduction="none"), mask), {k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")}
+        return chunk_loss(F.l1_loss(pred, target, reduction="none"), mask), public_features(ctx)
 
     @torch.no_grad()
     def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
@@ -88,7 +89,7 @@ class _SampledBackbone(ChunkBackbone):
 
     def loss_and_features(self, batch: dict):
         ctx, cond = self._cond(batch)
-        return self._loss(batch, cond), {k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")}
+        return self._loss(batch, cond), public_features(ctx)
 
     def loss(self, batch: dict) -> torch.Tensor:
         return self._loss(batch, self._cond(batch)[1])

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from adapters.base import Backbone, Prediction
-from adapters.trunk import Trunk, TrunkConfig, masked_mean
+from adapters.trunk import Trunk, TrunkConfig, masked_mean, public_features
 from harness.specs import PolicySpec
 
 
@@ -100,7 +100,7 @@ class ChunkBackbone(Backbone):
 
     def features(self, batch: dict) -> dict[str, torch.Tensor]:
         ctx = self.trunk(batch)
-        return {k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")}
+        return public_features(ctx)
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         return self.trunk.encode_images(images)
@@ -114,7 +114,7 @@ class ChunkBackbone(Backbone):
                     confidence: torch.Tensor | None = None) -> Prediction:
         return Prediction(
             actions=self.normalizer.unnormalize(norm), confidence=confidence, normalized=norm,
-            features={k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")} if with_features else None,
+            features=public_features(ctx) if with_features else None,
         )
 
 

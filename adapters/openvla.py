@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from adapters.base import Backbone, Prediction
-from adapters.trunk import Trunk, TrunkConfig
+from adapters.trunk import Trunk, TrunkConfig, public_features
 from harness.registry import BACKBONES
 from harness.specs import PolicySpec
 
@@ -85,7 +85,7 @@ class TokenBackbone(Backbone):
 
     def loss_and_features(self, batch: dict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         ctx = self.trunk(batch)
-        return self._loss(ctx, batch), {k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")}
+        return self._loss(ctx, batch), public_features(ctx)
 
     @torch.no_grad()
     def decode(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None):
@@ -112,12 +112,12 @@ class TokenBackbone(Backbone):
             confidence=chosen.mean(-1),
             normalized=norm,
             entropy=entropy.mean(-1),
-            features={k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")} if with_features else None,
+            features=public_features(ctx) if with_features else None,
         )
 
     def features(self, batch: dict) -> dict[str, torch.Tensor]:
         ctx = self.trunk(batch)
-        return {k: ctx[k] for k in ("z_q", "z_o", "visual_tokens")}
+        return public_features(ctx)
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         return self.trunk.encode_images(images)

@@ -116,10 +116,18 @@ class Trunk(nn.Module):
         return list(self.parameters())
 
 
+FEATURE_KEYS = ("z_q", "z_o", "visual_tokens")
+
+
+def public_features(ctx: dict) -> dict:
+    """The part of the trunk's context a backbone exposes as ``features``."""
+    return {k: ctx[k] for k in FEATURE_KEYS}
+
+
 def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean over the last dim of x (B, H) where mask (B, H) is true."""
     m = mask.float()
     return (x * m).sum(-1) / m.sum(-1).clamp(min=1)
 
 
-__all__ = ["Trunk", "TrunkConfig", "WordTokenizer", "masked_mean"]
+__all__ = ["Trunk", "TrunkConfig", "WordTokenizer", "masked_mean", "public_features"]

@@ -225,7 +225,7 @@ class SemiVLA(Method):
         for t in self.terms:
             r = r * terms[t]
         mask = (r >= self.cfg.tau_r).float()
-        return {"actions": pred.actions[:b], "norm": a_t, "terms": terms, "r": r, "mask": mask, "trans_err": err}
+        return {"actions": pred.actions[:b], "terms": terms, "r": r, "mask": mask, "trans_err": err}
 
     # -- the step --------------------------------------------------------------------------------
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
