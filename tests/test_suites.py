@@ -6,11 +6,22 @@ from suites.base import init_seed
 
 load_plugins()
 DMC = ["dmc-reacher", "dmc-point-mass"]
+LIBERO = ["libero-spatial", "libero-object", "libero-goal", "libero-long"]
+ALL = DMC + LIBERO
 
 
-@pytest.fixture(params=DMC)
+@pytest.fixture(params=ALL)
 def suite(request):
     return SUITES.get(request.param).cls()
+
+
+def _expert_runs(suite):
+    """(task, seeds) to roll: every task x 3 for the cheap dm-control suites; for a robosuite
+    suite two seeds of its first task and one of its last (a rendered Panda step costs ~30 ms)."""
+    tasks = suite.tasks()
+    if suite.name in DMC:
+        return [(t, range(3)) for t in tasks]
+    return [(tasks[0], range(2)), (tasks[-1], range(1))]
 
 
 def test_tasks_have_instructions_and_limits(suite):
@@ -34,13 +45,14 @@ def test_source_tasks_are_disjoint_from_targets(suite):
 
 def test_env_contract(suite):
     task = suite.tasks()[0]
-    env = suite.make_env(task, 48)
+    env = suite.make_env(task, 40)
     try:
         obs, info = env.reset(options={"init_index": 3, "split": "eval"})
         assert env.observation_space.contains(obs)
+        assert tuple(obs["images"]) == suite.obs_spec(40).cameras
         for img in obs["images"].values():
-            assert img.shape == (48, 48, 3) and img.dtype == np.uint8 and img.std() > 1  # a real picture
-        assert obs["state"].shape == (suite.obs_spec(48).state_dim,)
+            assert img.shape == (40, 40, 3) and img.dtype == np.uint8 and img.std() > 1  # a real picture
+        assert obs["state"].shape == (suite.obs_spec(40).state_dim,)
         assert env.unwrapped.instruction == task.instruction == info["instruction"]
         spec = suite.action_spec()
         assert env.action_space.shape == (spec.dim,)
@@ -60,9 +72,11 @@ def test_initial_states_reproducible_from_index_and_splits_disjoint(suite):
         c, _ = env.reset(options={"init_index": 7, "split": "demo"})
     finally:
         env.close()
-    np.testing.assert_array_equal(a["images"]["fixed"], b["images"]["fixed"])
+    cam = suite.obs_spec(32).cameras[0]
+    np.testing.assert_array_equal(a["images"][cam], b["images"][cam])
     np.testing.assert_array_equal(a["state"], b["state"])
-    assert not np.array_equal(a["state"], c["state"])
+    # Some suites observe only proprio (objects move, the arm starts alike): the picture must differ.
+    assert not (np.array_equal(a["state"], c["state"]) and np.array_equal(a["images"][cam], c["images"][cam]))
     eval_seeds = {init_seed(suite.name, task.id, "eval", i) for i in range(suite.num_eval_states)}
     demo_seeds = {init_seed(suite.name, task.id, "demo", i) for i in range(200)}
     assert len(eval_seeds) == suite.num_eval_states and not eval_seeds & demo_seeds
@@ -71,17 +85,18 @@ def test_initial_states_reproducible_from_index_and_splits_disjoint(suite):
 def test_expert_succeeds_and_zero_policy_does_not(suite):
     """The expert solves >= 90% of episodes; doing nothing solves almost none (the task is real)."""
     expert_ok = zero_ok = n = 0
-    for task in suite.tasks():
+    suite = type(suite)(type(suite).Config(cameras=suite.obs_spec(16).cameras[:1]))  # one camera is enough
+    for task, seeds in _expert_runs(suite):
         env = suite.make_env(task, 16)
         try:
-            for i in range(3):
+            for i in seeds:
                 for policy in ("expert", "zero"):
                     obs, _ = env.reset(options={"init_index": i, "split": "demo"})
                     expert = suite.expert(task)
                     expert.reset(env)
                     # the zero policy only needs to show the initial state is not already a success
                     for _ in range(task.max_episode_steps if policy == "expert" else 20):
-                        act = expert.act(env, obs) if policy == "expert" else np.zeros(2)
+                        act = expert.act(env, obs) if policy == "expert" else np.zeros(suite.action_spec().dim)
                         obs, _, term, trunc, info = env.step(act)
                         if term or trunc:
                             break

@@ -1,0 +1,198 @@
+"""LIBERO-style suites on robosuite: spatial, object, goal and long-horizon tabletop tasks.
+
+The real LIBERO fetches its scene assets from a model hub; these suites rebuild its four axes
+from objects robosuite ships (cubes, cylinders, a plate, the can, milk carton, bread and lemon):
+
+- ``libero-spatial``: two identical red cubes; the instruction names which one by place.
+- ``libero-object``: six objects whose places are shuffled per initial state; the instruction
+  names the one to put on the plate.
+- ``libero-goal``: one scene, different goals (place, stack, lift).
+- ``libero-long``: two sub-goals chained in one instruction; success needs both at the end.
+
+Places are named as the agent-view camera sees the table ("left" is the image's left; the
+"front" is nearer the camera, the "back" nearer the robot). Task specs here are plain data;
+the simulator side lives in :mod:`suites.robosuite_sim` and is imported only to make envs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+
+from harness.registry import SUITES
+from harness.specs import ActionSpec, ObsSpec, Task
+from suites.base import Suite, SuiteConfig
+
+
+@dataclass
+class LiberoConfig(SuiteConfig):
+    """Settings of the LIBERO-style suites (cameras default to agentview + eye-in-hand)."""
+
+    max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
+    fast_render: bool = True  # reflections off, offscreen buffer sized to the image, 512 shadow map
+
+
+def _obj(name: str, kind: str, xy: tuple[float, float], colour: str = "white", **extra: Any) -> dict[str, Any]:
+    return {"name": name, "kind": kind, "xy": xy, "colour": colour, **extra}
+
+
+def _plate(xy: tuple[float, float]) -> dict[str, Any]:
+    return _obj("plate", "plate", xy, "white")
+
+
+class _LiberoSuite(Suite):
+    Config = LiberoConfig
+    control_hz = 20.0  # OSC_POSE at robosuite's default 20 Hz
+    default_max_steps = 200
+    expert_version = "tabletop-osc-1"
+    state_dim = 8  # end-effector position, orientation (rotation vector), two finger joints
+
+    @property
+    def max_steps(self) -> int:
+        return self.cfg.max_episode_steps or self.default_max_steps
+
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.cfg.cameras) or ("agentview", "robot0_eye_in_hand")
+
+    def action_spec(self) -> ActionSpec:
+        # OSC_POSE deltas: position (1 = 5 cm), rotation vector (1 = 0.5 rad), gripper (-1 open, 1 close).
+        return ActionSpec(7, (-1.0,) * 7, (1.0,) * 7)
+
+    def obs_spec(self, image_size: int) -> ObsSpec:
+        return ObsSpec(self.cameras(), image_size, self.state_dim)
+
+    def make_env(self, task: Task, image_size: int) -> gym.Env:
+        from suites.robosuite_sim import RobosuiteTaskEnv
+
+        return RobosuiteTaskEnv(self, task, image_size)
+
+    def expert(self, task: Task):
+        from suites.robosuite_sim import TabletopExpert
+
+        return TabletopExpert()
+
+    def _task(self, tid: str, instruction: str, scene: list[dict], goals: list[tuple], **params: Any) -> Task:
+        return Task(tid, instruction, self.max_steps, {"scene": scene, "goals": goals, **params})
+
+    def source_tasks(self) -> list[Task]:
+        # Pretraining tasks shared by the four suites: the same skills (place on a plate, stack,
+        # lift) with colours and shapes that no target task uses.
+        yc, pc = _obj("yellow_cube", "cube", (0.0, -0.12), "yellow"), _obj("purple_cube", "cube", (0.0, 0.12), "purple")
+        oc = _obj("orange_cube", "cube", (-0.08, 0.0), "orange")
+        bcyl = _obj("black_cylinder", "cylinder", (0.05, -0.1), "black", size=(0.02, 0.03))
+        scene = [yc, pc, oc, _plate((0.12, 0.1))]
+        return [
+            self._task("source-yellow-plate", "put the yellow cube on the plate", scene, [("on", "yellow_cube", "plate")]),
+            self._task("source-purple-plate", "put the purple cube on the plate", scene, [("on", "purple_cube", "plate")]),
+            self._task("source-orange-plate", "put the orange cube on the plate", scene, [("on", "orange_cube", "plate")]),
+            self._task("source-stack-yellow-purple", "stack the yellow cube on the purple cube", scene,
+                       [("on", "yellow_cube", "purple_cube")]),
+            self._task("source-lift-orange", "pick up the orange cube and hold it up", scene, [("lift", "orange_cube")]),
+            self._task("source-lift-cylinder", "pick up the black cylinder and hold it up",
+                       [bcyl, yc, _plate((0.12, 0.1))], [("lift", "black_cylinder")]),
+        ]
+
+
+@SUITES.register("libero-spatial")
+class LiberoSpatial(_LiberoSuite):
+    """LIBERO-style spatial: pick the red cube named by its place and put it on the plate (robosuite Panda)."""
+
+    default_max_steps = 160
+
+    def tasks(self) -> list[Task]:
+        def two(a: tuple, b: tuple, plate: tuple) -> list[dict]:
+            return [_obj("cube_a", "cube", a, "red"), _obj("cube_b", "cube", b, "red"), _plate(plate)]
+
+        side = two((0.0, -0.15), (0.0, 0.15), (0.12, 0.0))  # cube_a on the left of the image
+        depth = two((0.12, 0.0), (-0.1, 0.0), (0.0, 0.17))  # cube_a in front (nearer the camera)
+        near = two((0.1, -0.04), (-0.08, 0.16), (0.1, -0.17))  # cube_a next to the plate
+        phrase = "pick up the red cube {} and place it on the plate"
+        return [
+            self._task("left", phrase.format("on the left"), side, [("on", "cube_a", "plate")]),
+            self._task("right", phrase.format("on the right"), side, [("on", "cube_b", "plate")]),
+            self._task("front", phrase.format("in the front"), depth, [("on", "cube_a", "plate")]),
+            self._task("back", phrase.format("at the back"), depth, [("on", "cube_b", "plate")]),
+            self._task("next-to-plate", phrase.format("next to the plate"), near, [("on", "cube_a", "plate")]),
+            self._task("far-from-plate", phrase.format("far from the plate"), near, [("on", "cube_b", "plate")]),
+        ]
+
+
+_OBJECTS = {  # name -> (kind, colour, how the instruction names it)
+    "can": ("can", "white", "the can"),
+    "milk": ("milk", "white", "the milk carton"),
+    "bread": ("bread", "white", "the bread"),
+    "lemon": ("lemon", "white", "the lemon"),
+    "red_cube": ("cube", "red", "the red cube"),
+    "green_cylinder": ("cylinder", "green", "the green cylinder"),
+}
+_OBJECT_SLOTS = [(-0.1, -0.17), (-0.1, 0.0), (-0.1, 0.17), (0.06, -0.17), (0.06, 0.17), (0.17, 0.06)]
+
+
+@SUITES.register("libero-object")
+class LiberoObject(_LiberoSuite):
+    """LIBERO-style object: put the named one of six shuffled objects on the plate (robosuite Panda)."""
+
+    default_max_steps = 160
+
+    def tasks(self) -> list[Task]:
+        scene = [
+            _obj(n, kind, xy, colour, **({"size": (0.02, 0.03)} if kind == "cylinder" else {}))
+            for (n, (kind, colour, _)), xy in zip(_OBJECTS.items(), _OBJECT_SLOTS)
+        ]
+        scene.append(_plate((0.12, -0.03)))
+        shuffle = [list(_OBJECTS)]  # which object stands where changes with the initial state
+        return [
+            self._task(n.replace("_", "-"), f"pick up {phrase} and place it on the plate", scene,
+                       [("on", n, "plate")], shuffle=shuffle, jitter=0.015)
+            for n, (_, _, phrase) in _OBJECTS.items()
+        ]
+
+
+def _cubes(*colours: str, slots: tuple = ((-0.08, -0.15), (-0.08, 0.15), (0.1, -0.16))) -> list[dict]:
+    return [_obj(f"{c}_cube", "cube", xy, c) for c, xy in zip(colours, slots)]
+
+
+@SUITES.register("libero-goal")
+class LiberoGoal(_LiberoSuite):
+    """LIBERO-style goal: one scene of three cubes and a plate, different goals (robosuite Panda)."""
+
+    default_max_steps = 160
+
+    def tasks(self) -> list[Task]:
+        scene = [*_cubes("red", "green", "blue"), _plate((0.1, 0.1))]
+        return [
+            self._task("red-on-plate", "put the red cube on the plate", scene, [("on", "red_cube", "plate")]),
+            self._task("green-on-plate", "put the green cube on the plate", scene, [("on", "green_cube", "plate")]),
+            self._task("stack-red-on-green", "stack the red cube on the green cube", scene,
+                       [("on", "red_cube", "green_cube")]),
+            self._task("stack-green-on-blue", "stack the green cube on the blue cube", scene,
+                       [("on", "green_cube", "blue_cube")]),
+            self._task("lift-blue", "pick up the blue cube and hold it up", scene, [("lift", "blue_cube")]),
+        ]
+
+
+@SUITES.register("libero-long")
+class LiberoLong(_LiberoSuite):
+    """LIBERO-style long-horizon: two chained sub-goals in one instruction (robosuite Panda)."""
+
+    default_max_steps = 320
+
+    def tasks(self) -> list[Task]:
+        scene = [*_cubes("red", "green", "blue"), _plate((0.1, 0.1))]
+        return [
+            self._task("red-plate-green-on-red", "put the red cube on the plate and then stack the green cube on it",
+                       scene, [("on", "red_cube", "plate"), ("on", "green_cube", "red_cube")]),
+            self._task("blue-plate-red-on-green",
+                       "put the blue cube on the plate and then stack the red cube on the green cube",
+                       scene, [("on", "blue_cube", "plate"), ("on", "red_cube", "green_cube")]),
+            self._task("green-plate-blue-on-red",
+                       "put the green cube on the plate and then stack the blue cube on the red cube",
+                       scene, [("on", "green_cube", "plate"), ("on", "blue_cube", "red_cube")]),
+            self._task("tower-red-green-blue",
+                       "stack the red cube on the green cube and then the blue cube on the red cube",
+                       scene, [("on", "red_cube", "green_cube"), ("on", "blue_cube", "red_cube")]),
+            self._task("green-on-blue-red-plate",
+                       "stack the green cube on the blue cube and then put the red cube on the plate",
+                       scene, [("on", "green_cube", "blue_cube"), ("on", "red_cube", "plate")]),
+        ]

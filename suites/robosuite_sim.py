@@ -1,0 +1,353 @@
+"""robosuite side of the LIBERO-style suites: a tabletop env built from a scene spec, and its expert.
+
+Imported only when an env is made (robosuite is slow to import). The env is a robosuite
+``ManipulationEnv`` (Panda, OSC_POSE at 20 Hz, robosuite's own contact and grasp checks)
+whose objects, initial layout and goal come from the harness's task spec; a thin gymnasium
+wrapper adds the suite contract (init index, instruction, ``is_success``).
+"""
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from suites.dmc import ensure_mujoco_gl
+
+ensure_mujoco_gl()
+# robosuite warns at import about optional robots and IK packages the harness does not use.
+logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+
+import mujoco  # noqa: E402
+import robosuite  # noqa: E402
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
+from robosuite.models.arenas import TableArena  # noqa: E402
+from robosuite.models.objects import (  # noqa: E402
+    BoxObject,
+    BreadObject,
+    CanObject,
+    CylinderObject,
+    LemonObject,
+    MilkObject,
+)
+from robosuite.models.tasks import ManipulationTask  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+
+TABLE_TOP_Z = 0.8
+COLOURS = {
+    "red": (0.85, 0.15, 0.12, 1.0),
+    "green": (0.15, 0.7, 0.2, 1.0),
+    "blue": (0.15, 0.3, 0.85, 1.0),
+    "yellow": (0.9, 0.8, 0.1, 1.0),
+    "black": (0.08, 0.08, 0.08, 1.0),
+    "white": (0.92, 0.92, 0.9, 1.0),
+    "purple": (0.55, 0.2, 0.7, 1.0),
+    "orange": (0.95, 0.5, 0.1, 1.0),
+}
+
+
+def make_object(spec: dict[str, Any]):
+    """A robosuite object from one entry of a scene spec (kind, colour, size, friction)."""
+    kind, name = spec["kind"], spec["name"]
+    rgba = spec.get("rgba") or COLOURS[spec.get("colour", "red")]
+    if kind == "cube":
+        s = spec.get("size", 0.021)
+        return BoxObject(name=name, size=[s, s, s], rgba=rgba, friction=[1.5, 0.005, 0.0001], density=500)
+    if kind == "cylinder":
+        r, h = spec.get("size", (0.02, 0.03))
+        return CylinderObject(name=name, size=[r, h], rgba=rgba, friction=[1.5, 0.005, 0.0001], density=500)
+    if kind == "plate":
+        r = spec.get("size", 0.075)
+        return CylinderObject(name=name, size=[r, 0.006], rgba=rgba, friction=[1.0, 0.005, 0.0001], density=3000)
+    xml_objects = {"can": CanObject, "milk": MilkObject, "bread": BreadObject, "lemon": LemonObject}
+    if kind in xml_objects:
+        return xml_objects[kind](name=name)
+    raise ValueError(f"unknown object kind {kind!r}; valid: cube, cylinder, plate, {', '.join(xml_objects)}")
+
+
+class TabletopEnv(ManipulationEnv):
+    """A Panda at a table with the objects of a scene spec; success is every goal predicate at once.
+
+    Goals are tuples: ``("on", A, B)`` (A rests on B: in contact, above it, within its footprint,
+    released) and ``("lift", A)`` (A's bottom 4 cm above the table, as robosuite's Lift).
+    """
+
+    def __init__(self, scene: list[dict[str, Any]], goals: list[tuple], **kwargs: Any) -> None:
+        self.scene, self.goals = scene, [tuple(g) for g in goals]
+        self.table_full_size = (0.8, 0.8, 0.05)
+        self.table_offset = np.array((0.0, 0.0, TABLE_TOP_Z))
+        self.layout: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        super().__init__(robots="Panda", **kwargs)
+
+    def _load_model(self) -> None:
+        super()._load_model()
+        robot = self.robots[0].robot_model
+        robot.set_base_xpos(robot.base_xpos_offset["table"](self.table_full_size[0]))
+        arena = TableArena(table_full_size=self.table_full_size, table_offset=self.table_offset)
+        arena.set_origin([0, 0, 0])
+        self.objects = {spec["name"]: make_object(spec) for spec in self.scene}
+        self.model = ManipulationTask(
+            mujoco_arena=arena, mujoco_robots=[robot], mujoco_objects=list(self.objects.values())
+        )
+
+    def _setup_references(self) -> None:
+        super()._setup_references()
+        self.body_ids = {n: self.sim.model.body_name2id(o.root_body) for n, o in self.objects.items()}
+
+    def _reset_internal(self) -> None:
+        super()._reset_internal()
+        for name, (pos, quat_wxyz) in self.layout.items():
+            obj = self.objects[name]
+            self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([pos, quat_wxyz]))
+
+    def resting_z(self, name: str) -> float:
+        """Height of an object's origin when it stands on the table."""
+        return TABLE_TOP_Z - float(self.objects[name].bottom_offset[2]) + 0.001
+
+    def pos(self, name: str) -> np.ndarray:
+        return np.array(self.sim.data.body_xpos[self.body_ids[name]])
+
+    def yaw(self, name: str) -> float:
+        w, x, y, z = self.sim.data.body_xquat[self.body_ids[name]]
+        return float(Rotation.from_quat([x, y, z, w]).as_euler("xyz")[2])
+
+    def grasped(self, name: str) -> bool:
+        return bool(self._check_grasp(gripper=self.robots[0].gripper, object_geoms=self.objects[name]))
+
+    def goal_holds(self, goal: tuple) -> bool:
+        kind = goal[0]
+        if kind == "lift":
+            obj = self.objects[goal[1]]
+            return bool(self.pos(goal[1])[2] + obj.bottom_offset[2] > TABLE_TOP_Z + 0.04)
+        if kind == "on":
+            a, b = goal[1], goal[2]
+            pa, pb = self.pos(a), self.pos(b)
+            inside = np.linalg.norm(pa[:2] - pb[:2]) < float(self.objects[b].horizontal_radius)
+            above = pa[2] > pb[2]
+            touching = self.check_contact(self.objects[a], self.objects[b])
+            return bool(inside and above and touching and not self.grasped(a))
+        raise ValueError(f"unknown goal {kind!r}; valid: on, lift")
+
+    def reward(self, action=None) -> float:
+        return float(self._check_success())
+
+    def _check_success(self) -> bool:
+        return all(self.goal_holds(g) for g in self.goals)
+
+
+def _controller_config() -> dict[str, Any]:
+    from robosuite.controllers import load_composite_controller_config
+
+    return load_composite_controller_config(robot="Panda")  # BASIC with OSC_POSE deltas in the base frame
+
+
+class RobosuiteTaskEnv(gym.Env):
+    """Gymnasium env of one LIBERO-style task over :class:`TabletopEnv`."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+    render_mode = "rgb_array"
+
+    def __init__(self, suite, task, image_size: int, variant: dict[str, Any] | None = None) -> None:
+        self.suite, self.task, self.image_size = suite, task, image_size
+        self.instruction = task.instruction
+        self.cameras = suite.cameras()
+        self.max_episode_steps = task.max_episode_steps
+        self.variant = variant or {}
+        scene = [dict(o) for o in task.params["scene"]]
+        self.rs = TabletopEnv(
+            scene=scene,
+            goals=task.params["goals"],
+            controller_configs=_controller_config(),
+            initialization_noise=None,
+            use_camera_obs=True,
+            has_renderer=False,
+            has_offscreen_renderer=True,
+            camera_names=list(self.cameras),
+            camera_heights=image_size,
+            camera_widths=image_size,
+            control_freq=int(suite.control_hz),
+            horizon=10**6,
+            ignore_done=True,
+            hard_reset=False,  # a hard reset rebuilds the model and GL context: 2-7 s instead of 0.2-1 s
+            renderer="mujoco",
+        )
+        if suite.cfg.fast_render:
+            self._fast_render()
+        self.observation_space = gym.spaces.Dict(
+            {
+                "images": gym.spaces.Dict(
+                    {c: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in self.cameras}
+                ),
+                "state": gym.spaces.Box(-np.inf, np.inf, (suite.state_dim,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
+        self.raw_obs: dict[str, Any] = {}
+        self._t = 0
+
+    def _fast_render(self) -> None:
+        # Reflections double the vertex work of a render (the Panda alone has ~168k faces); the
+        # default offscreen buffer and shadow map are sized for 640 px views, not 64 px.
+        model = self.rs.sim.model._model
+        model.vis.quality.shadowsize = 512
+        ctx = self.rs.sim._render_context_offscreen
+        ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        ctx.update_offscreen_size(self.image_size, self.image_size)
+
+    def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
+        self.raw_obs = raw
+        # robosuite renders in OpenGL convention (bottom row first): flip to the usual top-down image.
+        images = {c: np.ascontiguousarray(raw[f"{c}_image"][::-1]) for c in self.cameras}
+        quat = raw["robot0_eef_quat"]  # xyzw
+        rotvec = Rotation.from_quat(quat).as_rotvec()
+        state = np.concatenate([raw["robot0_eef_pos"], rotvec, raw["robot0_gripper_qpos"]]).astype(np.float32)
+        return {"images": images, "state": state}
+
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Object poses of one initial state: the task's slots (optionally shuffled) plus jitter."""
+        params = self.task.params
+        slots = {o["name"]: np.array(o["xy"], np.float64) for o in params["scene"]}
+        for group in params.get("shuffle", []):  # objects that trade places between initial states
+            perm = rng.permutation(len(group))
+            base = [slots[n].copy() for n in group]
+            for n, j in zip(group, perm):
+                slots[n] = base[j]
+        jitter = float(params.get("jitter", 0.02))
+        layout = {}
+        for o in params["scene"]:
+            n = o["name"]
+            xy = slots[n] + rng.uniform(-jitter, jitter, size=2)
+            yaw = rng.uniform(-0.4, 0.4) if o["kind"] != "plate" else 0.0
+            z = self.rs.resting_z(n)
+            quat = Rotation.from_euler("z", yaw).as_quat()  # xyzw
+            layout[n] = (np.array([xy[0], xy[1], z]), np.array([quat[3], quat[0], quat[1], quat[2]]))
+        return layout
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        from suites.base import init_seed
+
+        options = options or {}
+        index = int(options.get("init_index", 0))
+        split = options.get("split", "eval")
+        s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
+        super().reset(seed=s)
+        self.rs.layout = self.sample_layout(np.random.default_rng(s))
+        raw = self.rs.reset()
+        self._t = 0
+        return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
+
+    def is_success(self) -> bool:
+        return bool(self.rs._check_success())
+
+    def step(self, action: np.ndarray):
+        action = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        raw, _, _, _ = self.rs.step(action)
+        self._t += 1
+        success = self.is_success()
+        truncated = self._t >= self.max_episode_steps and not success
+        return self._obs(raw), float(success), success, truncated, {"is_success": success, "instruction": self.instruction}
+
+    def render(self) -> np.ndarray:
+        return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs else None
+
+    def close(self) -> None:
+        rs = getattr(self, "rs", None)
+        if rs is not None:
+            rs.close()
+            self.rs = None
+
+
+class TabletopExpert:
+    """Scripted OSC_POSE expert: for each goal in order, grasp the object from above and place or lift it.
+
+    Waypoints: above the object, down to grasp height, close, lift, above the destination, down
+    to release height, open, retreat. Privileged access to object poses; the gripper keeps its
+    initial downward orientation and turns its yaw to the object's (cubes are symmetric every 90 deg).
+    """
+
+    pos_gain = 12.0  # action units per metre of error (OSC scales an action of 1 to 5 cm)
+    rot_gain = 3.0
+
+    def reset(self, env: gym.Env) -> None:
+        self.goal_i, self.phase, self.count = 0, "above", 0
+        self.target_quat: Rotation | None = None
+        self.yaw = 0.0
+
+    def _waypoint(self, rs: TabletopEnv, goal: tuple) -> tuple[np.ndarray, float]:
+        obj = goal[1]
+        p = rs.pos(obj)
+        half = float(rs.objects[obj].top_offset[2])
+        grasp_z = p[2] + max(half - 0.025, 0.0)
+        if self.phase in ("above", "down", "close"):
+            xy = self.grasp_xy if self.phase != "above" else p[:2]
+            z = {"above": p[2] + 0.12, "down": grasp_z, "close": grasp_z}[self.phase]
+            return np.array([xy[0], xy[1], z]), (-1.0 if self.phase != "close" else 1.0)
+        if self.phase == "lift":
+            return np.array([self.grasp_xy[0], self.grasp_xy[1], TABLE_TOP_Z + 0.2]), 1.0
+        dest = goal[2]
+        q = rs.pos(dest)
+        dest_top = q[2] + float(rs.objects[dest].top_offset[2])
+        carry_z = max(TABLE_TOP_Z + 0.2, dest_top + 0.12)
+        # Release with the object's bottom just above the destination's top.
+        release_z = dest_top - float(rs.objects[obj].bottom_offset[2]) + 0.012 + (self.ee_minus_obj)
+        if self.phase == "carry":
+            return np.array([q[0], q[1], carry_z]), 1.0
+        if self.phase == "place":
+            return np.array([q[0], q[1], release_z]), 1.0
+        if self.phase == "open":
+            return np.array([q[0], q[1], release_z]), -1.0
+        return np.array([q[0], q[1], carry_z]), -1.0  # retreat
+
+    def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
+        genv = env.unwrapped
+        rs: TabletopEnv = genv.rs
+        raw = genv.raw_obs
+        eef = np.asarray(raw["robot0_eef_pos"], np.float64)
+        cur = Rotation.from_quat(raw["robot0_eef_quat"])
+        if self.target_quat is None:
+            self.down = cur
+        if self.goal_i >= len(rs.goals):
+            return np.zeros(7)
+        goal = rs.goals[self.goal_i]
+        if self.phase == "above":
+            self.grasp_xy = rs.pos(goal[1])[:2]
+            if rs.objects[goal[1]].__class__.__name__ in ("BoxObject",):
+                yaw = rs.yaw(goal[1])
+                self.yaw = (yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+            else:
+                self.yaw = 0.0
+            self.target_quat = Rotation.from_euler("z", self.yaw) * self.down
+        target, grip = self._waypoint(rs, goal)
+        err = target - eef
+        self.count += 1
+        tol = 0.01 if self.phase in ("down", "place") else 0.02
+        done = False
+        if self.phase in ("close", "open"):
+            done = self.count >= 8
+        elif np.linalg.norm(err) < tol and self.count >= 3:
+            done = True
+        elif self.count > 80:  # stuck: move on; the demo is discarded if the task fails
+            done = True
+        if done:
+            self._advance(rs, goal, eef)
+        rot_err = (self.target_quat * cur.inv()).as_rotvec()
+        action = np.zeros(7)
+        action[:3] = np.clip(self.pos_gain * err, -1.0, 1.0)
+        action[3:6] = np.clip(self.rot_gain * rot_err, -1.0, 1.0)
+        action[6] = grip
+        return action
+
+    def _advance(self, rs: TabletopEnv, goal: tuple, eef: np.ndarray) -> None:
+        order = ["above", "down", "close", "lift"] + (["carry", "place", "open", "retreat"] if goal[0] == "on" else [])
+        if self.phase == "close":
+            self.ee_minus_obj = float(eef[2] - rs.pos(goal[1])[2])
+        i = order.index(self.phase)
+        self.count = 0
+        if i + 1 < len(order):
+            self.phase = order[i + 1]
+        elif goal[0] != "lift":
+            self.goal_i, self.phase = self.goal_i + 1, "above"
