@@ -62,7 +62,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
     tasks = suite.tasks()
     trajs, expert_rates, demo_path = demos.build_or_load(
-        suite, tasks, cfg.data.demos_per_task, cfg.data.image_size, sub("demos"), log=log
+        suite, tasks, cfg.data.demos_per_task, cfg.data.image_size, sub("demos"), log=log, workers=cfg.data.workers
     )
     parts = split(trajs, seed=cfg.seed, label_ratio=cfg.data.label_ratio, shots=cfg.data.shots)
     del trajs  # from here on the harness holds the hidden actions only inside `parts.hidden`
@@ -144,7 +144,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             records = evaluate(
                 method.policy(), suite, tasks, spec,
                 episodes_per_task=cfg.eval.episodes_per_task, parallel_envs=cfg.eval.parallel_envs,
-                image_size=cfg.data.image_size, max_episode_steps=cfg.eval.max_episode_steps,
+                workers=cfg.eval.workers, variant=cfg.eval.variant, image_size=cfg.data.image_size, max_episode_steps=cfg.eval.max_episode_steps,
                 videos_per_task=cfg.eval.videos_per_task, video_dir=out / "videos",
             )
             metrics["eval_time_s"] = time.time() - t1

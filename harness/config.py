@@ -29,6 +29,7 @@ class DataConfig:
     image_size: int = 64
     label_ratio: float | None = 0.2  # fraction of trajectories per task that keep their actions
     shots: int | None = None  # labelled trajectories per task; replaces label_ratio when set
+    workers: int = 2  # processes rolling the expert (one task each at a time); 0: this process
 
 
 @dataclass
@@ -52,7 +53,9 @@ class EvalConfig:
     """Closed-loop evaluation in the simulator."""
 
     episodes_per_task: int = 10
-    parallel_envs: int = 10  # episodes stepped together; results do not depend on it
+    parallel_envs: int = 10  # episodes stepped together (the policy's batch); results do not depend on it
+    workers: int = 2  # subprocesses stepping the envs, parallel_envs / workers each; 0: this process
+    variant: str | None = None  # robustness variant of the suite (evaluation only); None: as trained
     videos_per_task: int = 1
     max_episode_steps: int | None = None  # None: the suite's own per-task limit
 
@@ -84,6 +87,8 @@ PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
         "train.log_every": 10,
         "eval.episodes_per_task": 2,
         "eval.parallel_envs": 2,
+        "eval.workers": 0,  # a smoke cell is too short to pay for spawning env processes
+        "data.workers": 0,
         "eval.max_episode_steps": 40,
         "pretrain.demos_per_task": 2,
         "pretrain.steps": 30,
@@ -111,8 +116,8 @@ DEFAULT_CELL = {"method.name": "supervised", "backbone.name": "openvla", "suite.
 
 # Keys that change how a run is presented or checkpointed, not its numbers: left out of the hash.
 NON_RESULT_KEYS = frozenset(
-    {"profile", "eval.videos_per_task", "eval.parallel_envs", "train.log_every", "train.checkpoint_every",
-     "train.diagnose_every"}
+    {"profile", "eval.videos_per_task", "eval.parallel_envs", "eval.workers", "data.workers", "train.log_every",
+     "train.checkpoint_every", "train.diagnose_every"}
 )
 
 

@@ -86,10 +86,51 @@ def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any],
     }, success
 
 
-def generate(suite: Suite, tasks: list[Task], count: int, image_size: int, path: Path) -> dict[str, float]:
+def _task_demos(suite: Suite, task: Task, count: int, image_size: int) -> tuple[list[tuple[int, dict]], int]:
+    """Roll the expert on ``task`` until ``count`` successes; return them (with their index) and the tries."""
+    env = suite.make_env(task, image_size)
+    kept: list[tuple[int, dict]] = []
+    index = 0
+    try:
+        while len(kept) < count:
+            if index >= count * MAX_ATTEMPTS_PER_DEMO:
+                raise HarnessError(
+                    f"expert of {suite.name}/{task.id} succeeded {len(kept)} times in {index} tries; "
+                    f"cannot collect {count} demos"
+                )
+            traj, success = _rollout(suite, env, task, index)
+            if success:
+                kept.append((index, traj))
+            index += 1
+    finally:
+        env.close()
+    return kept, index
+
+
+def _rolled(suite: Suite, tasks: list[Task], count: int, image_size: int, workers: int):
+    """(task, kept, tries) per task in task order, from ``workers`` spawned processes (0: here)."""
+    if workers <= 1 or len(tasks) == 1:
+        for task in tasks:
+            yield (task, *_task_demos(suite, task, count, image_size))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from harness.vector import worker_env
+
+    ctx = multiprocessing.get_context("spawn")  # a fork would copy GL contexts and torch's threads
+    with worker_env(), ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:
+        futures = [pool.submit(_task_demos, suite, task, count, image_size) for task in tasks]
+        for task, fut in zip(tasks, futures):
+            yield (task, *fut.result())
+
+
+def generate(suite: Suite, tasks: list[Task], count: int, image_size: int, path: Path,
+             workers: int = 0) -> dict[str, float]:
     """Roll the expert until ``count`` successful demos per task are kept; write them to ``path``.
 
-    Returns the expert's success rate per task (kept / attempted).
+    Tasks are rolled in ``workers`` processes; the file is written in task order, so its content
+    does not depend on the worker count. Returns the expert's success rate per task (kept / tried).
     """
     from suites.base import init_seed
 
@@ -98,39 +139,25 @@ def generate(suite: Suite, tasks: list[Task], count: int, image_size: int, path:
     k = 0
     with h5py.File(tmp, "w") as f, progress(total=count * len(tasks), desc=f"demos {suite.name}") as bar:
         data = f.create_group("data")
-        for task in tasks:
-            env = suite.make_env(task, image_size)
-            kept, index = 0, 0
-            try:
-                while kept < count:
-                    if index >= count * MAX_ATTEMPTS_PER_DEMO:
-                        raise HarnessError(
-                            f"expert of {suite.name}/{task.id} succeeded {kept} times in {index} tries; "
-                            f"cannot collect {count} demos"
-                        )
-                    traj, success = _rollout(suite, env, task, index)
-                    if success:
-                        g = data.create_group(f"demo_{k}")
-                        obs = g.create_group("obs")
-                        for c, im in traj["images"].items():
-                            obs.create_dataset(f"image_{c}", data=im, compression="gzip", compression_opts=1)
-                        obs.create_dataset("state", data=traj["state"])
-                        g.create_dataset("actions", data=traj["actions"])
-                        g.attrs.update(
-                            instruction=task.instruction,
-                            task_id=task.id,
-                            init_index=index,
-                            seed=init_seed(suite.name, task.id, "demo", index),
-                            success=True,
-                            num_samples=len(traj["actions"]),
-                        )
-                        k += 1
-                        kept += 1
-                        bar.update(1)
-                    index += 1
-            finally:
-                env.close()
-            rates[task.id] = kept / index
+        for task, kept, tries in _rolled(suite, tasks, count, image_size, workers):
+            for index, traj in kept:
+                g = data.create_group(f"demo_{k}")
+                obs = g.create_group("obs")
+                for c, im in traj["images"].items():
+                    obs.create_dataset(f"image_{c}", data=im, compression="gzip", compression_opts=1)
+                obs.create_dataset("state", data=traj["state"])
+                g.create_dataset("actions", data=traj["actions"])
+                g.attrs.update(
+                    instruction=task.instruction,
+                    task_id=task.id,
+                    init_index=index,
+                    seed=init_seed(suite.name, task.id, "demo", index),
+                    success=True,
+                    num_samples=len(traj["actions"]),
+                )
+                k += 1
+            bar.update(len(kept))
+            rates[task.id] = len(kept) / tries
         data.attrs["env_args"] = json.dumps({"suite": suite.name, "image_size": image_size})
         data.attrs["expert_success"] = json.dumps(rates)
         data.attrs["total"] = k
@@ -176,7 +203,7 @@ class CorruptDemoFile(HarnessError):
 
 
 def build_or_load(
-    suite: Suite, tasks: list[Task], count: int, image_size: int, cache_dir: Path, log=print
+    suite: Suite, tasks: list[Task], count: int, image_size: int, cache_dir: Path, log=print, workers: int = 0
 ) -> tuple[list[Trajectory], dict[str, float], Path]:
     """Cached demos for this content key; generated when missing, regenerated when corrupt."""
     key = cache_key(suite, tasks, count, image_size)
@@ -191,6 +218,6 @@ def build_or_load(
             log(f"demos: cached file is corrupt, regenerating: {exc}")
             path.unlink()
     log(f"demos: generating {count} per task x {len(tasks)} tasks -> {path}")
-    generate(suite, tasks, count, image_size, path)
+    generate(suite, tasks, count, image_size, path, workers=workers)
     trajs, rates = load(path)
     return trajs, rates, path

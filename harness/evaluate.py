@@ -1,7 +1,8 @@
 """Closed-loop evaluation: every task on its fixed evaluation initial states.
 
-Episodes are stepped in lockstep in one process so the policy runs batched; each episode's
-initial state comes from its own index only, so results do not depend on ``parallel_envs``.
+Episodes of all tasks are stepped in lockstep across envs (in subprocesses when ``workers > 0``)
+so the policy runs batched; each episode's initial state comes from its own index only, so
+results do not depend on ``parallel_envs`` or ``workers``.
 """
 from __future__ import annotations
 
@@ -32,28 +33,6 @@ class EpisodeRecord:
         return asdict(self)
 
 
-def obs_to_batch(obs_list: list[dict], spec: PolicySpec, instruction_ids: list[int]) -> dict:
-    images = np.stack([np.stack([o["images"][c] for c in spec.obs.cameras]) for o in obs_list])
-    state = np.stack([o["state"] for o in obs_list]).astype(np.float32)
-    return {
-        "images": torch.from_numpy(images),
-        "state": torch.from_numpy(state),
-        "instruction": torch.tensor(instruction_ids, dtype=torch.long),
-    }
-
-
-class _Slot:
-    """One env and the episode it is running."""
-
-    def __init__(self, env) -> None:
-        self.env = env
-        self.index = -1
-        self.steps = 0
-        self.obs = None
-        self.queue: deque = deque()
-        self.frames: list[np.ndarray] | None = None
-
-
 def evaluate(
     policy: Backbone,
     suite: Suite,
@@ -63,77 +42,94 @@ def evaluate(
     episodes_per_task: int,
     parallel_envs: int,
     image_size: int,
+    workers: int = 0,
+    variant: str | None = None,
     max_episode_steps: int | None = None,
     videos_per_task: int = 0,
     video_dir: Path | None = None,
 ) -> list[EpisodeRecord]:
-    """Run ``episodes_per_task`` episodes per task (initial states 0..n-1); return the records."""
+    """Run ``episodes_per_task`` episodes per task (initial states 0..n-1); return the records.
+
+    ``parallel_envs`` episodes run at once (the policy's batch), in ``workers`` subprocesses
+    (0: in this process). Results depend on neither: each episode's initial state comes from its
+    own index, and the policy is deterministic given its observation.
+    """
+    from harness.vector import SlotVector
+
     policy.eval()
+    queue = deque((t, i) for t in tasks for i in range(episodes_per_task))
+    instruction_ids = {t.id: spec.instructions.index(t.instruction) for t in tasks}
+    limits = {t.id: max_episode_steps or t.max_episode_steps for t in tasks}
+    cam = spec.obs.cameras[0]  # videos show the policy's own first camera: no extra render
+    running: dict[int, dict] = {}  # slot -> its episode
     records: list[EpisodeRecord] = []
-    with progress(total=episodes_per_task * len(tasks), desc="eval") as bar:
-        for task in tasks:
-            records += _evaluate_task(
-                policy, suite, task, spec, episodes_per_task, parallel_envs, image_size,
-                max_episode_steps or task.max_episode_steps, videos_per_task, video_dir, bar,
-            )
-    return records
+    videos: dict[str, dict[int, list[np.ndarray]]] = {}
 
+    def assign(slots) -> dict:
+        out = {}
+        for slot in slots:
+            if queue:
+                task, index = queue.popleft()
+                running[slot] = {"task": task, "index": index, "steps": 0, "queue": deque(),
+                                 "frames": [] if index < videos_per_task else None}
+                out[slot] = (task.id, index, "eval")
+            else:
+                running.pop(slot, None)
+                out[slot] = None
+        return out
 
-def _evaluate_task(policy, suite, task, spec, n, parallel, image_size, max_steps, n_videos, video_dir, bar):
-    instruction_id = spec.instructions.index(task.instruction)
-    pending = deque(range(n))
-    slots = [_Slot(suite.make_env(task, image_size)) for _ in range(min(parallel, n))]
-    records, videos = [], {}
+    def start(vec, slots) -> dict:
+        started = assign(slots)
+        obs = vec.start(started)
+        for slot, episode in started.items():
+            if episode is not None and running[slot]["frames"] is not None:
+                running[slot]["frames"].append(obs["images"][cam][slot].copy())
+        return obs
 
-    def start(slot: _Slot) -> bool:
-        if not pending:
-            slot.index = -1
-            return False
-        slot.index = pending.popleft()
-        slot.obs, _ = slot.env.reset(options={"init_index": slot.index, "split": "eval"})
-        slot.steps, slot.queue = 0, deque()
-        slot.frames = [_frame(slot.obs, spec)] if slot.index < n_videos else None
-        return True
-
+    total = len(queue)
+    vec = SlotVector(suite, image_size, min(parallel_envs, total), workers, variant=variant)
     try:
-        active = [s for s in slots if start(s)]
-        while active:
-            need = [s for s in active if not s.queue]
-            if need:
-                with torch.no_grad():
-                    pred = policy.predict(obs_to_batch([s.obs for s in need], spec, [instruction_id] * len(need)),
-                                          with_confidence=False)
-                chunks = pred.actions.cpu().numpy()
-                for s, chunk in zip(need, chunks):
-                    s.queue.extend(chunk[: policy.execute_steps])
-            for s in list(active):
-                action = suite.action_spec().clip(s.queue.popleft())
-                s.obs, _, terminated, truncated, info = s.env.step(action)
-                s.steps += 1
-                if s.frames is not None:
-                    s.frames.append(_frame(s.obs, spec))
-                done = terminated or truncated or s.steps >= max_steps
-                if done:
-                    records.append(
-                        EpisodeRecord(task.id, s.index, init_seed(suite.name, task.id, "eval", s.index),
-                                      s.steps, bool(info["is_success"]))
-                    )
-                    if s.frames is not None:
-                        videos[s.index] = s.frames
-                    bar.update(1)
-                    if not start(s):
-                        active.remove(s)
+        with progress(total=total, desc="eval") as bar:
+            obs = start(vec, range(vec.n))
+            while running:
+                need = [s for s, ep in running.items() if not ep["queue"]]
+                if need:
+                    images = np.stack([np.stack([obs["images"][c][s] for c in spec.obs.cameras]) for s in need])
+                    batch = {
+                        "images": torch.from_numpy(images),
+                        "state": torch.from_numpy(obs["state"][need].astype(np.float32)),
+                        "instruction": torch.tensor([instruction_ids[running[s]["task"].id] for s in need]),
+                    }
+                    with torch.no_grad():
+                        chunks = policy.predict(batch, with_confidence=False).actions.cpu().numpy()
+                    for s, chunk in zip(need, chunks):
+                        running[s]["queue"].extend(chunk[: policy.execute_steps])
+                actions = np.zeros((vec.n, spec.action.dim), np.float32)
+                for s, ep in running.items():
+                    actions[s] = spec.action.clip(ep["queue"].popleft())
+                obs, success, slot_done = vec.step(actions)
+                finished = []
+                for s, ep in running.items():
+                    ep["steps"] += 1
+                    if ep["frames"] is not None:
+                        ep["frames"].append(obs["images"][cam][s].copy())
+                    if slot_done[s] or ep["steps"] >= limits[ep["task"].id]:
+                        task = ep["task"]
+                        seed = init_seed(suite.name, task.id, "eval", ep["index"])
+                        records.append(EpisodeRecord(task.id, ep["index"], seed, ep["steps"], bool(success[s])))
+                        if ep["frames"] is not None:
+                            videos.setdefault(task.id, {})[ep["index"]] = ep["frames"]
+                        bar.update(1)
+                        finished.append(s)
+                if finished:
+                    obs = start(vec, finished)
     finally:
-        for s in slots:
-            s.env.close()
-    if video_dir is not None and videos:
-        _write_videos(videos, task.id, video_dir, fps=min(30, int(suite.control_hz) or 20))
-    return sorted(records, key=lambda r: r.init_index)
-
-
-def _frame(obs: dict, spec: PolicySpec) -> np.ndarray:
-    # The policy's own first camera image: no second render per step.
-    return obs["images"][spec.obs.cameras[0]]
+        vec.close()
+    if video_dir is not None:
+        for task_id, vids in videos.items():
+            _write_videos(vids, task_id, video_dir, fps=min(30, int(suite.control_hz) or 20))
+    order = {t.id: k for k, t in enumerate(tasks)}
+    return sorted(records, key=lambda r: (order[r.task], r.init_index))
 
 
 def _write_videos(videos: dict[int, list[np.ndarray]], task_id: str, out: Path, fps: int) -> None:

@@ -55,7 +55,7 @@ def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[
     log(f"pretrained: no checkpoint for {cfg.backbone} on {suite.name} yet; pretraining it on "
         f"{len(sources)} source tasks ({cfg.pretrain.steps} steps); later cells reuse it")
     trajs, rates, demo_path = demos.build_or_load(suite, sources, cfg.pretrain.demos_per_task, cfg.data.image_size,
-                                                  sub("demos"), log=log)
+                                                  sub("demos"), log=log, workers=cfg.data.workers)
     torch.manual_seed(PRETRAIN_SEED)
     model = build()
     model.set_action_stats(np.concatenate([tr.actions for tr in trajs]))

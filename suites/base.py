@@ -84,8 +84,9 @@ class Suite(ABC):
         """Cameras and state dimension of observations at this image size."""
 
     @abstractmethod
-    def make_env(self, task: Task, image_size: int) -> gym.Env:
-        """A gymnasium env for ``task`` rendering ``image_size`` square images."""
+    def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
+        """A gymnasium env for ``task`` rendering ``image_size`` square images, under a robustness
+        ``variant`` of :meth:`variants` (None: the training distribution)."""
 
     @abstractmethod
     def expert(self, task: Task) -> Expert:

@@ -82,6 +82,7 @@ class _DMCEnv(gym.Env):
         spec = suite.action_spec()
         self.action_space = gym.spaces.Box(np.array(spec.low, np.float32), np.array(spec.high, np.float32))
         self._t = 0
+        self._held = 0  # consecutive steps the success condition has held
 
     def _obs(self) -> dict[str, Any]:
         images = {
@@ -90,7 +91,11 @@ class _DMCEnv(gym.Env):
         return {"images": images, "state": self.suite._state(self.physics).astype(np.float32)}
 
     def is_success(self) -> bool:
-        return bool(self.suite._success(self.physics, self.dmc_task))
+        return self._held >= self.suite.success_hold
+
+    def _update_success(self) -> None:
+        now = bool(self.suite._success(self.physics, self.dmc_task, self.task))
+        self._held = self._held + 1 if now else 0
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = options or {}
@@ -102,6 +107,8 @@ class _DMCEnv(gym.Env):
         with self.physics.reset_context():
             self.suite._initialize(self.physics, self.dmc_task, self.task, rng)
         self._t = 0
+        self._held = 0
+        self._update_success()
         return self._obs(), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
 
     def step(self, action: np.ndarray):
@@ -109,6 +116,7 @@ class _DMCEnv(gym.Env):
         self.physics.set_control(action)
         self.physics.step()
         self._t += 1
+        self._update_success()
         success = self.is_success()
         reward = float(self.dmc_task.get_reward(self.physics))
         truncated = self._t >= self.max_episode_steps and not success
@@ -128,6 +136,7 @@ class _DMCSuite(Suite):
     Config = DMCConfig
     control_hz = 50.0  # both tasks step physics at 0.02 s per action
     default_max_steps = 100
+    success_hold = 1  # steps the task's success condition must hold in a row
 
     @property
     def max_steps(self) -> int:
@@ -136,7 +145,7 @@ class _DMCSuite(Suite):
     def cameras(self) -> tuple[str, ...]:
         return tuple(self.cfg.cameras) or ("fixed",)
 
-    def make_env(self, task: Task, image_size: int) -> gym.Env:
+    def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         return _DMCEnv(self, task, image_size)
 
     # Simulator-specific hooks.
@@ -149,7 +158,7 @@ class _DMCSuite(Suite):
     def _initialize(self, physics, dmc_task, task: Task, rng: np.random.Generator) -> None:  # pragma: no cover
         raise NotImplementedError
 
-    def _success(self, physics, dmc_task) -> bool:  # pragma: no cover
+    def _success(self, physics, dmc_task, task: Task) -> bool:  # pragma: no cover
         raise NotImplementedError
 
 
@@ -224,11 +233,25 @@ class ReacherSuite(_DMCSuite):
         physics.named.data.qpos["wrist"] = q2
         physics.data.qvel[:] = 0.0
 
-    def _success(self, physics, dmc_task) -> bool:
+    def _success(self, physics, dmc_task, task: Task) -> bool:
         return dmc_task.get_reward(physics) >= 1.0
 
     def expert(self, task: Task) -> "ReacherExpert":
         return ReacherExpert()
+
+
+@dataclass
+class ReacherHardConfig(ReacherConfig):
+    """Reacher settings with dm_control's hard target radius."""
+
+    target_size: float = 0.015
+
+
+@SUITES.register("dmc-reacher-hard")
+class ReacherHardSuite(ReacherSuite):
+    """dm-control reacher, hard: the same language tasks with dm_control's small (1.5 cm) target."""
+
+    Config = ReacherHardConfig
 
 
 class ReacherExpert:
@@ -333,7 +356,7 @@ class PointMassSuite(_DMCSuite):
         physics.data.qpos[:2] = q
         physics.data.qvel[:] = 0.0
 
-    def _success(self, physics, dmc_task) -> bool:
+    def _success(self, physics, dmc_task, task: Task) -> bool:
         return physics.mass_to_target_dist() <= physics.named.model.geom_size["target", 0]
 
     def expert(self, task: Task) -> "PointMassExpert":
@@ -353,3 +376,115 @@ class PointMassExpert:
         target = physics.named.model.geom_pos["target", ["x", "y"]]
         err = target - physics.data.qpos[:2]
         return np.clip(self.kp * err - self.kd * physics.data.qvel[:2], -1.0, 1.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Cartpole
+_CART_TARGETS = {"far left": -1.0, "left": -0.5, "centre": 0.0, "right": 0.5, "far right": 1.0}
+_SOURCE_CART_TARGETS = {"slightly to the left": -0.25, "slightly to the right": 0.25,
+                        "near the left end": -1.4, "near the right end": 1.4}
+
+
+@SUITES.register("dmc-cartpole")
+class CartpoleSuite(_DMCSuite):
+    """dm-control cartpole: keep the pole upright while moving the cart to the named place (1 force)."""
+
+    expert_version = "cartpole-lqr-1"
+    control_hz = 100.0  # cartpole steps physics at 0.01 s per action
+    default_max_steps = 450  # the expert needed at most 359 steps in 45 episodes
+    success_hold = 25  # dm_control's sparse balance reward, held for a quarter second
+
+    def _tasks(self, targets: dict[str, float], prefix: str, template: str) -> list[Task]:
+        return [Task(f"{prefix}{place.replace(' ', '-')}", template.format(place), self.max_steps, {"x": x})
+                for place, x in targets.items()]
+
+    def tasks(self) -> list[Task]:
+        return self._tasks(_CART_TARGETS, "", "balance the pole with the cart at the {}")
+
+    def source_tasks(self) -> list[Task]:
+        return self._tasks(_SOURCE_CART_TARGETS, "source-", "balance the pole with the cart {}")
+
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.cfg.cameras) or ("fixed",)
+
+    def action_spec(self) -> ActionSpec:
+        return ActionSpec(1, (-1.0,), (1.0,))
+
+    def obs_spec(self, image_size: int) -> ObsSpec:
+        return ObsSpec(self.cameras(), image_size, 5)
+
+    def _load(self, task: Task):
+        from dm_control.suite import cartpole
+
+        physics = cartpole.Physics.from_xml_string(*cartpole.get_model_and_assets())
+        return physics, cartpole.Balance(swing_up=False, sparse=True, random=0)
+
+    def _state(self, physics) -> np.ndarray:
+        # Cart position, pole angle as cos/sin, both velocities: where to go must be read from words.
+        return np.concatenate([[physics.cart_position()], physics.named.data.xmat[2, ["zz", "xz"]], physics.data.qvel[:2]])
+
+    def _initialize(self, physics, dmc_task, task: Task, rng: np.random.Generator) -> None:
+        while True:  # start at least 0.45 m from the target: the cart must travel
+            x0 = rng.uniform(-1.5, 1.5)
+            if abs(x0 - task.params["x"]) > 0.45:
+                break
+        physics.named.data.qpos["slider"] = x0
+        physics.named.data.qpos["hinge_1"] = rng.uniform(-0.03, 0.03)
+        physics.data.qvel[:] = rng.normal(0.0, 0.01, physics.model.nv)
+
+    def _success(self, physics, dmc_task, task: Task) -> bool:
+        # dm_control's sparse balance check (cart within 0.25, pole cosine above 0.995), about the target.
+        cart_ok = abs(physics.cart_position() - task.params["x"]) < 0.25
+        return bool(cart_ok and physics.pole_angle_cosine()[0] > 0.995)
+
+    def expert(self, task: Task) -> "CartpoleExpert":
+        return CartpoleExpert(task.params["x"])
+
+
+class CartpoleExpert:
+    """LQR about the upright pose, linearised by MuJoCo's finite differences; the cart's reference
+    walks towards the target at a bounded speed so the saturated force never loses the pole."""
+
+    ref_speed = 0.6  # m/s
+
+    def __init__(self, target: float) -> None:
+        self.target = target
+
+    def reset(self, env: gym.Env) -> None:
+        physics = env.unwrapped.physics
+        self.dt = physics.model.opt.timestep
+        self.gain = _cartpole_lqr(physics)
+        self.ref = float(physics.cart_position())
+
+    def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
+        physics = env.unwrapped.physics
+        step = self.ref_speed * self.dt
+        move = float(np.clip(self.target - self.ref, -step, step))
+        self.ref += move
+        q, v = physics.data.qpos[:2].copy(), physics.data.qvel[:2].copy()
+        q[1] = (q[1] + np.pi) % (2 * np.pi) - np.pi
+        err = np.concatenate([q - [self.ref, 0.0], v - [move / self.dt, 0.0]])
+        return np.clip(-self.gain @ err, -1.0, 1.0)
+
+
+def _cartpole_lqr(physics) -> np.ndarray:
+    import mujoco
+    from scipy.linalg import solve_discrete_are
+
+    import copy
+
+    model = copy.copy(physics.model.ptr)
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER  # finite differences do not support RK4
+    data = mujoco.MjData(model)
+    data.qpos[:] = 0.0
+    data.qvel[:] = 0.0
+    data.ctrl[:] = 0.0
+    mujoco.mj_forward(model, data)
+    nv, nu = model.nv, model.nu
+    a = np.zeros((2 * nv, 2 * nv))
+    b = np.zeros((2 * nv, nu))
+    mujoco.mjd_transitionFD(model, data, 1e-6, True, a, b, None, None)
+    q = np.diag([10.0, 50.0, 1.0, 5.0])
+    r = np.eye(nu) * 1.0
+    p = solve_discrete_are(a, b, q, r)
+    return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)

@@ -62,7 +62,7 @@ class _LiberoSuite(Suite):
     def obs_spec(self, image_size: int) -> ObsSpec:
         return ObsSpec(self.cameras(), image_size, self.state_dim)
 
-    def make_env(self, task: Task, image_size: int) -> gym.Env:
+    def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         from suites.robosuite_sim import RobosuiteTaskEnv
 
         return RobosuiteTaskEnv(self, task, image_size)

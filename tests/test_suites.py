@@ -5,7 +5,7 @@ from harness.registry import SUITES, load_plugins
 from suites.base import init_seed
 
 load_plugins()
-DMC = ["dmc-reacher", "dmc-point-mass"]
+DMC = ["dmc-reacher", "dmc-reacher-hard", "dmc-point-mass", "dmc-cartpole"]
 LIBERO = ["libero-spatial", "libero-object", "libero-goal", "libero-long"]
 ALL = DMC + LIBERO
 

@@ -1,0 +1,392 @@
+"""ManiSkill/SAPIEN side of the SIMPLER-style suites: a primitive-built tabletop env and its expert.
+
+Imported only when an env is made. SIMPLER's scenes (Bridge, Google robot) and ManiSkill's YCB
+and cabinet assets need downloads, so the scene is built from ManiSkill's primitive builders: a
+table (ManiSkill's TableSceneBuilder), coloured cubes and cylinders, and a two-drawer cabinet made
+of boxes as a SAPIEN articulation with prismatic joints. Physics runs on the CPU backend; images
+render through Mesa's lavapipe Vulkan driver (see :func:`ensure_vulkan`).
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from harness.errors import HarnessError
+
+
+def ensure_vulkan() -> None:
+    """Select the project's lavapipe ICD when the user chose none (SAPIEN needs Vulkan even on a CPU)."""
+    if os.environ.get("VK_ICD_FILENAMES"):
+        return
+    candidates = [Path(sys.prefix) / "lavapipe" / "lvp_icd.json", Path(__file__).resolve().parent.parent / ".venv" / "lavapipe" / "lvp_icd.json"]
+    for icd in candidates:
+        if icd.exists():
+            os.environ["VK_ICD_FILENAMES"] = str(icd)
+            return
+    raise HarnessError(
+        "no Vulkan driver for SAPIEN: run `bash scripts/fetch_lavapipe.sh .venv/lavapipe` (scripts/setup.sh does) "
+        "or set VK_ICD_FILENAMES to an ICD json"
+    )
+
+
+ensure_vulkan()
+os.environ.setdefault("MS_SKIP_ASSET_DOWNLOAD_PROMPT", "1")  # never ask on stdin; every asset here is built
+
+import sapien  # noqa: E402
+import torch  # noqa: E402
+from mani_skill.envs.sapien_env import BaseEnv  # noqa: E402
+from mani_skill.sensors.camera import CameraConfig  # noqa: E402
+from mani_skill.utils import sapien_utils  # noqa: E402
+from mani_skill.utils.building import actors  # noqa: E402
+from mani_skill.utils.scene_builder.table import TableSceneBuilder  # noqa: E402
+from mani_skill.utils.structs.pose import Pose  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+COLOURS = {
+    "red": (0.85, 0.12, 0.1, 1.0),
+    "green": (0.12, 0.65, 0.18, 1.0),
+    "blue": (0.12, 0.28, 0.85, 1.0),
+    "yellow": (0.92, 0.8, 0.1, 1.0),
+    "purple": (0.55, 0.2, 0.7, 1.0),
+    "orange": (0.95, 0.48, 0.08, 1.0),
+    "wood": (0.55, 0.38, 0.22, 1.0),
+}
+DRAWER_TRAVEL = 0.14  # metres a drawer slides out
+CABINET_X = 0.12  # cabinet centre; drawers open towards the robot (-x)
+DRAWER_Z = {"top": 0.17, "bottom": 0.07}  # drawer centre heights above the table
+
+
+def _build_cabinet(scene, name: str):
+    """A fixed cabinet of boxes with a top and a bottom drawer on prismatic joints (slide along -x)."""
+    wood = sapien.render.RenderMaterial(base_color=COLOURS["wood"], roughness=0.7)
+    knob = sapien.render.RenderMaterial(base_color=(0.1, 0.1, 0.1, 1.0), roughness=0.4)
+    b = scene.create_articulation_builder()
+    body = b.create_link_builder(parent=None)
+    body.set_name("cabinet")
+    d, w, h, t = 0.12, 0.16, 0.24, 0.01  # half depth, half width, height, wall half thickness
+    walls = [
+        ([0, 0, h], [d, w, t]),  # top
+        ([0, 0, t], [d, w, t]),  # floor
+        ([d - t, 0, h / 2], [t, w, h / 2]),  # back
+        ([0, w - t, h / 2], [d, t, h / 2]),  # sides
+        ([0, -w + t, h / 2], [d, t, h / 2]),
+        ([0, 0, h / 2 + 0.005], [d, w, t / 2]),  # shelf between the drawers
+    ]
+    for pos, half in walls:
+        body.add_box_collision(sapien.Pose(pos), half)
+        body.add_box_visual(sapien.Pose(pos), half, material=wood)
+    front = sapien.render.RenderMaterial(base_color=(0.82, 0.72, 0.55, 1.0), roughness=0.6)
+    for level, z in DRAWER_Z.items():
+        drawer = b.create_link_builder(body)
+        drawer.set_name(f"{level}_drawer")
+        dd, dw, dh = d - 2 * t, w - 2 * t - 0.002, 0.045
+        parts = [
+            ([-dd, 0, 0], [t, w - 0.004, dh + 0.004], front),  # front panel, flush with the cabinet
+            ([0, 0, -dh + t], [dd, dw, t], wood),  # drawer floor
+            ([dd - t, 0, 0], [t, dw, dh - 0.01], wood),  # drawer back
+        ]
+        for pos, half, mat in parts:
+            drawer.add_box_collision(sapien.Pose(pos), half)
+            drawer.add_box_visual(sapien.Pose(pos), half, material=mat)
+        # A knob the fingers close on (they close along y in the top-down grasp).
+        drawer.add_box_collision(sapien.Pose([-dd - 0.03, 0, 0.0]), [0.02, 0.012, 0.012])
+        drawer.add_box_visual(sapien.Pose([-dd - 0.03, 0, 0.0]), [0.02, 0.012, 0.012], material=knob)
+        drawer.set_joint_name(f"{level}_joint")
+        drawer.set_joint_properties(
+            type="prismatic", limits=[[0.0, DRAWER_TRAVEL]],
+            # Turned half a circle about z: the joint's +x (opening) points at the robot (-x).
+            pose_in_parent=sapien.Pose([0, 0, z], [0, 0, 0, 1]), pose_in_child=sapien.Pose(q=[0, 0, 0, 1]),
+            friction=0.05, damping=8.0,
+        )
+    cabinet = b.build(name, fix_root_link=True)
+    return cabinet
+
+
+class SimplerSceneEnv(BaseEnv):
+    """A Panda at a table with primitive objects (and optionally a two-drawer cabinet).
+
+    Goals: ``("lift", A)`` (A grasped and 5 cm above its resting height), ``("near", A, B)`` (A
+    released on the table within 6 cm of B, centre to centre, as SIMPLER's move-near),
+    ``("drawer", level, "open"|"close")`` (the drawer's joint past 80% / within 15% of travel).
+    """
+
+    SUPPORTED_ROBOTS = ["panda"]
+
+    def __init__(self, *args, scene_spec: dict[str, Any], camera_size: int = 64, **kwargs: Any) -> None:
+        self.spec = scene_spec
+        self.camera_size = camera_size
+        self.layout: dict[str, Any] = {}
+        super().__init__(*args, robot_uids="panda", **kwargs)
+
+    @property
+    def _default_sensor_configs(self):
+        pose = sapien_utils.look_at(eye=[0.35, 0.0, 0.55], target=[-0.05, 0.0, 0.05])
+        return [CameraConfig("base_camera", pose, self.camera_size, self.camera_size, np.pi / 2.6, 0.01, 100)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(eye=[0.45, 0.35, 0.55], target=[-0.05, 0.0, 0.05])
+        return CameraConfig("render_camera", pose, 256, 256, 1.0, 0.01, 100)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=[-0.615, 0, 0]))
+
+    def _load_scene(self, options: dict):
+        self.table_scene = TableSceneBuilder(self, robot_init_qpos_noise=0.0)
+        self.table_scene.build()
+        self.objects, self.half_height = {}, {}
+        for o in self.spec["objects"]:
+            colour = COLOURS[o["colour"]]
+            if o["kind"] == "cube":
+                hs = o.get("size", 0.02)
+                actor = actors.build_cube(self.scene, half_size=hs, color=colour, name=o["name"],
+                                          initial_pose=sapien.Pose(p=[0, 0, hs]))
+                self.half_height[o["name"]] = hs
+            elif o["kind"] == "cylinder":
+                r, hl = o.get("size", (0.018, 0.035))
+                # ManiSkill's cylinder axis is x: stand it up with a quarter turn about y.
+                actor = actors.build_cylinder(self.scene, radius=r, half_length=hl, color=colour, name=o["name"],
+                                              initial_pose=sapien.Pose(p=[0, 0, hl], q=[0.7071068, 0, 0.7071068, 0]))
+                self.half_height[o["name"]] = hl
+            else:
+                raise ValueError(f"unknown object kind {o['kind']!r}; valid: cube, cylinder")
+            self.objects[o["name"]] = actor
+        self.cabinet = _build_cabinet(self.scene, "cabinet") if self.spec.get("cabinet") else None
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            self.table_scene.initialize(env_idx)
+            for name, (x, y, yaw) in self.layout.get("objects", {}).items():
+                z = self.half_height[name]
+                quat = Rotation.from_euler("z", yaw).as_quat()  # xyzw
+                q = [quat[3], quat[0], quat[1], quat[2]]
+                kind = next(o["kind"] for o in self.spec["objects"] if o["name"] == name)
+                if kind == "cylinder":
+                    q = (Rotation.from_euler("z", yaw) * Rotation.from_euler("y", math.pi / 2)).as_quat()
+                    q = [q[3], q[0], q[1], q[2]]
+                self.objects[name].set_pose(Pose.create_from_pq(torch.tensor([[x, y, z]]), torch.tensor([q])))
+            if self.cabinet is not None:
+                cx, cy = self.layout.get("cabinet_xy", (CABINET_X, 0.0))
+                self.cabinet.set_pose(Pose.create_from_pq(torch.tensor([[cx, cy, 0.0]])))
+                opening = torch.tensor([self.layout.get("drawers", [0.0, 0.0])], dtype=torch.float32)
+                self.cabinet.set_qpos(opening)
+                self.cabinet.set_qvel(torch.zeros_like(opening))
+
+    def _get_obs_extra(self, info: dict):
+        return {"tcp_pose": self.agent.tcp_pose.raw_pose}
+
+    def obj_pos(self, name: str) -> np.ndarray:
+        return self.objects[name].pose.p[0].cpu().numpy().astype(np.float64)
+
+    def drawer_opening(self, level: str) -> float:
+        return float(self.cabinet.qpos[0, ["top", "bottom"].index(level)])
+
+    def knob_pos(self, level: str) -> np.ndarray:
+        link = next(lk for lk in self.cabinet.links if lk.name == f"{level}_drawer")
+        p = link.pose.p[0].cpu().numpy().astype(np.float64)
+        return p + np.array([-(0.12 - 0.02) - 0.03, 0.0, 0.0])
+
+    def goal_holds(self, goal: tuple) -> bool:
+        kind = goal[0]
+        if kind == "lift":
+            a = goal[1]
+            grasped = bool(self.agent.is_grasping(self.objects[a])[0])
+            return grasped and self.obj_pos(a)[2] > self.half_height[a] + 0.05
+        if kind == "near":
+            a, b = goal[1], goal[2]
+            pa, pb = self.obj_pos(a), self.obj_pos(b)
+            released = not bool(self.agent.is_grasping(self.objects[a])[0])
+            on_table = pa[2] < self.half_height[a] + 0.01
+            return released and on_table and float(np.linalg.norm(pa[:2] - pb[:2])) < 0.06
+        if kind == "drawer":
+            q = self.drawer_opening(goal[1])
+            return q > 0.8 * DRAWER_TRAVEL if goal[2] == "open" else q < 0.15 * DRAWER_TRAVEL
+        raise ValueError(f"unknown goal {kind!r}; valid: lift, near, drawer")
+
+    def evaluate(self):
+        ok = all(self.goal_holds(tuple(g)) for g in self.spec["goals"])
+        return {"success": torch.tensor([ok])}
+
+    def compute_dense_reward(self, obs, action, info):
+        return info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs, action, info):
+        return info["success"].float()
+
+
+class ManiSkillTaskEnv(gym.Env):
+    """Gymnasium env of one SIMPLER-style task over :class:`SimplerSceneEnv` (one env, CPU physics)."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+    render_mode = "rgb_array"
+
+    def __init__(self, suite, task, image_size: int, variant: str | None = None) -> None:
+        self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
+        self.instruction = task.instruction
+        self.cameras = suite.cameras()
+        self.max_episode_steps = task.max_episode_steps
+        spec = {"objects": task.params["objects"], "goals": task.params["goals"],
+                "cabinet": task.params.get("cabinet", False)}
+        self.ms = SimplerSceneEnv(
+            scene_spec=spec, camera_size=image_size, obs_mode="rgb", control_mode="pd_ee_delta_pose",
+            sim_backend="physx_cpu", render_backend="sapien_cpu", num_envs=1, render_mode=None,
+        )
+        self.observation_space = gym.spaces.Dict(
+            {
+                "images": gym.spaces.Dict(
+                    {c: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in self.cameras}
+                ),
+                "state": gym.spaces.Box(-np.inf, np.inf, (suite.state_dim,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
+        self.tcp = np.zeros(7)
+        self._t = 0
+
+    def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
+        images = {c: raw["sensor_data"][c]["rgb"][0].cpu().numpy().astype(np.uint8) for c in self.cameras}
+        tcp = raw["extra"]["tcp_pose"][0].cpu().numpy().astype(np.float64)  # p (3), q wxyz (4)
+        self.tcp = tcp
+        rotvec = Rotation.from_quat([tcp[4], tcp[5], tcp[6], tcp[3]]).as_rotvec()
+        fingers = raw["agent"]["qpos"][0, -2:].cpu().numpy()
+        return {"images": images, "state": np.concatenate([tcp[:3], rotvec, fingers]).astype(np.float32)}
+
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, Any]:
+        p = self.task.params
+        slots = {o["name"]: np.array(o["xy"], np.float64) for o in p["objects"]}
+        for group in p.get("shuffle", []):
+            perm = rng.permutation(len(group))
+            base = [slots[n].copy() for n in group]
+            for n, j in zip(group, perm):
+                slots[n] = base[j]
+        jitter = float(p.get("jitter", 0.02))
+        layout: dict[str, Any] = {"objects": {}}
+        for o in p["objects"]:
+            xy = slots[o["name"]] + rng.uniform(-jitter, jitter, 2)
+            layout["objects"][o["name"]] = (float(xy[0]), float(xy[1]), float(rng.uniform(-0.3, 0.3)))
+        if p.get("cabinet"):
+            layout["cabinet_xy"] = (CABINET_X + rng.uniform(-0.015, 0.015), rng.uniform(-0.03, 0.03))
+            layout["drawers"] = [float(rng.uniform(*p["start_opening"][lv])) for lv in ("top", "bottom")]
+        return layout
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        from suites.base import init_seed
+
+        options = options or {}
+        index = int(options.get("init_index", 0))
+        split = options.get("split", "eval")
+        s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
+        super().reset(seed=s)
+        self.ms.layout = self.sample_layout(np.random.default_rng(s))
+        raw, _ = self.ms.reset(seed=s)
+        self._t = 0
+        return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
+
+    def is_success(self) -> bool:
+        return bool(self.ms.evaluate()["success"][0])
+
+    def step(self, action: np.ndarray):
+        action = np.clip(np.asarray(action, np.float32), -1.0, 1.0)
+        raw, _, _, _, info = self.ms.step(torch.from_numpy(action)[None])
+        self._t += 1
+        success = bool(info["success"][0])
+        truncated = self._t >= self.max_episode_steps and not success
+        return self._obs(raw), float(success), success, truncated, {"is_success": success, "instruction": self.instruction}
+
+    def close(self) -> None:
+        ms = getattr(self, "ms", None)
+        if ms is not None:
+            ms.close()
+            self.ms = None
+
+
+class SimplerExpert:
+    """Scripted ``pd_ee_delta_pose`` expert with privileged poses: pick-and-lift, move-near, drawers.
+
+    ManiSkill's motion planners plan joint-space paths (``pd_joint_pos``); the suite's action
+    space is end-effector deltas, as SIMPLER's policies use, so the expert scripts waypoints in
+    that space directly: above, down, close, lift, (carry, lower, open, retreat).
+    """
+
+    gain = 8.0  # action units per metre (an action of 1 moves the target 10 cm)
+
+    def reset(self, env: gym.Env) -> None:
+        self.phase, self.count = None, 0
+
+    def _towards(self, env, target: np.ndarray, grip: float) -> tuple[np.ndarray, float]:
+        err = target - env.tcp[:3]
+        action = np.zeros(7)
+        action[:3] = np.clip(self.gain * err, -1.0, 1.0)
+        action[6] = grip
+        return action, float(np.linalg.norm(err))
+
+    def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
+        genv = env.unwrapped
+        ms: SimplerSceneEnv = genv.ms
+        goal = tuple(ms.spec["goals"][0])
+        self.count += 1
+        if goal[0] == "drawer":
+            plan = self._drawer_plan(ms, goal)
+        else:
+            plan = self._pick_plan(ms, goal)
+        order = list(plan)
+        if self.phase is None:
+            self.phase = order[0]
+        target, grip, tol, hold = plan[self.phase]
+        action, dist = self._towards(genv, target, grip)
+        if (dist < tol and self.count >= hold) or self.count > 60:
+            i = order.index(self.phase)
+            if i + 1 < len(order):
+                self.phase, self.count = order[i + 1], 0
+        return action
+
+    def _pick_plan(self, ms: SimplerSceneEnv, goal: tuple) -> dict[str, tuple]:
+        a = goal[1]
+        p = ms.obj_pos(a)
+        if self.phase in (None, "above", "down"):
+            self.grasp_xy = p[:2]
+        gz = max(p[2], 0.015)
+        plan = {
+            "above": (np.array([*self.grasp_xy, gz + 0.1]), 1.0, 0.015, 2),
+            "down": (np.array([*self.grasp_xy, gz]), 1.0, 0.008, 2),
+            "close": (np.array([*self.grasp_xy, gz]), -1.0, 1.0, 6),
+            "lift": (np.array([*self.grasp_xy, 0.16]), -1.0, 0.015, 2),
+        }
+        if goal[0] == "near":
+            b = ms.obj_pos(goal[2])
+            start = self.grasp_xy
+            away = (start - b[:2]) / max(np.linalg.norm(start - b[:2]), 1e-6)
+            dest = b[:2] + 0.045 * away  # beside B, on the side A came from
+            h = ms.half_height[a]
+            plan.update({
+                "carry": (np.array([*dest, 0.16]), -1.0, 0.015, 2),
+                "lower": (np.array([*dest, h + 0.006]), -1.0, 0.008, 2),
+                "open": (np.array([*dest, h + 0.006]), 1.0, 1.0, 6),
+                "retreat": (np.array([*dest, 0.16]), 1.0, 0.0, 10**6),
+            })
+        else:
+            plan["hold"] = (np.array([*self.grasp_xy, 0.16]), -1.0, 0.0, 10**6)
+        return plan
+
+    def _drawer_plan(self, ms: SimplerSceneEnv, goal: tuple) -> dict[str, tuple]:
+        level, how = goal[1], goal[2]
+        k = ms.knob_pos(level)
+        if how == "open":
+            return {
+                "approach": (k + np.array([-0.06, 0.0, 0.0]), 1.0, 0.015, 2),
+                "reach": (k + np.array([0.005, 0.0, 0.0]), 1.0, 0.008, 2),
+                "close": (k + np.array([0.005, 0.0, 0.0]), -1.0, 1.0, 6),
+                "pull": (k + np.array([-0.06, 0.0, 0.0]), -1.0, 0.0, 10**6),
+            }
+        # Close: push the front panel (just above the knob) towards the cabinet with a closed hand.
+        front = k + np.array([0.03, 0.0, 0.03])
+        return {
+            "approach": (front + np.array([-0.08, 0.0, 0.0]), -1.0, 0.015, 2),
+            "push": (front + np.array([0.2, 0.0, 0.0]), -1.0, 0.0, 10**6),
+        }

@@ -1,0 +1,137 @@
+"""SIMPLER-style suites on ManiSkill 3 / SAPIEN: pick, move-near and drawer tasks.
+
+SIMPLER-Env evaluates real-robot policies in simulated copies of the Bridge and Google-robot
+scenes; those scenes need a download, so these suites keep SIMPLER's three task families on a
+primitive-built tabletop: **pick** (grasp the named object and lift it), **move** ("move the red
+cube near the blue cube"), **drawer** (open or close the top or bottom drawer of a cabinet built
+from boxes). Instructions come from the task parameters. SIMPLER's visual-matching idea becomes
+the suites' robustness variants. Places are named as the camera sees the table.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+
+from harness.registry import SUITES
+from harness.specs import ActionSpec, ObsSpec, Task
+from suites.base import Suite, SuiteConfig
+
+
+@dataclass
+class SimplerConfig(SuiteConfig):
+    """Settings of the SIMPLER-style suites (one static camera, as SIMPLER's policies see)."""
+
+    max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
+
+
+def _obj(name: str, kind: str, colour: str, xy: tuple[float, float]) -> dict[str, Any]:
+    return {"name": name, "kind": kind, "colour": colour, "xy": xy}
+
+
+class _SimplerSuite(Suite):
+    Config = SimplerConfig
+    control_hz = 20.0  # ManiSkill's default control rate for the Panda tabletop tasks
+    default_max_steps = 80
+    expert_version = "simpler-ee-delta-1"
+    state_dim = 8  # TCP position, orientation (rotation vector), two finger joints
+
+    @property
+    def max_steps(self) -> int:
+        return self.cfg.max_episode_steps or self.default_max_steps
+
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.cfg.cameras) or ("base_camera",)
+
+    def action_spec(self) -> ActionSpec:
+        # pd_ee_delta_pose: position (1 = 10 cm), rotation (1 = 0.1 rad), gripper (1 open, -1 closed).
+        return ActionSpec(7, (-1.0,) * 7, (1.0,) * 7)
+
+    def obs_spec(self, image_size: int) -> ObsSpec:
+        return ObsSpec(self.cameras(), image_size, self.state_dim)
+
+    def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
+        from suites.maniskill_sim import ManiSkillTaskEnv
+
+        return ManiSkillTaskEnv(self, task, image_size, variant=variant)
+
+    def expert(self, task: Task):
+        from suites.maniskill_sim import SimplerExpert
+
+        return SimplerExpert()
+
+    def _task(self, tid: str, instruction: str, objects: list[dict], goals: list[tuple], **params: Any) -> Task:
+        return Task(tid, instruction, self.max_steps, {"objects": objects, "goals": goals, **params})
+
+    def source_tasks(self) -> list[Task]:
+        # Shared by the three suites: the same skills on colours no target task uses.
+        objs = [_obj("orange_cube", "cube", "orange", (-0.05, -0.12)), _obj("purple_cube", "cube", "purple", (-0.05, 0.12)),
+                _obj("orange_cylinder", "cylinder", "orange", (0.08, 0.0))]
+        return [
+            self._task("source-pick-orange-cube", "pick up the orange cube", objs, [("lift", "orange_cube")]),
+            self._task("source-pick-purple-cube", "pick up the purple cube", objs, [("lift", "purple_cube")]),
+            self._task("source-pick-orange-cylinder", "pick up the orange cylinder", objs, [("lift", "orange_cylinder")]),
+            self._task("source-move-orange-purple", "move the orange cube near the purple cube", objs,
+                       [("near", "orange_cube", "purple_cube")]),
+        ]
+
+
+_PICK_OBJECTS = [
+    _obj("red_cube", "cube", "red", (-0.06, -0.14)),
+    _obj("blue_cube", "cube", "blue", (-0.06, 0.0)),
+    _obj("green_cylinder", "cylinder", "green", (-0.06, 0.14)),
+    _obj("yellow_cube", "cube", "yellow", (0.08, -0.07)),
+    _obj("red_cylinder", "cylinder", "red", (0.08, 0.07)),
+]
+
+
+@SUITES.register("simpler-pick")
+class SimplerPick(_SimplerSuite):
+    """SIMPLER-style pick: grasp and lift the object named by colour and shape (ManiSkill Panda)."""
+
+    default_max_steps = 70
+
+    def tasks(self) -> list[Task]:
+        names = [o["name"] for o in _PICK_OBJECTS]
+        return [
+            self._task(f"pick-{o['name'].replace('_', '-')}", f"pick up the {o['colour']} {o['kind']}", _PICK_OBJECTS,
+                       [("lift", o["name"])], shuffle=[names])
+            for o in _PICK_OBJECTS
+        ]
+
+
+@SUITES.register("simpler-move")
+class SimplerMove(_SimplerSuite):
+    """SIMPLER-style move near: move one named cube next to another (ManiSkill Panda)."""
+
+    default_max_steps = 110
+
+    def tasks(self) -> list[Task]:
+        objs = [_obj("red_cube", "cube", "red", (-0.07, -0.13)), _obj("blue_cube", "cube", "blue", (-0.07, 0.13)),
+                _obj("green_cube", "cube", "green", (0.09, 0.0))]
+        names = [o["name"] for o in objs]
+        pairs = [("red", "blue"), ("blue", "green"), ("green", "red"), ("red", "green"), ("blue", "red")]
+        return [
+            self._task(f"move-{a}-near-{b}", f"move the {a} cube near the {b} cube", objs,
+                       [("near", f"{a}_cube", f"{b}_cube")], shuffle=[names])
+            for a, b in pairs
+        ]
+
+
+@SUITES.register("simpler-drawer")
+class SimplerDrawer(_SimplerSuite):
+    """SIMPLER-style drawer: open or close the top or bottom drawer of a cabinet (ManiSkill Panda)."""
+
+    default_max_steps = 90
+
+    def tasks(self) -> list[Task]:
+        closed, opened = (0.0, 0.01), (0.1, 0.14)
+        out = []
+        for level in ("top", "bottom"):
+            other = "bottom" if level == "top" else "top"
+            for how in ("open", "close"):
+                start = {level: closed if how == "open" else opened, other: closed if how == "close" else opened}
+                out.append(self._task(f"{how}-{level}-drawer", f"{how} the {level} drawer", [],
+                                      [("drawer", level, how)], cabinet=True, start_opening=start))
+        return out
