@@ -57,55 +57,63 @@ COLOURS = {
     "orange": (0.95, 0.48, 0.08, 1.0),
     "wood": (0.55, 0.38, 0.22, 1.0),
 }
-DRAWER_TRAVEL = 0.14  # metres a drawer slides out
+DRAWER_TRAVEL = 0.12  # metres a drawer slides out
 CABINET_X = 0.12  # cabinet centre; drawers open towards the robot (-x)
-DRAWER_Z = {"top": 0.17, "bottom": 0.07}  # drawer centre heights above the table
+DRAWER_Y = {"left": -0.085, "right": 0.085}  # side by side, as the camera sees them (left is -y)
+DRAWER_Z = 0.065  # drawer centre height above the table
+KNOB_OUT = 0.05  # knob centre in front of the drawer's front face
 
 
 def _build_cabinet(scene, name: str):
-    """A fixed cabinet of boxes with a top and a bottom drawer on prismatic joints (slide along -x)."""
+    """A fixed, low cabinet of boxes with a left and a right drawer on prismatic joints (sliding along -x).
+
+    Side by side rather than stacked: the hand (10 cm tall above the fingertips) grasps a knob
+    from above, which a drawer above it would block.
+    """
     wood = sapien.render.RenderMaterial(base_color=COLOURS["wood"], roughness=0.7)
     knob = sapien.render.RenderMaterial(base_color=(0.1, 0.1, 0.1, 1.0), roughness=0.4)
+    front = sapien.render.RenderMaterial(base_color=(0.82, 0.72, 0.55, 1.0), roughness=0.6)
     b = scene.create_articulation_builder()
     body = b.create_link_builder(parent=None)
     body.set_name("cabinet")
-    d, w, h, t = 0.12, 0.16, 0.24, 0.01  # half depth, half width, height, wall half thickness
+    d, w, h, t = 0.12, 0.17, 0.13, 0.008  # half depth, half width, height, wall half thickness
     walls = [
         ([0, 0, h], [d, w, t]),  # top
         ([0, 0, t], [d, w, t]),  # floor
         ([d - t, 0, h / 2], [t, w, h / 2]),  # back
         ([0, w - t, h / 2], [d, t, h / 2]),  # sides
         ([0, -w + t, h / 2], [d, t, h / 2]),
-        ([0, 0, h / 2 + 0.005], [d, w, t / 2]),  # shelf between the drawers
+        ([0, 0, h / 2], [d, t, h / 2]),  # divider between the drawers
     ]
     for pos, half in walls:
         body.add_box_collision(sapien.Pose(pos), half)
         body.add_box_visual(sapien.Pose(pos), half, material=wood)
-    front = sapien.render.RenderMaterial(base_color=(0.82, 0.72, 0.55, 1.0), roughness=0.6)
-    for level, z in DRAWER_Z.items():
+    for side, y in DRAWER_Y.items():
         drawer = b.create_link_builder(body)
-        drawer.set_name(f"{level}_drawer")
-        dd, dw, dh = d - 2 * t, w - 2 * t - 0.002, 0.045
+        drawer.set_name(f"{side}_drawer")
+        dd, dw, dh = d - 2 * t, 0.07, 0.04
         parts = [
-            ([-dd, 0, 0], [t, w - 0.004, dh + 0.004], front),  # front panel, flush with the cabinet
+            ([-dd, 0, 0], [t, dw + 0.006, dh + 0.01], front),  # front panel
             ([0, 0, -dh + t], [dd, dw, t], wood),  # drawer floor
             ([dd - t, 0, 0], [t, dw, dh - 0.01], wood),  # drawer back
         ]
         for pos, half, mat in parts:
             drawer.add_box_collision(sapien.Pose(pos), half)
             drawer.add_box_visual(sapien.Pose(pos), half, material=mat)
-        # A knob the fingers close on (they close along y in the top-down grasp).
-        drawer.add_box_collision(sapien.Pose([-dd - 0.03, 0, 0.0]), [0.02, 0.012, 0.012])
-        drawer.add_box_visual(sapien.Pose([-dd - 0.03, 0, 0.0]), [0.02, 0.012, 0.012], material=knob)
-        drawer.set_joint_name(f"{level}_joint")
+        # The knob: a post the fingers pinch from above (they close along y).
+        kx = -dd - t - KNOB_OUT
+        drawer.add_box_collision(sapien.Pose([kx + 0.025, 0, 0]), [0.025, 0.006, 0.006])  # stem
+        drawer.add_box_visual(sapien.Pose([kx + 0.025, 0, 0]), [0.025, 0.006, 0.006], material=knob)
+        drawer.add_box_collision(sapien.Pose([kx, 0, 0]), [0.012, 0.012, 0.015])
+        drawer.add_box_visual(sapien.Pose([kx, 0, 0]), [0.012, 0.012, 0.015], material=knob)
+        drawer.set_joint_name(f"{side}_joint")
         drawer.set_joint_properties(
             type="prismatic", limits=[[0.0, DRAWER_TRAVEL]],
             # Turned half a circle about z: the joint's +x (opening) points at the robot (-x).
-            pose_in_parent=sapien.Pose([0, 0, z], [0, 0, 0, 1]), pose_in_child=sapien.Pose(q=[0, 0, 0, 1]),
-            friction=0.05, damping=8.0,
+            pose_in_parent=sapien.Pose([0, y, DRAWER_Z], [0, 0, 0, 1]), pose_in_child=sapien.Pose(q=[0, 0, 0, 1]),
+            friction=0.05, damping=5.0,
         )
-    cabinet = b.build(name, fix_root_link=True)
-    return cabinet
+    return b.build(name, fix_root_link=True)
 
 
 class SimplerSceneEnv(BaseEnv):
@@ -113,7 +121,7 @@ class SimplerSceneEnv(BaseEnv):
 
     Goals: ``("lift", A)`` (A grasped and 5 cm above its resting height), ``("near", A, B)`` (A
     released on the table within 6 cm of B, centre to centre, as SIMPLER's move-near),
-    ``("drawer", level, "open"|"close")`` (the drawer's joint past 80% / within 15% of travel).
+    ``("drawer", side, "open"|"close")`` (the drawer's joint past 80% / within 15% of travel).
     """
 
     SUPPORTED_ROBOTS = ["panda"]
@@ -126,8 +134,9 @@ class SimplerSceneEnv(BaseEnv):
 
     @property
     def _default_sensor_configs(self):
-        pose = sapien_utils.look_at(eye=[0.35, 0.0, 0.55], target=[-0.05, 0.0, 0.05])
-        return [CameraConfig("base_camera", pose, self.camera_size, self.camera_size, np.pi / 2.6, 0.01, 100)]
+        eye, target = self.spec.get("camera", ([0.3, 0.0, 0.45], [-0.06, 0.0, 0.06]))
+        pose = sapien_utils.look_at(eye=eye, target=target)
+        return [CameraConfig("base_camera", pose, self.camera_size, self.camera_size, np.pi / 3.2, 0.01, 100)]
 
     @property
     def _default_human_render_camera_configs(self):
@@ -184,13 +193,14 @@ class SimplerSceneEnv(BaseEnv):
     def obj_pos(self, name: str) -> np.ndarray:
         return self.objects[name].pose.p[0].cpu().numpy().astype(np.float64)
 
-    def drawer_opening(self, level: str) -> float:
-        return float(self.cabinet.qpos[0, ["top", "bottom"].index(level)])
+    def drawer_opening(self, side: str) -> float:
+        joint = next(j for j in self.cabinet.active_joints if j.name == f"{side}_joint")
+        return float(self.cabinet.qpos[0, self.cabinet.active_joints.index(joint)])
 
-    def knob_pos(self, level: str) -> np.ndarray:
-        link = next(lk for lk in self.cabinet.links if lk.name == f"{level}_drawer")
+    def knob_pos(self, side: str) -> np.ndarray:
+        link = next(lk for lk in self.cabinet.links if lk.name == f"{side}_drawer")
         p = link.pose.p[0].cpu().numpy().astype(np.float64)
-        return p + np.array([-(0.12 - 0.02) - 0.03, 0.0, 0.0])
+        return p + np.array([-(0.12 - 2 * 0.008) - 0.008 - KNOB_OUT, 0.0, 0.0])
 
     def goal_holds(self, goal: tuple) -> bool:
         kind = goal[0]
@@ -233,6 +243,8 @@ class ManiSkillTaskEnv(gym.Env):
         self.max_episode_steps = task.max_episode_steps
         spec = {"objects": task.params["objects"], "goals": task.params["goals"],
                 "cabinet": task.params.get("cabinet", False)}
+        if "camera" in task.params:
+            spec["camera"] = task.params["camera"]
         self.ms = SimplerSceneEnv(
             scene_spec=spec, camera_size=image_size, obs_mode="rgb", control_mode="pd_ee_delta_pose",
             sim_backend="physx_cpu", render_backend="sapien_cpu", num_envs=1, render_mode=None,
@@ -272,7 +284,7 @@ class ManiSkillTaskEnv(gym.Env):
             layout["objects"][o["name"]] = (float(xy[0]), float(xy[1]), float(rng.uniform(-0.3, 0.3)))
         if p.get("cabinet"):
             layout["cabinet_xy"] = (CABINET_X + rng.uniform(-0.015, 0.015), rng.uniform(-0.03, 0.03))
-            layout["drawers"] = [float(rng.uniform(*p["start_opening"][lv])) for lv in ("top", "bottom")]
+            layout["drawers"] = [float(rng.uniform(*p["start_opening"][side])) for side in DRAWER_Y]
         return layout
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -359,11 +371,12 @@ class SimplerExpert:
             "lift": (np.array([*self.grasp_xy, 0.16]), -1.0, 0.015, 2),
         }
         if goal[0] == "near":
-            b = ms.obj_pos(goal[2])
-            start = self.grasp_xy
-            away = (start - b[:2]) / max(np.linalg.norm(start - b[:2]), 1e-6)
-            dest = b[:2] + 0.045 * away  # beside B, on the side A came from
-            h = ms.half_height[a]
+            if self.phase in (None, "above", "down", "close", "lift"):
+                # Beside B along x: the fingers close along y, so neither finger passes between the cubes.
+                b = ms.obj_pos(goal[2])
+                side = np.sign(self.grasp_xy[0] - b[0]) or -1.0
+                self.dest = b[:2] + np.array([0.05 * side, 0.0])  # fixed once carrying starts
+            dest, h = self.dest, ms.half_height[a]
             plan.update({
                 "carry": (np.array([*dest, 0.16]), -1.0, 0.015, 2),
                 "lower": (np.array([*dest, h + 0.006]), -1.0, 0.008, 2),
@@ -375,18 +388,18 @@ class SimplerExpert:
         return plan
 
     def _drawer_plan(self, ms: SimplerSceneEnv, goal: tuple) -> dict[str, tuple]:
-        level, how = goal[1], goal[2]
-        k = ms.knob_pos(level)
-        if how == "open":
+        side, how = goal[1], goal[2]
+        k = ms.knob_pos(side)
+        if how == "open":  # pinch the knob from above, then pull (the target moves with the drawer)
             return {
-                "approach": (k + np.array([-0.06, 0.0, 0.0]), 1.0, 0.015, 2),
-                "reach": (k + np.array([0.005, 0.0, 0.0]), 1.0, 0.008, 2),
-                "close": (k + np.array([0.005, 0.0, 0.0]), -1.0, 1.0, 6),
+                "above": (k + np.array([0.0, 0.0, 0.08]), 1.0, 0.012, 2),
+                "down": (k + np.array([0.0, 0.0, 0.0]), 1.0, 0.006, 2),
+                "close": (k, -1.0, 1.0, 6),
                 "pull": (k + np.array([-0.06, 0.0, 0.0]), -1.0, 0.0, 10**6),
             }
-        # Close: push the front panel (just above the knob) towards the cabinet with a closed hand.
-        front = k + np.array([0.03, 0.0, 0.03])
+        # Close: lower a closed hand in front of the knob, then push the knob home.
         return {
-            "approach": (front + np.array([-0.08, 0.0, 0.0]), -1.0, 0.015, 2),
-            "push": (front + np.array([0.2, 0.0, 0.0]), -1.0, 0.0, 10**6),
+            "above": (k + np.array([-0.04, 0.0, 0.08]), -1.0, 0.012, 2),
+            "down": (k + np.array([-0.04, 0.0, 0.0]), -1.0, 0.008, 2),
+            "push": (k + np.array([0.2, 0.0, 0.0]), -1.0, 0.0, 10**6),
         }

@@ -198,6 +198,11 @@ class RobosuiteTaskEnv(gym.Env):
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         ctx.update_offscreen_size(self.image_size, self.image_size)
 
+    def _make_current(self) -> None:
+        # robosuite renders into whichever GL context is current; with several envs in a process
+        # (an eval group, dm_control beside it) that is another env's context unless made current here.
+        self.rs.sim._render_context_offscreen.gl_ctx.make_current()
+
     def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
         self.raw_obs = raw
         # robosuite renders in OpenGL convention (bottom row first): flip to the usual top-down image.
@@ -236,6 +241,7 @@ class RobosuiteTaskEnv(gym.Env):
         s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
         super().reset(seed=s)
         self.rs.layout = self.sample_layout(np.random.default_rng(s))
+        self._make_current()
         raw = self.rs.reset()
         self._t = 0
         return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
@@ -245,6 +251,7 @@ class RobosuiteTaskEnv(gym.Env):
 
     def step(self, action: np.ndarray):
         action = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        self._make_current()
         raw, _, _, _ = self.rs.step(action)
         self._t += 1
         success = self.is_success()

@@ -3,7 +3,7 @@
 SIMPLER-Env evaluates real-robot policies in simulated copies of the Bridge and Google-robot
 scenes; those scenes need a download, so these suites keep SIMPLER's three task families on a
 primitive-built tabletop: **pick** (grasp the named object and lift it), **move** ("move the red
-cube near the blue cube"), **drawer** (open or close the top or bottom drawer of a cabinet built
+cube near the blue cube"), **drawer** (open or close the left or right drawer of a cabinet built
 from boxes). Instructions come from the task parameters. SIMPLER's visual-matching idea becomes
 the suites' robustness variants. Places are named as the camera sees the table.
 """
@@ -119,19 +119,24 @@ class SimplerMove(_SimplerSuite):
         ]
 
 
+# In front of the cabinet and to the robot's right, so the drawer fronts face the camera.
+_DRAWER_CAMERA = ([-0.3, -0.5, 0.42], [0.02, 0.0, 0.06])
+
+
 @SUITES.register("simpler-drawer")
 class SimplerDrawer(_SimplerSuite):
-    """SIMPLER-style drawer: open or close the top or bottom drawer of a cabinet (ManiSkill Panda)."""
+    """SIMPLER-style drawer: open or close the left or right drawer of a cabinet (ManiSkill Panda)."""
 
     default_max_steps = 90
 
     def tasks(self) -> list[Task]:
-        closed, opened = (0.0, 0.01), (0.1, 0.14)
+        closed, opened = (0.0, 0.01), (0.09, 0.12)
         out = []
-        for level in ("top", "bottom"):
-            other = "bottom" if level == "top" else "top"
+        for side in ("left", "right"):
+            other = "right" if side == "left" else "left"
             for how in ("open", "close"):
-                start = {level: closed if how == "open" else opened, other: closed if how == "close" else opened}
-                out.append(self._task(f"{how}-{level}-drawer", f"{how} the {level} drawer", [],
-                                      [("drawer", level, how)], cabinet=True, start_opening=start))
+                start = {side: closed if how == "open" else opened, other: closed if how == "close" else opened}
+                out.append(self._task(f"{how}-{side}-drawer", f"{how} the {side} drawer", [],
+                                      [("drawer", side, how)], cabinet=True, start_opening=start,
+                                      camera=_DRAWER_CAMERA))
         return out

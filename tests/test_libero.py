@@ -96,3 +96,22 @@ def test_object_layout_shuffles_with_the_initial_state():
     finally:
         env.close()
     assert len(set(where)) > 1
+
+
+def test_envs_sharing_a_process_render_their_own_scene():
+    """robosuite renders into the current GL context; each env must make its own current first
+    (here a dm-control env renders in between, as in a test session or a mixed eval group)."""
+    suite = SUITES.get("libero-goal").cls()
+    other = SUITES.get("dmc-reacher").cls()
+    a = suite.make_env(suite.tasks()[0], 24)
+    b = other.make_env(other.tasks()[0], 24)
+    try:
+        first, _ = a.reset(options={"init_index": 0})
+        b.reset(options={"init_index": 5})
+        b.step(np.zeros(2))
+        again, _ = a.reset(options={"init_index": 0})
+    finally:
+        a.close()
+        b.close()
+    for cam in first["images"]:
+        np.testing.assert_array_equal(first["images"][cam], again["images"][cam])

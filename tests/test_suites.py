@@ -7,12 +7,31 @@ from suites.base import init_seed
 load_plugins()
 DMC = ["dmc-reacher", "dmc-reacher-hard", "dmc-point-mass", "dmc-cartpole"]
 LIBERO = ["libero-spatial", "libero-object", "libero-goal", "libero-long"]
-ALL = DMC + LIBERO
+SIMPLER = ["simpler-pick", "simpler-move", "simpler-drawer"]
+ALL = DMC + LIBERO + SIMPLER
+SIZE = 32
+_ENVS: dict = {}
 
 
 @pytest.fixture(params=ALL)
 def suite(request):
     return SUITES.get(request.param).cls()
+
+
+def _env(suite, task):
+    """One env per (suite, cameras, task) for the whole module: robosuite and SAPIEN envs take seconds to build."""
+    key = (suite.name, suite.obs_spec(SIZE).cameras, task.id)
+    if key not in _ENVS:
+        _ENVS[key] = suite.make_env(task, SIZE)
+    return _ENVS[key]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _close_envs():
+    yield
+    for env in _ENVS.values():
+        env.close()
+    _ENVS.clear()
 
 
 def _expert_runs(suite):
@@ -37,42 +56,34 @@ def test_source_tasks_are_disjoint_from_targets(suite):
     assert len(sources) >= 4
     assert not {t.id for t in targets} & {t.id for t in sources}
     assert not {t.instruction for t in targets} & {t.instruction for t in sources}
-    env = suite.make_env(sources[0], 16)
-    obs, info = env.reset(options={"init_index": 0})
-    env.close()
+    obs, info = _env(suite, sources[0]).reset(options={"init_index": 0})
     assert info["instruction"] == sources[0].instruction
 
 
 def test_env_contract(suite):
     task = suite.tasks()[0]
-    env = suite.make_env(task, 40)
-    try:
-        obs, info = env.reset(options={"init_index": 3, "split": "eval"})
-        assert env.observation_space.contains(obs)
-        assert tuple(obs["images"]) == suite.obs_spec(40).cameras
-        for img in obs["images"].values():
-            assert img.shape == (40, 40, 3) and img.dtype == np.uint8 and img.std() > 1  # a real picture
-        assert obs["state"].shape == (suite.obs_spec(40).state_dim,)
-        assert env.unwrapped.instruction == task.instruction == info["instruction"]
-        spec = suite.action_spec()
-        assert env.action_space.shape == (spec.dim,)
-        _, _, term, trunc, info = env.step(np.zeros(spec.dim))
-        assert isinstance(info["is_success"], bool)
-    finally:
-        env.close()
+    env = _env(suite, task)
+    obs, info = env.reset(options={"init_index": 3, "split": "eval"})
+    assert env.observation_space.contains(obs)
+    assert tuple(obs["images"]) == suite.obs_spec(SIZE).cameras
+    for img in obs["images"].values():
+        assert img.shape == (SIZE, SIZE, 3) and img.dtype == np.uint8 and img.std() > 1  # a real picture
+    assert obs["state"].shape == (suite.obs_spec(SIZE).state_dim,)
+    assert env.unwrapped.instruction == task.instruction == info["instruction"]
+    spec = suite.action_spec()
+    assert env.action_space.shape == (spec.dim,)
+    _, _, term, trunc, info = env.step(np.zeros(spec.dim))
+    assert isinstance(info["is_success"], bool)
 
 
 def test_initial_states_reproducible_from_index_and_splits_disjoint(suite):
-    task = suite.tasks()[1]
-    env = suite.make_env(task, 32)
-    try:
-        a, _ = env.reset(options={"init_index": 7, "split": "eval"})
-        env.reset(options={"init_index": 2, "split": "eval"})
-        b, _ = env.reset(options={"init_index": 7, "split": "eval"})
-        c, _ = env.reset(options={"init_index": 7, "split": "demo"})
-    finally:
-        env.close()
-    cam = suite.obs_spec(32).cameras[0]
+    task = suite.tasks()[0]
+    env = _env(suite, task)
+    a, _ = env.reset(options={"init_index": 7, "split": "eval"})
+    env.reset(options={"init_index": 2, "split": "eval"})
+    b, _ = env.reset(options={"init_index": 7, "split": "eval"})
+    c, _ = env.reset(options={"init_index": 7, "split": "demo"})
+    cam = suite.obs_spec(SIZE).cameras[0]
     np.testing.assert_array_equal(a["images"][cam], b["images"][cam])
     np.testing.assert_array_equal(a["state"], b["state"])
     # Some suites observe only proprio (objects move, the arm starts alike): the picture must differ.
@@ -85,28 +96,25 @@ def test_initial_states_reproducible_from_index_and_splits_disjoint(suite):
 def test_expert_succeeds_and_zero_policy_does_not(suite):
     """The expert solves >= 90% of episodes; doing nothing solves almost none (the task is real)."""
     expert_ok = zero_ok = n = 0
-    suite = type(suite)(type(suite).Config(cameras=suite.obs_spec(16).cameras[:1]))  # one camera is enough
+    zero = np.zeros(suite.action_spec().dim)
     for task, seeds in _expert_runs(suite):
-        env = suite.make_env(task, 16)
-        try:
-            for i in seeds:
-                for policy in ("expert", "zero"):
-                    obs, _ = env.reset(options={"init_index": i, "split": "demo"})
-                    expert = suite.expert(task)
-                    expert.reset(env)
-                    # the zero policy only needs to show the initial state is not already a success
-                    for _ in range(task.max_episode_steps if policy == "expert" else 20):
-                        act = expert.act(env, obs) if policy == "expert" else np.zeros(suite.action_spec().dim)
-                        obs, _, term, trunc, info = env.step(act)
-                        if term or trunc:
-                            break
-                    if policy == "expert":
-                        expert_ok += info["is_success"]
-                    else:
-                        zero_ok += info["is_success"]
-                n += 1
-        finally:
-            env.close()
+        env = _env(suite, task)
+        for i in seeds:
+            obs, _ = env.reset(options={"init_index": i, "split": "demo"})
+            expert = suite.expert(task)
+            expert.reset(env)
+            for _ in range(task.max_episode_steps):
+                obs, _, term, trunc, info = env.step(expert.act(env, obs))
+                if term or trunc:
+                    break
+            expert_ok += info["is_success"]
+            env.reset(options={"init_index": i, "split": "demo"})
+            for _ in range(20):  # only shows the initial state is not already a success
+                _, _, term, trunc, info = env.step(zero)
+                if term or trunc:
+                    break
+            zero_ok += info["is_success"]
+            n += 1
     assert expert_ok / n >= 0.9
     assert zero_ok / n <= 0.1
 
