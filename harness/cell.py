@@ -60,10 +60,18 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     set_determinism(cfg.seed, cfg.train.threads)
 
     suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
+    variant = cfg.eval.variant
+    suite.check_variant(variant)
     tasks = suite.tasks()
     trajs, expert_rates, demo_path = demos.build_or_load(
         suite, tasks, cfg.data.demos_per_task, cfg.data.image_size, sub("demos"), log=log, workers=cfg.data.workers
     )
+    eval_tasks = tasks
+    if variant == "unseen-task":  # train without the held-out tasks, evaluate on them alone
+        eval_tasks = suite.heldout_tasks()
+        held = {t.id for t in eval_tasks}
+        trajs = [tr for tr in trajs if tr.task_id not in held]
+        log(f"variant unseen-task: {', '.join(sorted(held))} held out of training and evaluated")
     parts = split(trajs, seed=cfg.seed, label_ratio=cfg.data.label_ratio, shots=cfg.data.shots)
     del trajs  # from here on the harness holds the hidden actions only inside `parts.hidden`
     spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
@@ -111,12 +119,13 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     tags = {
         "method": cfg.method, "backbone": cfg.backbone, "suite": cfg.suite, "labels": cfg.label_regime,
         "peft": cfg.peft,
-        "seed": str(cfg.seed), "config_hash": chash, "profile": cfg.profile, "variant": "none",
+        "seed": str(cfg.seed), "config_hash": chash, "profile": cfg.profile, "variant": variant or "none",
         "pretrained": pretrained_key,
         "git_commit": commit, "git_dirty": str(dirty),
         **{f"version.{k}": v for k, v in package_versions().items()},
     }
-    run_id = tracker.start(tags, run_name=f"{cfg.method}-{cfg.backbone}-{cfg.suite}-{cfg.label_regime}-s{cfg.seed}",
+    vname = f"-{variant}" if variant else ""
+    run_id = tracker.start(tags, run_name=f"{cfg.method}-{cfg.backbone}-{cfg.suite}{vname}-{cfg.label_regime}-s{cfg.seed}",
                            resume_id=resume_id)
     ckpt_dir = sub("checkpoints") / chash / run_id
     log(f"mlflow run {run_id} ({'resumed' if resume_id else 'new'}) in {tracker.uri}")
@@ -124,6 +133,9 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         if resume_id is None:
             tracker.log_params(cfg.flat())
             tracker.log_params({f"protocol.{k}": v for k, v in suite.protocol().items()})
+            train_ids = {tr.task_id for tr in [*parts.labeled, *parts.unlabeled]}
+            tracker.log_params({"data.train_tasks": ",".join(t.id for t in tasks if t.id in train_ids),
+                                "eval.tasks": ",".join(t.id for t in eval_tasks)})
             tracker.log_params({"data.demo_file": str(demo_path), "model.trainable_params": backbone.num_trainable(),
                                 "peft.selected_layers": ",".join(getattr(strategy, "selected", [])) or "-"})
         diagnose = (PseudoDiagnostics(unlabeled, parts.hidden, backbone.normalizer, cfg.seed)
@@ -142,9 +154,10 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             out = Path(tmp)
             t1 = time.time()
             records = evaluate(
-                method.policy(), suite, tasks, spec,
+                method.policy(), suite, eval_tasks, spec,
                 episodes_per_task=cfg.eval.episodes_per_task, parallel_envs=cfg.eval.parallel_envs,
-                workers=cfg.eval.workers, variant=cfg.eval.variant, image_size=cfg.data.image_size, max_episode_steps=cfg.eval.max_episode_steps,
+                workers=cfg.eval.workers, variant=variant, image_size=cfg.data.image_size,
+                max_episode_steps=cfg.eval.max_episode_steps,
                 videos_per_task=cfg.eval.videos_per_task, video_dir=out / "videos",
             )
             metrics["eval_time_s"] = time.time() - t1

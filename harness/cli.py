@@ -27,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     regime.add_argument("--label-ratio", type=float, help="fraction of trajectories per task with actions, in (0, 1]")
     regime.add_argument("--shots", type=int, help="labelled trajectories per task (>= 1)")
     run.add_argument("--seed", type=int)
+    run.add_argument("--variant", help="robustness variant of the evaluation: unseen-task | lighting | object | "
+                                       "distractor | camera (the training data stays the source distribution)")
     run.add_argument("--profile", default="default", help="smoke | default | paper")
     run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config value, e.g. train.steps=200")
     run.add_argument("--resume", action="store_true", help="continue this cell's interrupted run from its last checkpoint")
@@ -81,6 +83,7 @@ def cmd_run(args) -> int:
     flags = {
         "method.name": args.method, "backbone.name": args.backbone, "suite.name": args.suite, "peft.name": args.peft,
         "data.label_ratio": args.label_ratio, "data.shots": args.shots, "seed": args.seed,
+        "eval.variant": args.variant,
     }
     cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)
     print_config(cfg)
@@ -92,7 +95,8 @@ def cmd_run(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"{cfg.method} / {cfg.backbone} / {cfg.suite} ({cfg.label_regime}, seed {cfg.seed})")
+    variant = f", variant {cfg.eval.variant}" if cfg.eval.variant else ""
+    table = Table(title=f"{cfg.method} / {cfg.backbone} / {cfg.suite} ({cfg.label_regime}, seed {cfg.seed}{variant})")
     for col in ("task", "success", "rate %", "95% CI (Wilson)"):
         table.add_column(col)
     for task, k, n, rate, lo, hi in summary_rows(result.records):

@@ -41,7 +41,10 @@ def collect(runs: list[Any]) -> list[Row]:
         method = t.get("method", "?")
         if t.get("peft", "full") != "full":
             method = f"{method}+{t['peft']}"
-        key = (method, t.get("backbone", "?"), t.get("suite", "?"), t.get("labels", "?"))
+        suite = t.get("suite", "?")
+        if t.get("variant", "none") != "none":  # a robustness variant is its own column
+            suite = f"{suite}/{t['variant']}"
+        key = (method, t.get("backbone", "?"), suite, t.get("labels", "?"))
         groups.setdefault(key, []).append(run)
     rows = []
     for (method, backbone, suite, labels), group in sorted(groups.items()):

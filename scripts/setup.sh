@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Installs everything the harness needs on a fresh Debian machine: the system libraries for
-# headless MuJoCo rendering (Mesa EGL / OSMesa) and a virtual environment in .venv.
+# headless MuJoCo rendering (Mesa EGL / OSMesa), Mesa 25's lavapipe for SAPIEN (fetched into
+# .venv/lavapipe without touching the system's apt setup) and a virtual environment in .venv.
 # Idempotent: a second run only checks what is there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PKGS=(libegl1 libgl1-mesa-dri libosmesa6 libglu1-mesa ffmpeg)
+APT_PKGS=(libegl1 libgl1-mesa-dri libosmesa6 libglu1-mesa libvulkan1 ffmpeg)
 missing=()
 for p in "${APT_PKGS[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
@@ -24,4 +25,5 @@ VPY=.venv/bin/python
 # torch first, pinned exactly: anything that pulls torch in unpinned would fetch a CUDA build.
 "$VPY" -m pip install -q "torch==2.13.0"
 "$VPY" -m pip install -q -c constraints.txt -e ".[dev]"
-echo "[setup] done: $("$VPY" -c 'import torch, mujoco, dm_control, mlflow; print("torch", torch.__version__, "mujoco", mujoco.__version__, "mlflow", mlflow.__version__)')"
+bash scripts/fetch_lavapipe.sh .venv/lavapipe
+echo "[setup] done: $("$VPY" -c 'import torch, mujoco, dm_control, robosuite, mani_skill, mlflow; print("torch", torch.__version__, "mujoco", mujoco.__version__, "robosuite", robosuite.__version__, "mani_skill", mani_skill.__version__, "mlflow", mlflow.__version__)')"

@@ -71,6 +71,24 @@ class Suite(ABC):
         Empty when the suite defines none."""
         return []
 
+    def variants(self) -> tuple[str, ...]:
+        """Robustness variants this suite's envs implement (see :mod:`suites.variants`)."""
+        from suites.variants import VARIANTS
+
+        return VARIANTS
+
+    def check_variant(self, variant: str | None) -> None:
+        if variant is not None and variant not in self.variants():
+            from harness.errors import UsageError
+
+            raise UsageError(f"unknown variant {variant!r} for suite {self.name}; valid: {', '.join(self.variants())}")
+
+    def heldout_tasks(self) -> list[Task]:
+        """Tasks the ``unseen-task`` variant keeps out of training and evaluates: the last quarter
+        (at least one), so each held-out instruction recombines words the training tasks use."""
+        tasks = self.tasks()
+        return tasks[len(tasks) - max(1, len(tasks) // 4):]
+
     def all_instructions(self) -> tuple[str, ...]:
         """Every instruction a policy of this suite may see: targets first, then sources."""
         return tuple(t.instruction for t in [*self.tasks(), *self.source_tasks()])

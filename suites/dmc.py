@@ -18,6 +18,7 @@ import numpy as np
 from harness.registry import SUITES
 from harness.specs import ActionSpec, ObsSpec, Task
 from suites.base import Suite, SuiteConfig, init_seed
+from suites.variants import PERTURBATIONS, MujocoVariant, distractor_xml, variant_rng
 
 _DIRECTIONS = {  # name -> (angle range in degrees, measured counter-clockwise from +x)
     "upper right": (20.0, 70.0),
@@ -58,17 +59,30 @@ class _DMCEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
     render_mode = "rgb_array"
 
-    def __init__(self, suite: "_DMCSuite", task: Task, image_size: int) -> None:
+    def __init__(self, suite: "_DMCSuite", task: Task, image_size: int, variant: str | None = None) -> None:
         ensure_mujoco_gl()
-        self.suite, self.task, self.image_size = suite, task, image_size
+        suite.check_variant(variant)
+        self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
         self.instruction = task.instruction
-        self.physics, self.dmc_task = suite._load(task)
+        self.physics, self.dmc_task = suite._load(task, distractors=suite.distractors if variant == "distractor" else 0)
         if suite.cfg.fast_render:
             # The default 640x480 offscreen buffer and 2048 shadow map dominate a 64 px render.
             self.physics.model.vis.global_.offwidth = max(image_size, 16)
             self.physics.model.vis.global_.offheight = max(image_size, 16)
             self.physics.model.vis.quality.shadowsize = 512
         self.cameras = suite.cameras()
+        self.perturb = None
+        if variant in PERTURBATIONS:
+            model, named = self.physics.model, self.physics.named.model
+            ids = lambda names, kind: [model.name2id(n, kind) for n in names]  # noqa: E731
+            self.perturb = MujocoVariant(
+                model.ptr, variant, object_geoms=ids(suite.object_geoms, "geom"),
+                cameras=ids(self.cameras, "camera"),
+                distractor_geoms=[model.name2id(f"distractor_{i}", "geom") for i in range(suite.distractors)]
+                if variant == "distractor" else [],
+                distractor_region=suite.distractor_region,
+            )
+            del named
         self.max_episode_steps = task.max_episode_steps
         state_dim = suite.obs_spec(image_size).state_dim
         self.observation_space = gym.spaces.Dict(
@@ -104,6 +118,8 @@ class _DMCEnv(gym.Env):
         s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
         super().reset(seed=s)
         rng = np.random.default_rng(s)
+        if self.perturb is not None:
+            self.perturb.apply(variant_rng(s, self.variant))
         with self.physics.reset_context():
             self.suite._initialize(self.physics, self.dmc_task, self.task, rng)
         self._t = 0
@@ -146,10 +162,24 @@ class _DMCSuite(Suite):
         return tuple(self.cfg.cameras) or ("fixed",)
 
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
-        return _DMCEnv(self, task, image_size)
+        return _DMCEnv(self, task, image_size, variant)
+
+    # Robustness variants: geoms whose shade may change, visual-only distractor spheres and where.
+    object_geoms: tuple[str, ...] = ()
+    distractors = 3
+    distractor_size = 0.015
+    distractor_region: tuple[tuple[float, float], ...] = ((-0.25, 0.25), (-0.25, 0.25), (0.02, 0.02))
+
+    def _physics(self, module, distractors: int):
+        """The domain's physics from its own XML, with ``distractors`` visual-only spheres added."""
+        xml, assets = module.get_model_and_assets()
+        if distractors:
+            extra = distractor_xml(distractors, self.distractor_size).encode()
+            xml = xml.replace(b"</worldbody>", extra + b"</worldbody>", 1)
+        return module.Physics.from_xml_string(xml, assets)
 
     # Simulator-specific hooks.
-    def _load(self, task: Task):  # pragma: no cover - abstract
+    def _load(self, task: Task, distractors: int = 0):  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _state(self, physics) -> np.ndarray:  # pragma: no cover - abstract
@@ -204,10 +234,12 @@ class ReacherSuite(_DMCSuite):
     def obs_spec(self, image_size: int) -> ObsSpec:
         return ObsSpec(self.cameras(), image_size, 6)
 
-    def _load(self, task: Task):
+    object_geoms = ("arm", "hand", "finger", "target")  # shade only: the target's size defines success
+
+    def _load(self, task: Task, distractors: int = 0):
         from dm_control.suite import reacher
 
-        physics = reacher.Physics.from_xml_string(*reacher.get_model_and_assets())
+        physics = self._physics(reacher, distractors)
         return physics, reacher.Reacher(target_size=self.cfg.target_size, random=0)
 
     def _state(self, physics) -> np.ndarray:
@@ -335,10 +367,12 @@ class PointMassSuite(_DMCSuite):
     def obs_spec(self, image_size: int) -> ObsSpec:
         return ObsSpec(self.cameras(), image_size, 4)
 
-    def _load(self, task: Task):
+    object_geoms = ("pointmass", "target")
+
+    def _load(self, task: Task, distractors: int = 0):
         from dm_control.suite import point_mass
 
-        physics = point_mass.Physics.from_xml_string(*point_mass.get_model_and_assets())
+        physics = self._physics(point_mass, distractors)
         return physics, point_mass.PointMass(randomize_gains=False, random=0)
 
     def _state(self, physics) -> np.ndarray:
@@ -413,10 +447,14 @@ class CartpoleSuite(_DMCSuite):
     def obs_spec(self, image_size: int) -> ObsSpec:
         return ObsSpec(self.cameras(), image_size, 5)
 
-    def _load(self, task: Task):
+    object_geoms = ("cart", "pole_1")
+    distractor_size = 0.08
+    distractor_region = ((-1.6, 1.6), (0.6, 0.6), (0.4, 2.0))  # behind the rail, in the camera's view
+
+    def _load(self, task: Task, distractors: int = 0):
         from dm_control.suite import cartpole
 
-        physics = cartpole.Physics.from_xml_string(*cartpole.get_model_and_assets())
+        physics = self._physics(cartpole, distractors)
         return physics, cartpole.Balance(swing_up=False, sparse=True, random=0)
 
     def _state(self, physics) -> np.ndarray:

@@ -65,7 +65,7 @@ class _LiberoSuite(Suite):
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         from suites.robosuite_sim import RobosuiteTaskEnv
 
-        return RobosuiteTaskEnv(self, task, image_size)
+        return RobosuiteTaskEnv(self, task, image_size, variant=variant)
 
     def expert(self, task: Task):
         from suites.robosuite_sim import TabletopExpert

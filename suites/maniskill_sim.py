@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from harness.errors import HarnessError
+from suites.variants import PERTURBATIONS, variant_rng
 
 
 def ensure_vulkan() -> None:
@@ -56,7 +57,14 @@ COLOURS = {
     "purple": (0.55, 0.2, 0.7, 1.0),
     "orange": (0.95, 0.48, 0.08, 1.0),
     "wood": (0.55, 0.38, 0.22, 1.0),
+    "pink": (0.95, 0.55, 0.7, 1.0),
+    "cyan": (0.2, 0.8, 0.85, 1.0),
 }
+# Extra objects of the ``distractor`` variant: colours no task names.
+DISTRACTORS = (
+    {"name": "distractor_cube", "kind": "cube", "colour": "pink", "xy": None, "size": 0.018},
+    {"name": "distractor_cylinder", "kind": "cylinder", "colour": "cyan", "xy": None, "size": (0.016, 0.03)},
+)
 DRAWER_TRAVEL = 0.12  # metres a drawer slides out
 CABINET_X = 0.12  # cabinet centre; drawers open towards the robot (-x)
 DRAWER_Y = {"left": -0.085, "right": 0.085}  # side by side, as the camera sees them (left is -y)
@@ -145,6 +153,52 @@ class SimplerSceneEnv(BaseEnv):
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose(p=[-0.615, 0, 0]))
+
+    def _load_lighting(self, options: dict):
+        super()._load_lighting(options)
+        # Kept for the lighting variant, which rescales them per episode.
+        self.lights = [
+            (comp, np.array(comp.color, np.float64))
+            for sub in self.scene.sub_scenes for e in sub.entities if e.name == "directional_light"
+            for comp in [e.find_component_by_type(sapien.render.RenderDirectionalLightComponent)] if comp is not None
+        ]
+
+    def _materials(self, name: str) -> list:
+        parts = []
+        for obj in self.objects[name]._objs:
+            body = obj.find_component_by_type(sapien.render.RenderBodyComponent)
+            for shape in body.render_shapes if body is not None else []:
+                parts += [part.material for part in shape.parts]
+        return parts
+
+    def apply_variant(self, variant: str, rng: np.random.Generator) -> None:
+        """This episode's perturbation (lighting, object shade, camera pose); distractors are objects."""
+        if not hasattr(self, "_base"):
+            self._base = {
+                "colours": {n: [np.array(m.base_color) for m in self._materials(n)] for n in self.objects},
+                "camera": self._sensors["base_camera"].camera.local_pose,
+            }
+        base = self._base
+        if variant == "lighting":
+            scale, tint = rng.uniform(0.35, 1.7), rng.uniform(0.75, 1.25, 3)
+            for comp, colour in self.lights:
+                comp.color = list(np.clip(colour * scale * tint, 0, None))
+            self.scene.set_ambient_light(list(np.clip(0.3 * scale * tint, 0, 1)))
+        elif variant == "object":
+            for n, colours in base["colours"].items():
+                if n.startswith("distractor"):
+                    continue
+                shade = rng.uniform(0.6, 1.4)
+                for m, c in zip(self._materials(n), colours):
+                    m.set_base_color([*np.clip(c[:3] * shade, 0, 1), c[3]])
+        elif variant == "camera":
+            pose = base["camera"]
+            shift = rng.normal(size=3)
+            p = np.array(pose.p) + 0.04 * np.linalg.norm(pose.p) * shift / np.linalg.norm(shift)
+            turn = Rotation.from_rotvec(rng.normal(size=3) / np.sqrt(3) * np.radians(rng.uniform(-3, 3)))
+            w, x, y, z = pose.q
+            q = (turn * Rotation.from_quat([x, y, z, w])).as_quat()
+            self._sensors["base_camera"].camera.set_local_pose(sapien.Pose(p, [q[3], q[0], q[1], q[2]]))
 
     def _load_scene(self, options: dict):
         self.table_scene = TableSceneBuilder(self, robot_init_qpos_noise=0.0)
@@ -237,11 +291,13 @@ class ManiSkillTaskEnv(gym.Env):
     render_mode = "rgb_array"
 
     def __init__(self, suite, task, image_size: int, variant: str | None = None) -> None:
+        suite.check_variant(variant)
         self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
         self.instruction = task.instruction
         self.cameras = suite.cameras()
         self.max_episode_steps = task.max_episode_steps
-        spec = {"objects": task.params["objects"], "goals": task.params["goals"],
+        objects = [*task.params["objects"], *(DISTRACTORS if variant == "distractor" else [])]
+        spec = {"objects": objects, "goals": task.params["goals"],
                 "cabinet": task.params.get("cabinet", False)}
         if "camera" in task.params:
             spec["camera"] = task.params["camera"]
@@ -279,8 +335,16 @@ class ManiSkillTaskEnv(gym.Env):
                 slots[n] = base[j]
         jitter = float(p.get("jitter", 0.02))
         layout: dict[str, Any] = {"objects": {}}
-        for o in p["objects"]:
-            xy = slots[o["name"]] + rng.uniform(-jitter, jitter, 2)
+        taken = [np.array([CABINET_X - 0.2, y]) for y in (-0.1, 0.0, 0.1)] if p.get("cabinet") else []
+        for o in self.ms.spec["objects"]:
+            if o["name"] in slots:
+                xy = slots[o["name"]] + rng.uniform(-jitter, jitter, 2)
+            else:  # a distractor: anywhere clear of what is placed (and of a cabinet's front)
+                for _ in range(100):
+                    xy = rng.uniform([-0.15, -0.22], [0.15, 0.22]) if not p.get("cabinet") else rng.uniform([-0.25, -0.3], [-0.05, 0.3])
+                    if all(np.linalg.norm(xy - q) > 0.08 for q in taken):
+                        break
+            taken.append(xy)
             layout["objects"][o["name"]] = (float(xy[0]), float(xy[1]), float(rng.uniform(-0.3, 0.3)))
         if p.get("cabinet"):
             layout["cabinet_xy"] = (CABINET_X + rng.uniform(-0.015, 0.015), rng.uniform(-0.03, 0.03))
@@ -296,6 +360,8 @@ class ManiSkillTaskEnv(gym.Env):
         s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
         super().reset(seed=s)
         self.ms.layout = self.sample_layout(np.random.default_rng(s))
+        if self.variant in PERTURBATIONS and self.variant != "distractor":
+            self.ms.apply_variant(self.variant, variant_rng(s, self.variant))
         raw, _ = self.ms.reset(seed=s)
         self._t = 0
         return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from suites.dmc import ensure_mujoco_gl
+from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
 ensure_mujoco_gl()
 # robosuite warns at import about optional robots and IK packages the harness does not use.
@@ -47,7 +48,14 @@ COLOURS = {
     "white": (0.92, 0.92, 0.9, 1.0),
     "purple": (0.55, 0.2, 0.7, 1.0),
     "orange": (0.95, 0.5, 0.1, 1.0),
+    "pink": (0.95, 0.55, 0.7, 1.0),
+    "cyan": (0.2, 0.8, 0.85, 1.0),
 }
+# Extra objects of the ``distractor`` variant: colours and shapes no task names.
+DISTRACTORS = (
+    {"name": "distractor_cube", "kind": "cube", "colour": "pink", "xy": None, "size": 0.018},
+    {"name": "distractor_cylinder", "kind": "cylinder", "colour": "cyan", "xy": None, "size": (0.018, 0.03)},
+)
 
 
 def make_object(spec: dict[str, Any]):
@@ -151,13 +159,15 @@ class RobosuiteTaskEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
     render_mode = "rgb_array"
 
-    def __init__(self, suite, task, image_size: int, variant: dict[str, Any] | None = None) -> None:
-        self.suite, self.task, self.image_size = suite, task, image_size
+    def __init__(self, suite, task, image_size: int, variant: str | None = None) -> None:
+        suite.check_variant(variant)
+        self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
         self.instruction = task.instruction
         self.cameras = suite.cameras()
         self.max_episode_steps = task.max_episode_steps
-        self.variant = variant or {}
         scene = [dict(o) for o in task.params["scene"]]
+        if variant == "distractor":  # objects no task of any LIBERO-style suite names
+            scene += [dict(o) for o in DISTRACTORS]
         self.rs = TabletopEnv(
             scene=scene,
             goals=task.params["goals"],
@@ -177,6 +187,7 @@ class RobosuiteTaskEnv(gym.Env):
         )
         if suite.cfg.fast_render:
             self._fast_render()
+        self.perturb = self._perturbation(task) if variant in PERTURBATIONS else None
         self.observation_space = gym.spaces.Dict(
             {
                 "images": gym.spaces.Dict(
@@ -198,6 +209,15 @@ class RobosuiteTaskEnv(gym.Env):
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         ctx.update_offscreen_size(self.image_size, self.image_size)
 
+    def _perturbation(self, task) -> MujocoVariant:
+        sim = self.rs.sim
+        geoms = lambda obj: [sim.model.geom_name2id(g) for g in [*obj.contact_geoms, *obj.visual_geoms]]  # noqa: E731
+        task_objects = task.params["scene"]
+        shaded = [g for o in task_objects for g in geoms(self.rs.objects[o["name"]])]
+        resizable = [g for o in task_objects if o["kind"] in ("cube", "cylinder") for g in geoms(self.rs.objects[o["name"]])]
+        return MujocoVariant(sim.model._model, self.variant, object_geoms=shaded, resizable_geoms=resizable,
+                             cameras=[sim.model.camera_name2id(c) for c in self.cameras])
+
     def _make_current(self) -> None:
         # robosuite renders into whichever GL context is current; with several envs in a process
         # (an eval group, dm_control beside it) that is another env's context unless made current here.
@@ -216,6 +236,7 @@ class RobosuiteTaskEnv(gym.Env):
         """Object poses of one initial state: the task's slots (optionally shuffled) plus jitter."""
         params = self.task.params
         slots = {o["name"]: np.array(o["xy"], np.float64) for o in params["scene"]}
+        scene = [*params["scene"], *(DISTRACTORS if self.variant == "distractor" else [])]
         for group in params.get("shuffle", []):  # objects that trade places between initial states
             perm = rng.permutation(len(group))
             base = [slots[n].copy() for n in group]
@@ -223,9 +244,17 @@ class RobosuiteTaskEnv(gym.Env):
                 slots[n] = base[j]
         jitter = float(params.get("jitter", 0.02))
         layout = {}
-        for o in params["scene"]:
+        taken = []
+        for o in scene:
             n = o["name"]
-            xy = slots[n] + rng.uniform(-jitter, jitter, size=2)
+            if n in slots:
+                xy = slots[n] + rng.uniform(-jitter, jitter, size=2)
+            else:  # a distractor: anywhere on the table clear of every object placed so far
+                for _ in range(100):
+                    xy = rng.uniform([-0.2, -0.25], [0.22, 0.25])
+                    if all(np.linalg.norm(xy - p) > 0.09 for p in taken):
+                        break
+            taken.append(xy)
             yaw = rng.uniform(-0.4, 0.4) if o["kind"] != "plate" else 0.0
             z = self.rs.resting_z(n)
             quat = Rotation.from_euler("z", yaw).as_quat()  # xyzw
@@ -241,6 +270,8 @@ class RobosuiteTaskEnv(gym.Env):
         s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
         super().reset(seed=s)
         self.rs.layout = self.sample_layout(np.random.default_rng(s))
+        if self.perturb is not None:
+            self.perturb.apply(variant_rng(s, self.variant))
         self._make_current()
         raw = self.rs.reset()
         self._t = 0
