@@ -63,12 +63,22 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     variant = cfg.eval.variant
     suite.check_variant(variant)
     tasks = suite.tasks()
+    if cfg.data.tasks:
+        by_id = {t.id: t for t in tasks}
+        wanted = [tid.strip() for tid in cfg.data.tasks.split(",")]
+        for tid in wanted:
+            if tid not in by_id:
+                raise UsageError(f"unknown task {tid!r} in data.tasks for suite {suite.name}; valid: {', '.join(by_id)}")
+        tasks = [by_id[tid] for tid in wanted]
     trajs, expert_rates, demo_path = demos.build_or_load(
         suite, tasks, cfg.data.demos_per_task, cfg.data.image_size, sub("demos"), log=log, workers=cfg.data.workers
     )
     eval_tasks = tasks
     if variant == "unseen-task":  # train without the held-out tasks, evaluate on them alone
-        eval_tasks = suite.heldout_tasks()
+        eval_tasks = [t for t in suite.heldout_tasks() if t in tasks]
+        if not eval_tasks or len(eval_tasks) == len(tasks):
+            raise UsageError(f"variant unseen-task needs held-out and training tasks among {', '.join(t.id for t in tasks)}; "
+                             f"held out: {', '.join(t.id for t in suite.heldout_tasks())}")
         held = {t.id for t in eval_tasks}
         trajs = [tr for tr in trajs if tr.task_id not in held]
         log(f"variant unseen-task: {', '.join(sorted(held))} held out of training and evaluated")

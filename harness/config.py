@@ -30,6 +30,7 @@ class DataConfig:
     label_ratio: float | None = 0.2  # fraction of trajectories per task that keep their actions
     shots: int | None = None  # labelled trajectories per task; replaces label_ratio when set
     workers: int = 2  # processes rolling the expert (one task each at a time); 0: this process
+    tasks: str | None = None  # comma-separated subset of the suite's task ids; None: every task
 
 
 @dataclass

@@ -86,13 +86,15 @@ def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any],
     }, success
 
 
-def _task_demos(suite: Suite, task: Task, count: int, image_size: int) -> tuple[list[tuple[int, dict]], int]:
-    """Roll the expert on ``task`` until ``count`` successes; return them (with their index) and the tries."""
+def _task_demos(suite: Suite, task: Task, count: int, image_size: int,
+                stop_at_tries: int | None = None) -> tuple[list[tuple[int, dict]], int]:
+    """Roll the expert on ``task`` until ``count`` successes (or ``stop_at_tries`` tries, to measure
+    its success rate); return the successes (with their index) and the tries."""
     env = suite.make_env(task, image_size)
     kept: list[tuple[int, dict]] = []
     index = 0
     try:
-        while len(kept) < count:
+        while len(kept) < count and (stop_at_tries is None or index < stop_at_tries):
             if index >= count * MAX_ATTEMPTS_PER_DEMO:
                 raise HarnessError(
                     f"expert of {suite.name}/{task.id} succeeded {len(kept)} times in {index} tries; "
@@ -107,11 +109,12 @@ def _task_demos(suite: Suite, task: Task, count: int, image_size: int) -> tuple[
     return kept, index
 
 
-def _rolled(suite: Suite, tasks: list[Task], count: int, image_size: int, workers: int):
+def _rolled(suite: Suite, tasks: list[Task], count: int, image_size: int, workers: int,
+            stop_at_tries: int | None = None):
     """(task, kept, tries) per task in task order, from ``workers`` spawned processes (0: here)."""
     if workers <= 1 or len(tasks) == 1:
         for task in tasks:
-            yield (task, *_task_demos(suite, task, count, image_size))
+            yield (task, *_task_demos(suite, task, count, image_size, stop_at_tries))
         return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -120,7 +123,7 @@ def _rolled(suite: Suite, tasks: list[Task], count: int, image_size: int, worker
 
     ctx = multiprocessing.get_context("spawn")  # a fork would copy GL contexts and torch's threads
     with worker_env(), ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:
-        futures = [pool.submit(_task_demos, suite, task, count, image_size) for task in tasks]
+        futures = [pool.submit(_task_demos, suite, task, count, image_size, stop_at_tries) for task in tasks]
         for task, fut in zip(tasks, futures):
             yield (task, *fut.result())
 

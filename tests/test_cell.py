@@ -141,7 +141,8 @@ def test_failures_end_failed_and_bad_input_logs_nothing(home, monkeypatch, capsy
 
     for bad in (["--label-ratio", "0"], ["--label-ratio", "1.5"], ["--shots", "0"], ["--set", "train.steps=-1"],
                 ["--set", "eval.episodes_per_task=0"], ["--set", "nonsense"], ["--shots", "99"],
-                ["--method", "nope"], ["--label-ratio", "0.5", "--shots", "2"], ["--variant", "fog"]):
+                ["--method", "nope"], ["--label-ratio", "0.5", "--shots", "2"], ["--variant", "fog"],
+                ["--set", "data.tasks=nowhere"]):
         capsys.readouterr()
         code = run_cli("run", *SMOKE, *bad)
         err = capsys.readouterr().err.strip().splitlines()

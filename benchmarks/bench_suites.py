@@ -1,0 +1,117 @@
+"""Suite speed, as ratios measured in one run on this machine, for every registered suite.
+
+(a) render: rendered env steps per CPU-second with the harness's settings against the simulator's
+    default configuration at the same image size (MuJoCo suites: reflections, offscreen buffer and
+    shadow map; robosuite also resets with ``hard_reset``: reported separately);
+(b) eval overhead: the harness's closed-loop evaluation (vector env slots, bookkeeping, videos off)
+    driving a constant policy, against bare ``env.step`` with the same constant action, both in
+    this process, per CPU-second of env steps.
+
+CPU-seconds include the render threads of the process (lavapipe, llvmpipe), so the figures are
+fair on a loaded machine. Run: .venv/bin/python benchmarks/bench_suites.py [suite ...]
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+from harness.evaluate import evaluate
+from harness.registry import SUITES, load_plugins
+from harness.specs import PolicySpec
+
+IMAGE = 64
+STEPS = {"dmc": 150, "libero": 60, "simpler": 40}
+
+
+class ConstantPolicy:
+    """A policy that always returns the same action: the harness's own cost, without a model."""
+
+    execute_steps = 1
+
+    def __init__(self, dim: int) -> None:
+        self.dim = dim
+
+    def eval(self) -> "ConstantPolicy":
+        return self
+
+    def predict(self, batch, with_confidence: bool = False):
+        return SimpleNamespace(actions=torch.zeros(len(batch["state"]), 1, self.dim))
+
+
+def _family(name: str) -> str:
+    return name.split("-")[0]
+
+
+def bare_steps_per_cpu_s(suite, steps: int) -> float:
+    env = suite.make_env(suite.tasks()[0], IMAGE)
+    try:
+        env.reset(options={"init_index": 0})
+        action = np.zeros(suite.action_spec().dim)
+        t = time.process_time()
+        for _ in range(steps):
+            env.step(action)
+        return steps / (time.process_time() - t)
+    finally:
+        env.close()
+
+
+def default_config(suite):
+    """The suite with the simulator's default render settings (None when the harness changes none)."""
+    if hasattr(suite.cfg, "fast_render"):
+        return type(suite)(replace(suite.cfg, fast_render=False))
+    return None
+
+
+def eval_steps_per_cpu_s(suite, steps: int) -> float:
+    spec = PolicySpec(suite.obs_spec(IMAGE), suite.action_spec(), suite.all_instructions())
+    t = time.process_time()
+    records = evaluate(ConstantPolicy(spec.action.dim), suite, suite.tasks()[:1], spec, episodes_per_task=1,
+                       parallel_envs=1, workers=0, image_size=IMAGE, max_episode_steps=steps)
+    cpu = time.process_time() - t
+    return sum(r.steps for r in records) / cpu
+
+
+def reset_seconds(suite, hard: bool, n: int = 3) -> float:
+    env = suite.make_env(suite.tasks()[0], IMAGE)
+    try:
+        env.unwrapped.rs.hard_reset = hard
+        env.reset(options={"init_index": 0})
+        t = time.time()
+        for i in range(n):
+            env.reset(options={"init_index": i + 1})
+        return (time.time() - t) / n
+    finally:
+        env.close()
+
+
+def main(names: list[str]) -> None:
+    torch.set_num_threads(1)
+    print(f"{'suite':16s} {'harness':>9s} {'default':>9s} {'render':>7s} | {'bare':>7s} {'eval':>7s} {'overhead':>8s}")
+    for name in names:
+        suite = SUITES.get(name).cls()
+        steps = STEPS[_family(name)]
+        # Build (and, for SAPIEN, compile shaders) once before timing anything.
+        bare_steps_per_cpu_s(suite, 2)
+        fast = bare_steps_per_cpu_s(suite, steps)
+        slow_suite = default_config(suite)
+        slow = bare_steps_per_cpu_s(slow_suite, steps) if slow_suite is not None else float("nan")
+        ev = eval_steps_per_cpu_s(suite, steps)
+        bare = bare_steps_per_cpu_s(suite, steps)  # again, next to the eval figure it is compared with
+        render = f"{fast / slow:6.2f}x" if slow == slow else "   n/a"
+        print(f"{name:16s} {fast:9.1f} {slow:9.1f} {render:>7s} | {bare:7.1f} {ev:7.1f} {100 * (bare / ev - 1):+7.1f}%",
+              flush=True)
+        if _family(name) == "libero":
+            hard, soft = reset_seconds(suite, True), reset_seconds(suite, False)
+            print(f"{'':16s} reset: hard_reset {hard:.2f} s, harness (hard_reset=False) {soft:.2f} s wall")
+    print("render: steps per CPU-second, harness settings / simulator defaults, same image size "
+          f"({IMAGE} px); overhead: bare env.step / harness evaluation - 1, constant policy")
+
+
+if __name__ == "__main__":
+    load_plugins()
+    main(sys.argv[1:] or [e.name for e in SUITES])
