@@ -4,8 +4,8 @@
     default configuration at the same image size (MuJoCo suites: reflections, offscreen buffer and
     shadow map; robosuite also resets with ``hard_reset``: reported separately);
 (b) eval overhead: the harness's closed-loop evaluation (vector env slots, bookkeeping, videos off)
-    driving a constant policy, against bare ``env.step`` with the same constant action, both in
-    this process, per CPU-second of env steps.
+    driving a constant policy through one episode, against bare ``make_env`` + ``reset`` +
+    ``env.step`` with the same constant action for as many steps, both in this process.
 
 CPU-seconds include the render threads of the process (lavapipe, llvmpipe), so the figures are
 fair on a loaded machine. Run: .venv/bin/python benchmarks/bench_suites.py [suite ...]
@@ -25,7 +25,8 @@ from harness.registry import SUITES, load_plugins
 from harness.specs import PolicySpec
 
 IMAGE = 64
-STEPS = {"dmc": 150, "libero": 60, "simpler": 40}
+REPEATS = 3
+STEPS = {"dmc": 150, "libero": 60, "simpler": 40}  # render comparison: steps after construction
 
 
 class ConstantPolicy:
@@ -47,12 +48,16 @@ def _family(name: str) -> str:
     return name.split("-")[0]
 
 
-def bare_steps_per_cpu_s(suite, steps: int) -> float:
+def bare_steps_per_cpu_s(suite, steps: int, construction: bool = False) -> float:
+    """Env steps per CPU-second with a constant action; ``construction`` counts making and
+    resetting the env too (as the evaluation it is compared with must)."""
+    t = time.process_time()
     env = suite.make_env(suite.tasks()[0], IMAGE)
     try:
-        env.reset(options={"init_index": 0})
+        env.reset(options={"init_index": 0, "split": "eval"})
         action = np.zeros(suite.action_spec().dim)
-        t = time.process_time()
+        if not construction:
+            t = time.process_time()
         for _ in range(steps):
             env.step(action)
         return steps / (time.process_time() - t)
@@ -100,8 +105,12 @@ def main(names: list[str]) -> None:
         fast = bare_steps_per_cpu_s(suite, steps)
         slow_suite = default_config(suite)
         slow = bare_steps_per_cpu_s(slow_suite, steps) if slow_suite is not None else float("nan")
-        ev = eval_steps_per_cpu_s(suite, steps)
-        bare = bare_steps_per_cpu_s(suite, steps)  # again, next to the eval figure it is compared with
+        n = suite.tasks()[0].max_episode_steps  # one whole episode (a constant action never succeeds)
+        # Interleaved repeats, best of each: single short timings on a shared machine are noisy.
+        ev, bare = 0.0, 0.0
+        for _ in range(REPEATS):
+            ev = max(ev, eval_steps_per_cpu_s(suite, n))
+            bare = max(bare, bare_steps_per_cpu_s(suite, n, construction=True))
         render = f"{fast / slow:6.2f}x" if slow == slow else "   n/a"
         print(f"{name:16s} {fast:9.1f} {slow:9.1f} {render:>7s} | {bare:7.1f} {ev:7.1f} {100 * (bare / ev - 1):+7.1f}%",
               flush=True)
