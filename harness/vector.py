@@ -126,7 +126,8 @@ class SlotVector:
     """``workers`` EnvGroups of ``k`` slots as one flat batch of ``n = workers * k`` slots.
 
     ``workers == 0`` runs one group in this process (no subprocess); otherwise each group lives in
-    its own spawned process (a fork would copy this process's GL contexts and torch threads).
+    its own spawned process (a fork would copy this process's GL contexts and torch threads), so a
+    script that evaluates with workers needs the usual ``if __name__ == "__main__":`` guard.
     """
 
     def __init__(self, suite: Suite, image_size: int, n: int, workers: int, variant: str | None = None) -> None:
