@@ -26,6 +26,15 @@ def init_seed(suite: str, task_id: str, split: str, index: int) -> int:
     return int.from_bytes(digest[:4], "little")
 
 
+def episode_seed(suite: str, task_id: str, seed: int | None, options: dict[str, Any] | None) -> int:
+    """The seed an env's ``reset(seed=..., options={"init_index": i, "split": ...})`` starts from:
+    an explicit seed, else the seed of initial state ``i`` of that split (default: eval, 0)."""
+    if seed is not None:
+        return seed
+    options = options or {}
+    return init_seed(suite, task_id, options.get("split", "eval"), int(options.get("init_index", 0)))
+
+
 class Expert(Protocol):
     """A scripted or planned controller with privileged access to its own suite's env."""
 

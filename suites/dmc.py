@@ -17,7 +17,7 @@ import numpy as np
 
 from harness.registry import SUITES
 from harness.specs import ActionSpec, ObsSpec, Task
-from suites.base import Suite, SuiteConfig, init_seed
+from suites.base import Suite, SuiteConfig, episode_seed
 from suites.variants import PERTURBATIONS, MujocoVariant, distractor_xml, variant_rng
 
 _DIRECTIONS = {  # name -> (angle range in degrees, measured counter-clockwise from +x)
@@ -112,10 +112,7 @@ class _DMCEnv(gym.Env):
         self._held = self._held + 1 if now else 0
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        options = options or {}
-        index = int(options.get("init_index", 0))
-        split = options.get("split", "eval")
-        s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
+        s = episode_seed(self.suite.name, self.task.id, seed, options)
         super().reset(seed=s)
         rng = np.random.default_rng(s)
         if self.perturb is not None:

@@ -18,6 +18,8 @@ import gymnasium as gym
 import numpy as np
 
 from harness.errors import HarnessError
+from suites.base import episode_seed
+from suites.layout import place, shuffled_slots
 from suites.variants import PERTURBATIONS, variant_rng
 
 
@@ -327,24 +329,14 @@ class ManiSkillTaskEnv(gym.Env):
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Any]:
         p = self.task.params
-        slots = {o["name"]: np.array(o["xy"], np.float64) for o in p["objects"]}
-        for group in p.get("shuffle", []):
-            perm = rng.permutation(len(group))
-            base = [slots[n].copy() for n in group]
-            for n, j in zip(group, perm):
-                slots[n] = base[j]
+        slots = shuffled_slots(p["objects"], p.get("shuffle", []), rng)
         jitter = float(p.get("jitter", 0.02))
         layout: dict[str, Any] = {"objects": {}}
+        # A distractor goes anywhere clear of what is placed (and, with a cabinet, of its front).
         taken = [np.array([CABINET_X - 0.2, y]) for y in (-0.1, 0.0, 0.1)] if p.get("cabinet") else []
+        region = ([-0.25, -0.3], [-0.05, 0.3]) if p.get("cabinet") else ([-0.15, -0.22], [0.15, 0.22])
         for o in self.ms.spec["objects"]:
-            if o["name"] in slots:
-                xy = slots[o["name"]] + rng.uniform(-jitter, jitter, 2)
-            else:  # a distractor: anywhere clear of what is placed (and of a cabinet's front)
-                for _ in range(100):
-                    xy = rng.uniform([-0.15, -0.22], [0.15, 0.22]) if not p.get("cabinet") else rng.uniform([-0.25, -0.3], [-0.05, 0.3])
-                    if all(np.linalg.norm(xy - q) > 0.08 for q in taken):
-                        break
-            taken.append(xy)
+            xy = place(o["name"], slots, rng, jitter, region, taken, gap=0.08)
             layout["objects"][o["name"]] = (float(xy[0]), float(xy[1]), float(rng.uniform(-0.3, 0.3)))
         if p.get("cabinet"):
             layout["cabinet_xy"] = (CABINET_X + rng.uniform(-0.015, 0.015), rng.uniform(-0.03, 0.03))
@@ -352,12 +344,7 @@ class ManiSkillTaskEnv(gym.Env):
         return layout
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        from suites.base import init_seed
-
-        options = options or {}
-        index = int(options.get("init_index", 0))
-        split = options.get("split", "eval")
-        s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
+        s = episode_seed(self.suite.name, self.task.id, seed, options)
         super().reset(seed=s)
         self.ms.layout = self.sample_layout(np.random.default_rng(s))
         if self.variant in PERTURBATIONS and self.variant != "distractor":

@@ -14,7 +14,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from suites.base import episode_seed
 from suites.dmc import ensure_mujoco_gl
+from suites.layout import place, shuffled_slots
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
 ensure_mujoco_gl()
@@ -235,26 +237,15 @@ class RobosuiteTaskEnv(gym.Env):
     def sample_layout(self, rng: np.random.Generator) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Object poses of one initial state: the task's slots (optionally shuffled) plus jitter."""
         params = self.task.params
-        slots = {o["name"]: np.array(o["xy"], np.float64) for o in params["scene"]}
+        slots = shuffled_slots(params["scene"], params.get("shuffle", []), rng)
         scene = [*params["scene"], *(DISTRACTORS if self.variant == "distractor" else [])]
-        for group in params.get("shuffle", []):  # objects that trade places between initial states
-            perm = rng.permutation(len(group))
-            base = [slots[n].copy() for n in group]
-            for n, j in zip(group, perm):
-                slots[n] = base[j]
         jitter = float(params.get("jitter", 0.02))
         layout = {}
-        taken = []
+        taken: list[np.ndarray] = []
         for o in scene:
             n = o["name"]
-            if n in slots:
-                xy = slots[n] + rng.uniform(-jitter, jitter, size=2)
-            else:  # a distractor: anywhere on the table clear of every object placed so far
-                for _ in range(100):
-                    xy = rng.uniform([-0.2, -0.25], [0.22, 0.25])
-                    if all(np.linalg.norm(xy - p) > 0.09 for p in taken):
-                        break
-            taken.append(xy)
+            # A distractor goes anywhere on the table clear of every object placed so far.
+            xy = place(n, slots, rng, jitter, ([-0.2, -0.25], [0.22, 0.25]), taken, gap=0.09)
             yaw = rng.uniform(-0.4, 0.4) if o["kind"] != "plate" else 0.0
             z = self.rs.resting_z(n)
             quat = Rotation.from_euler("z", yaw).as_quat()  # xyzw
@@ -262,12 +253,7 @@ class RobosuiteTaskEnv(gym.Env):
         return layout
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        from suites.base import init_seed
-
-        options = options or {}
-        index = int(options.get("init_index", 0))
-        split = options.get("split", "eval")
-        s = seed if seed is not None else init_seed(self.suite.name, self.task.id, split, index)
+        s = episode_seed(self.suite.name, self.task.id, seed, options)
         super().reset(seed=s)
         self.rs.layout = self.sample_layout(np.random.default_rng(s))
         if self.perturb is not None:

@@ -1,0 +1,37 @@
+"""Object placement shared by the tabletop suites (simulator-free): slots, shuffles, free spots.
+
+Draw order is part of the reproducibility contract: shuffles first (one permutation per group),
+then per object its jitter or its free-spot draws, in scene order, interleaved with whatever the
+caller draws for that object right after (its yaw).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def shuffled_slots(objects: list[dict[str, Any]], shuffle: list[list[str]], rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Each object's slot ``xy``, after the objects of each ``shuffle`` group trade places."""
+    slots = {o["name"]: np.array(o["xy"], np.float64) for o in objects}
+    for group in shuffle:
+        perm = rng.permutation(len(group))
+        base = [slots[n].copy() for n in group]
+        for n, j in zip(group, perm):
+            slots[n] = base[j]
+    return slots
+
+
+def place(name: str, slots: dict[str, np.ndarray], rng: np.random.Generator, jitter: float,
+          region: tuple[list[float], list[float]], taken: list[np.ndarray], gap: float) -> np.ndarray:
+    """The xy of one object: its slot plus jitter, or (an object without a slot, a distractor) a
+    spot in ``region`` at least ``gap`` from everything in ``taken``. Appends it to ``taken``."""
+    if name in slots:
+        xy = slots[name] + rng.uniform(-jitter, jitter, size=2)
+    else:
+        for _ in range(100):
+            xy = rng.uniform(*region)
+            if all(np.linalg.norm(xy - p) > gap for p in taken):
+                break
+    taken.append(xy)
+    return xy
