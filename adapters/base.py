@@ -102,4 +102,15 @@ class Backbone(nn.Module, ABC):
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
 
     def num_parameters(self) -> int:
-        return sum(p.numel() for p in self.parameters())
+        """Parameters counted at their logical shape (a 4-bit packed weight counts as its matrix)."""
+        return sum(logical_numel(p) for p in self.parameters())
+
+    def model_bytes(self) -> int:
+        """Bytes the weights occupy as stored: parameters, buffers and quantisation state."""
+        return sum(v.numel() * v.element_size() for v in self.state_dict().values())
+
+
+def logical_numel(p: torch.Tensor) -> int:
+    """numel of a parameter, or of the matrix a quantised (packed) parameter stands for."""
+    state = getattr(p, "quant_state", None)
+    return int(np.prod(state.shape)) if state is not None else p.numel()

@@ -120,7 +120,16 @@ class LoRAConfig:
     dropout: float = 0.0
 
 
+def _quiet_bitsandbytes() -> None:
+    # peft imports bitsandbytes when installed; at import it probes an optional hub kernel and
+    # warns that it is unreachable offline. The CPU backend works without it.
+    import logging
+
+    logging.getLogger("bitsandbytes").setLevel(logging.ERROR)
+
+
 def _inject_lora(backbone: Backbone, cfg: LoRAConfig, target: str) -> None:
+    _quiet_bitsandbytes()
     from peft import LoraConfig as PeftLoraConfig
     from peft import inject_adapter_in_model
 
@@ -177,3 +186,74 @@ class SelectiveLoRA(Strategy):
         self.selected = sorted(sorted(scores, key=scores.get, reverse=True)[:k])
         target = "(" + "|".join(re.escape(n) for n in self.selected) + ")"
         _inject_lora(backbone, self.cfg, target)
+
+
+@dataclass
+class QLoRAConfig(LoRAConfig):
+    """LoRA over a base whose frozen linear layers are stored as NF4 4-bit (bitsandbytes)."""
+
+    quant_type: str = "nf4"
+    double_quant: bool = True  # quantise the per-block scales too (QLoRA's "double quantisation")
+    block_size: int = 64
+
+
+def _quantize_linear(mod: nn.Linear, cfg: QLoRAConfig) -> nn.Module:
+    import bitsandbytes as bnb
+
+    q = bnb.nn.Linear4bit(mod.in_features, mod.out_features, bias=mod.bias is not None, compute_dtype=torch.float32,
+                          compress_statistics=cfg.double_quant, quant_type=cfg.quant_type)
+    q.weight = bnb.nn.Params4bit(mod.weight.data.clone(), requires_grad=False, quant_type=cfg.quant_type,
+                                 compress_statistics=cfg.double_quant, blocksize=cfg.block_size).to("cpu")
+    if mod.bias is not None:
+        q.bias = nn.Parameter(mod.bias.data.clone(), requires_grad=False)
+    # On CPUs with AVX512-BF16, bitsandbytes repacks the weight in place into a bf16 layout at the
+    # first no-grad eval call (and fails on small layers): results would depend on the CPU and
+    # on call order. The generic dequantise-and-matmul path is the same everywhere.
+    q.support_avx512bf16_for_cpu = False
+    q._register_load_state_dict_pre_hook(_check_frozen_quantized, with_module=True)
+    return q
+
+
+def _check_frozen_quantized(module, state_dict, prefix, *args) -> None:
+    """Loading a checkpoint into a quantised layer: the frozen 4-bit base must be the one already
+    here (it is re-quantised from the same pretrained weights); its quantisation-state entries,
+    which bitsandbytes cannot load back, are checked for equality and then dropped."""
+    current = module.state_dict()
+    for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix):] in current]:
+        name = key[len(prefix):]
+        if name.startswith("weight") and not torch.equal(state_dict[key], current[name]):
+            raise ValueError(f"checkpoint entry {key} differs from this model's frozen 4-bit base")
+        if name.startswith("weight."):
+            state_dict.pop(key)
+
+
+def quantized_modules(backbone: nn.Module) -> list[str]:
+    import bitsandbytes as bnb
+
+    return [n for n, m in backbone.named_modules() if isinstance(m, bnb.nn.Linear4bit)]
+
+
+# Frozen trunk linears QLoRA stores in 4-bit: LoRA's targets plus the attention-pooling key.
+QUANTIZED_LINEARS = rf"({TRUNK_LINEARS}|trunk\.pool_key)"
+
+
+@PEFT.register("qlora")
+class QLoRA(Strategy):
+    """QLoRA: the trunk's frozen linear layers stored in NF4 4-bit (bitsandbytes), LoRA on top.
+
+    The base is really quantised (uint8-packed 4-bit weights with per-block scales); LoRA factors
+    and the action head stay float32 and train. Layers peft cannot wrap (the attention's fused
+    projections, convolutions, embeddings) stay float32 and frozen.
+    """
+
+    Config = QLoRAConfig
+
+    def apply(self, backbone, labeled_batches=None) -> None:
+        _quiet_bitsandbytes()
+        pattern = re.compile(QUANTIZED_LINEARS)
+        for name, mod in list(backbone.named_modules()):
+            if isinstance(mod, nn.Linear) and pattern.fullmatch(name):
+                parent, _, leaf = name.rpartition(".")
+                setattr(backbone.get_submodule(parent), leaf, _quantize_linear(mod, self.cfg))
+        backbone.is_loaded_in_4bit = True  # peft then wraps the 4-bit layers with its bnb LoRA layer
+        _inject_lora(backbone, self.cfg, TRUNK_LINEARS)

@@ -155,6 +155,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         train_time = time.time() - t0
         metrics = {"train_time_s": train_time, "trainable_params": float(backbone.num_trainable()),
                    "trainable_ratio": backbone.num_trainable() / backbone.num_parameters(),
+                   "model_mb": backbone.model_bytes() / 2**20,
                    "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
         metrics.update({f"expert_success/{k}": v for k, v in expert_rates.items()})
         if diagnose is not None:

@@ -19,6 +19,8 @@ def sigmoid_rampup(step: int, length: int) -> float:
 def ema_update(teacher: nn.Module, student: nn.Module, decay: float) -> None:
     """teacher <- decay * teacher + (1 - decay) * student, parameters and float buffers."""
     for t, s in zip(teacher.parameters(), student.parameters()):
+        if not s.requires_grad:
+            continue  # frozen (possibly 4-bit packed) weights are the same in both
         t.mul_(decay).add_(s.detach(), alpha=1 - decay)
     for t, s in zip(teacher.buffers(), student.buffers()):
         if t.dtype.is_floating_point:

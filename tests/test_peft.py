@@ -38,6 +38,8 @@ def test_trainable_counts_match_each_claim(backbone):
     names = _trainable(lora)
     assert any("lora_A" in n for n in names) and not any("base_layer" in n for n in names)
     assert lora.num_trainable() < full.num_trainable()
+    qlora, _, _ = _apply("qlora", backbone, rank=2)
+    assert qlora.num_trainable() == lora.num_trainable()
     sel, _, strategy = _apply("selective-lora", backbone, rank=2, fraction=0.5)
     lora_layers = {n.split(".lora_A")[0] for n in _trainable(sel) if "lora_A" in n}
     assert lora_layers == set(strategy.selected) and 0 < len(lora_layers) < len(
@@ -89,3 +91,51 @@ def test_teacher_copy_of_an_adapted_model_uses_its_own_adapters():
             if ".adapter.up" in n:
                 p.normal_(0, 0.5)
         assert not torch.allclose(a.features(obs)["z_o"], t.features(obs)["z_o"], atol=1e-4)
+
+
+@pytest.mark.parametrize("backbone", ["openvla", "octo"])
+def test_qlora_base_is_really_4bit_and_trains_like_lora(backbone):
+    import copy
+    import re
+
+    from adapters.base import logical_numel
+    from adapters.peft_strategies import QUANTIZED_LINEARS, quantized_modules
+
+    lora, b, _ = _apply("lora", backbone, rank=2)
+    q, _, _ = _apply("qlora", backbone, rank=2)
+    wanted = {n for n, m in lora.named_modules() if isinstance(m, torch.nn.Linear)
+              and re.fullmatch(QUANTIZED_LINEARS, n.removesuffix(".base_layer"))}
+    wanted = {n.removesuffix(".base_layer") for n in wanted}
+    quantized = {n.removesuffix(".base_layer") for n in quantized_modules(q)}
+    assert quantized == wanted and len(quantized) >= 4
+    for name in quantized_modules(q):
+        w = q.get_submodule(name).weight
+        assert w.dtype == torch.uint8 and not w.requires_grad
+        assert w.numel() * 2 == logical_numel(w)  # two 4-bit values per byte
+    # Same LoRA factors and head train; the logical model size is the same, its storage smaller.
+    assert q.num_trainable() == lora.num_trainable() and q.num_parameters() == lora.num_parameters()
+    assert q.model_bytes() < lora.model_bytes()
+    obs = {k: b[k] for k in ("images", "state", "instruction")}
+    lora.eval(), q.eval()
+    with torch.no_grad():
+        zl, zq = lora.features(obs)["z_o"], q.features(obs)["z_o"]
+    assert not torch.equal(zl, zq) and torch.allclose(zl, zq, atol=0.5)  # NF4 rounding, not a different model
+    # Resume: the state dict loads back into a freshly quantised copy; a different base is refused.
+    other = copy.deepcopy(q)
+    other.load_state_dict(q.state_dict())
+    state = q.state_dict()
+    key = next(k for k in state if k.endswith("base_layer.weight") and state[k].dtype == torch.uint8)
+    state[key] = state[key] ^ 1
+    with pytest.raises(ValueError, match="frozen 4-bit base"):
+        other.load_state_dict(state)
+    q.train()
+    opt = torch.optim.Adam([p for p in q.parameters() if p.requires_grad], lr=2e-3)
+    torch.manual_seed(1)
+    first = q.loss(b).mean()
+    for _ in range(30):
+        loss = q.loss(b).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < float(first)
+    assert all(q.get_submodule(n).weight.grad is None for n in quantized_modules(q))
