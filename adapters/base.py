@@ -2,7 +2,8 @@
 
 A backbone is a ``torch.nn.Module`` built from a :class:`~harness.specs.PolicySpec`. Batches are
 dicts of tensors: ``images`` (B, cameras, H, W, 3) uint8, ``state`` (B, d), ``instruction`` (B,)
-indices into ``spec.instructions``, and for labelled batches ``actions`` (B, horizon, A) in the
+indices into ``spec.instructions``, ``history`` (B, W-1, cameras, H, W, 3) the earlier frames
+of the observation window when ``obs_window`` > 1, and for labelled batches ``actions`` (B, horizon, A) in the
 suite's units with ``action_mask`` (B, horizon).
 """
 from __future__ import annotations
@@ -59,10 +60,13 @@ class Backbone(nn.Module, ABC):
 
     action_horizon: int = 1  # actions predicted per call (1, or a chunk)
     execute_steps: int = 1  # actions of each predicted chunk executed before the next call
+    obs_window: int = 1  # frames per observation: batches carry the W-1 earlier ones as ``history``
+    temporal_ensemble: float | None = None  # None: execute chunks; m >= 0: ACT's ensemble, weights exp(-m i)
 
     def __init__(self, spec: PolicySpec, cfg) -> None:
         super().__init__()
         self.spec, self.cfg = spec, cfg
+        self.obs_window = getattr(cfg, "obs_window", 1)
         self.normalizer = ActionNormalizer(spec.action.dim)
 
     def set_action_stats(self, labeled_actions: np.ndarray) -> None:

@@ -63,6 +63,8 @@ class ChunkConfig(TrunkConfig):
 
     chunk: int = 4  # actions predicted per call
     execute: int = 0  # actions executed before replanning; 0: the whole chunk (open loop)
+    temporal_ensemble: bool = False  # predict every step and average overlapping chunks (ACT / Octo)
+    ensemble_decay: float = 0.01  # weights exp(-decay * i), i = 0 for the oldest chunk (ACT's m)
     readout_layers: int = 1
     head_width: int = 256
     head_blocks: int = 3
@@ -70,10 +72,11 @@ class ChunkConfig(TrunkConfig):
     def validate(self) -> None:
         from harness.errors import UsageError
 
-        if self.d_model % self.n_heads:
-            raise UsageError(f"backbone.d_model {self.d_model} must be divisible by backbone.n_heads {self.n_heads}")
+        super().validate()
         if self.chunk < 1:
             raise UsageError(f"backbone.chunk {self.chunk} must be >= 1")
+        if self.ensemble_decay < 0:
+            raise UsageError(f"backbone.ensemble_decay {self.ensemble_decay} must be >= 0")
         if not 0 <= self.execute <= self.chunk:
             raise UsageError(f"backbone.execute {self.execute} must be in [0, backbone.chunk={self.chunk}]")
 
@@ -87,6 +90,7 @@ class ChunkBackbone(Backbone):
         super().__init__(spec, cfg)
         self.action_horizon = cfg.chunk
         self.execute_steps = cfg.execute or cfg.chunk
+        self.temporal_ensemble = cfg.ensemble_decay if cfg.temporal_ensemble else None
         self.trunk = Trunk(spec, cfg)
         self.readout = Readout(self.n_readouts, cfg.d_model, cfg.n_heads, cfg.readout_layers, cfg.dropout)
 

@@ -26,12 +26,6 @@ class TokenConfig(TrunkConfig):
     decoder_layers: int = 1
     label_smoothing: float = 0.0
 
-    def validate(self) -> None:
-        from harness.errors import UsageError
-
-        if self.d_model % self.n_heads:
-            raise UsageError(f"backbone.d_model {self.d_model} must be divisible by backbone.n_heads {self.n_heads}")
-
 
 class TokenBackbone(Backbone):
     """Shared: a causal decoder over action tokens that cross-attends to the fused trunk tokens."""

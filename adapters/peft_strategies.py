@@ -24,8 +24,14 @@ TRUNK_LINEARS = r"trunk\.(fusion\.layers\.\d+\.(linear1|linear2)|vision\.proj|pr
 
 
 def freeze_all_but(model: nn.Module, keep: Callable[[str], bool]) -> None:
+    """Train the parameters ``keep`` names; never those of a module marked frozen (a frozen
+    pretrained encoder stays frozen under every strategy, ``full`` included)."""
+    from adapters.encoders import FROZEN_ATTR
+
+    frozen = {f"{m}.{n}" if m else n for m, mod in model.named_modules() if getattr(mod, FROZEN_ATTR, False)
+              for n, _ in mod.named_parameters()}
     for name, p in model.named_parameters():
-        p.requires_grad_(keep(name))
+        p.requires_grad_(keep(name) and name not in frozen)
 
 
 def action_names(backbone: Backbone) -> set[str]:
@@ -52,7 +58,7 @@ class NoConfig:
 
 @PEFT.register("full")
 class Full(Strategy):
-    """Full fine-tuning: every parameter trains."""
+    """Full fine-tuning: every parameter trains (but a pretrained encoder configured frozen)."""
 
     Config = NoConfig
 

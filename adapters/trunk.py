@@ -25,6 +25,27 @@ class TrunkConfig:
     fusion_layers: int = 2
     vision_channels: tuple[int, ...] = (32, 64, 64, 128)
     dropout: float = 0.0
+    vision: str = "conv"  # "conv": a small encoder trained by the harness; "mobilenet-v2": ImageNet weights
+    vision_blocks: int = 14  # mobilenet-v2: blocks used (14: 96 channels at stride 16, a 4x4 grid at 64 px)
+    vision_frozen: bool = True  # mobilenet-v2: keep the ImageNet encoder frozen (its projector trains)
+    language: str = "learned"  # "learned": word embeddings; "minilm": frozen all-MiniLM-L6-v2 token states
+    obs_window: int = 1  # observation frames per step (the current one and obs_window - 1 before it)
+
+    def validate(self) -> None:
+        from harness.errors import UsageError
+
+        if self.d_model % self.n_heads:
+            raise UsageError(f"backbone.d_model {self.d_model} must be divisible by backbone.n_heads {self.n_heads}")
+        if self.vision not in VISION_ENCODERS:
+            raise UsageError(f"unknown backbone.vision {self.vision!r}; valid: {', '.join(VISION_ENCODERS)}")
+        if self.language not in LANGUAGE_ENCODERS:
+            raise UsageError(f"unknown backbone.language {self.language!r}; valid: {', '.join(LANGUAGE_ENCODERS)}")
+        if self.obs_window < 1:
+            raise UsageError(f"backbone.obs_window {self.obs_window} must be >= 1")
+
+
+VISION_ENCODERS = ("conv", "mobilenet-v2")
+LANGUAGE_ENCODERS = ("learned", "minilm")
 
 
 def tokenize(text: str) -> list[str]:
@@ -63,23 +84,73 @@ class ConvEncoder(nn.Module):
         return self.proj(self.net(x).flatten(2).transpose(1, 2))
 
 
+class PretrainedVision(nn.Module):
+    """ImageNet MobileNetV2 feature grid -> visual tokens through a trained projector."""
+
+    def __init__(self, blocks: int, frozen: bool, d_model: int) -> None:
+        super().__init__()
+        from adapters.encoders import MobileNetV2Encoder
+
+        self.encoder = MobileNetV2Encoder(blocks, frozen)
+        self.proj = nn.Linear(self.encoder.out_channels, d_model)  # the vision projector
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.proj(self.encoder(x).flatten(2).transpose(1, 2))
+
+
+class LearnedInstructions(nn.Module):
+    """Word embeddings over the instructions' vocabulary, trained with the policy."""
+
+    def __init__(self, instructions: tuple[str, ...], d: int) -> None:
+        super().__init__()
+        self.tokenizer = WordTokenizer(instructions)
+        self.register_buffer("ids", self.tokenizer.encode(instructions), persistent=False)
+        self.embed = nn.Embedding(len(self.tokenizer), d, padding_idx=PAD)
+
+    def forward(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Instruction indices (B,) -> token embeddings (B, L, d) and pad mask (B, L)."""
+        ids = self.ids[index]
+        return self.embed(ids), ids == PAD
+
+
+class MiniLMInstructions(nn.Module):
+    """Frozen all-MiniLM-L6-v2 token states (computed once per instruction, cached) -> a projector."""
+
+    def __init__(self, instructions: tuple[str, ...], d: int) -> None:
+        super().__init__()
+        from adapters.encoders import MINILM_DIM, minilm_token_embeddings
+
+        states, pad = minilm_token_embeddings(instructions)
+        self.register_buffer("states", states, persistent=False)
+        self.register_buffer("pad", pad, persistent=False)
+        self.proj = nn.Linear(MINILM_DIM, d)
+
+    def forward(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.proj(self.states[index]), self.pad[index]
+
+
 class Trunk(nn.Module):
-    """Fuses visual tokens (per camera), instruction tokens and a proprio token with a transformer."""
+    """Fuses visual tokens (per camera, per frame of the observation window), instruction tokens
+    and a proprio token with a transformer."""
 
     def __init__(self, spec: PolicySpec, cfg: TrunkConfig) -> None:
         super().__init__()
         d = cfg.d_model
         self.n_cameras = len(spec.obs.cameras)
-        self.vision = ConvEncoder(tuple(cfg.vision_channels), d)
-        side = spec.obs.image_size
-        for _ in cfg.vision_channels:
-            side = (side + 1) // 2
-        self.n_visual = side * side * self.n_cameras
-        self.visual_pos = nn.Parameter(torch.zeros(1, self.n_visual, d))
-        self.tokenizer = WordTokenizer(spec.instructions)
-        self.register_buffer("instruction_ids", self.tokenizer.encode(spec.instructions), persistent=False)
-        self.word_embed = nn.Embedding(len(self.tokenizer), d, padding_idx=PAD)
-        self.word_pos = nn.Parameter(torch.zeros(1, self.instruction_ids.shape[1], d))
+        self.window = cfg.obs_window
+        if cfg.vision == "mobilenet-v2":
+            self.vision = PretrainedVision(cfg.vision_blocks, cfg.vision_frozen, d)
+        else:
+            self.vision = ConvEncoder(tuple(cfg.vision_channels), d)
+        with torch.no_grad():  # tokens per image, whatever the encoder
+            probe = torch.zeros(1, 3, spec.obs.image_size, spec.obs.image_size)
+            per_image = self.vision(probe).shape[1]
+        self.n_visual = per_image * self.n_cameras  # the current frame's tokens
+        self.visual_pos = nn.Parameter(torch.zeros(1, self.n_visual * self.window, d))
+        self.language = (MiniLMInstructions if cfg.language == "minilm" else LearnedInstructions)(spec.instructions, d)
+        with torch.no_grad():
+            width = self.language(torch.zeros(1, dtype=torch.long))[0].shape[1]
+        self.word_pos = nn.Parameter(torch.zeros(1, width, d))
         self.proprio = nn.Linear(spec.obs.state_dim, d)
         layer = nn.TransformerEncoderLayer(d, cfg.n_heads, 4 * d, cfg.dropout, batch_first=True, norm_first=True)
         self.fusion = nn.TransformerEncoder(layer, cfg.fusion_layers, enable_nested_tensor=False)
@@ -95,19 +166,32 @@ class Trunk(nn.Module):
         tokens = self.vision(x)
         return tokens.reshape(b, c * tokens.shape[1], -1)
 
+    def window_images(self, batch: dict, images: torch.Tensor) -> torch.Tensor:
+        """(B, W*C, H, W, 3): the window's earlier frames (oldest first), then the current ones.
+
+        ``batch["history"]`` (B, W-1, C, H, W, 3) holds the earlier frames; a batch without it
+        (a first step, a probe) repeats the current frame, as an episode's first step does.
+        """
+        if self.window == 1:
+            return images
+        hist = batch.get("history")
+        if hist is None:
+            hist = images.unsqueeze(1).expand(-1, self.window - 1, *images.shape[1:])
+        return torch.cat([hist.flatten(1, 2), images], 1)
+
     def forward(self, batch: dict, images: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         imgs = batch["images"] if images is None else images
-        visual = self.encode_images(imgs) + self.visual_pos
-        ids = self.instruction_ids[batch["instruction"]]
-        pad = ids == PAD
-        words = self.word_embed(ids) + self.word_pos[:, : ids.shape[1]]
+        visual = self.encode_images(self.window_images(batch, imgs)) + self.visual_pos
+        embedded, pad = self.language(batch["instruction"])
+        words = embedded + self.word_pos[:, : embedded.shape[1]]
         prop = self.proprio(batch["state"]).unsqueeze(1)
         tokens = torch.cat([visual, words, prop], 1)
         mask = torch.cat([torch.zeros_like(pad[:, :1]).expand(-1, visual.shape[1]), pad, pad[:, :1] & False], 1)
         fused = self.norm(self.fusion(tokens, src_key_padding_mask=mask))
         keep = (~pad).unsqueeze(-1).float()
-        z_q = (self.word_embed(ids) * keep).sum(1) / keep.sum(1).clamp(min=1)
-        vis = fused[:, : self.n_visual]
+        z_q = (embedded * keep).sum(1) / keep.sum(1).clamp(min=1)
+        start = self.n_visual * (self.window - 1)  # the current frame's tokens come last
+        vis = fused[:, start : start + self.n_visual]
         attn = torch.softmax((self.pool_key(vis) @ z_q.unsqueeze(-1)).squeeze(-1) / vis.shape[-1] ** 0.5, -1)
         z_o = (attn.unsqueeze(-1) * vis).sum(1)
         return {"tokens": fused, "mask": mask, "z_q": z_q, "z_o": z_o, "visual_tokens": vis}

@@ -103,7 +103,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         # head's bins keep their meaning.
         backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
     cams = spec.obs.cameras
-    labeled = LabeledDataset(parts.labeled, spec.instructions, cams, backbone.action_horizon)
+    labeled = LabeledDataset(parts.labeled, spec.instructions, cams, backbone.action_horizon, backbone.obs_window)
     set_determinism(cfg.seed, cfg.train.threads)  # pretraining (when it ran) must not shift this cell's randomness
     strategy = PEFT.get(cfg.peft).cls(cfg.peft_cfg)
     strategy.apply(backbone, BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 3).next)
@@ -111,7 +111,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     method: Method = method_cls(backbone, cfg.method_cfg, optim)
 
     unlabeled = (
-        UnlabeledDataset(parts.unlabeled, spec.instructions, cams, backbone.action_horizon)
+        UnlabeledDataset(parts.unlabeled, spec.instructions, cams, backbone.action_horizon, backbone.obs_window)
         if parts.unlabeled else None
     )
     lab_sampler = BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 1)

@@ -75,10 +75,12 @@ class FrameDataset:
     """All (trajectory, time) frames of a list of trajectories, as batches of torch tensors."""
 
     def __init__(
-        self, trajs: list[Trajectory], instructions: tuple[str, ...], cameras: tuple[str, ...], action_horizon: int = 1
+        self, trajs: list[Trajectory], instructions: tuple[str, ...], cameras: tuple[str, ...], action_horizon: int = 1,
+        obs_window: int = 1,
     ) -> None:
         self.cameras = cameras
         self.horizon = action_horizon
+        self.window = obs_window
         index = {s: i for i, s in enumerate(instructions)}
         # Per-frame arrays, concatenated once: batches are then pure fancy indexing.
         self.images = np.concatenate([np.stack([tr.images[c] for c in cameras], 1) for tr in trajs])  # N,C,H,W,3
@@ -100,9 +102,15 @@ class FrameDataset:
         valid = j < self._end[idx]
         return np.minimum(j, self._end[idx] - 1), valid
 
+    def _history(self, idx: np.ndarray) -> np.ndarray:
+        """Frames t-W+1 .. t-1 (oldest first, the trajectory's first frame repeated before its
+        start): (B, W-1, C, H, W, 3)."""
+        back = [np.maximum(idx - k, self._start[idx]) for k in range(self.window - 1, 0, -1)]
+        return np.stack([self.images[j] for j in back], 1)
+
     def batch(self, idx: np.ndarray) -> Batch:
         nxt, _ = self._offset(idx, 1)
-        return {
+        out = {
             "images": torch.from_numpy(self.images[idx]),
             "state": torch.from_numpy(self.state[idx]),
             "instruction": torch.from_numpy(self.instruction[idx]).long(),
@@ -111,13 +119,16 @@ class FrameDataset:
             "traj_index": self.traj_index[idx],
             "t": self.t[idx],
         }
+        if self.window > 1:
+            out["history"] = torch.from_numpy(self._history(idx))
+        return out
 
 
 class LabeledDataset(FrameDataset):
     """Frames with their action chunks ``actions`` (B, horizon, A) and ``action_mask`` (B, horizon)."""
 
-    def __init__(self, trajs, instructions, cameras, action_horizon: int = 1) -> None:
-        super().__init__(trajs, instructions, cameras, action_horizon)
+    def __init__(self, trajs, instructions, cameras, action_horizon: int = 1, obs_window: int = 1) -> None:
+        super().__init__(trajs, instructions, cameras, action_horizon, obs_window)
         self.actions = np.concatenate([tr.actions for tr in trajs]).astype(np.float32)
 
     def batch(self, idx: np.ndarray) -> Batch:
@@ -131,10 +142,10 @@ class LabeledDataset(FrameDataset):
 class UnlabeledDataset(FrameDataset):
     """Frames without actions: this class has no action field, by construction."""
 
-    def __init__(self, trajs, instructions, cameras, action_horizon: int = 1) -> None:
+    def __init__(self, trajs, instructions, cameras, action_horizon: int = 1, obs_window: int = 1) -> None:
         if any(tr.actions is not None for tr in trajs):
             raise ValueError("unlabelled trajectories must have their actions removed")
-        super().__init__(trajs, instructions, cameras, action_horizon)
+        super().__init__(trajs, instructions, cameras, action_horizon, obs_window)
 
 
 class BatchSampler:

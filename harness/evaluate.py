@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from adapters.base import Backbone
+from harness.execution import executor_for
 from harness.progress import progress
 from harness.specs import PolicySpec, Task
 from suites.base import Suite, init_seed
@@ -60,6 +61,7 @@ def evaluate(
     queue = deque((t, i) for t in tasks for i in range(episodes_per_task))
     instruction_ids = {t.id: spec.instructions.index(t.instruction) for t in tasks}
     limits = {t.id: max_episode_steps or t.max_episode_steps for t in tasks}
+    window = policy.obs_window
     cam = spec.obs.cameras[0]  # videos show the policy's own first camera: no extra render
     running: dict[int, dict] = {}  # slot -> its episode
     records: list[EpisodeRecord] = []
@@ -70,7 +72,8 @@ def evaluate(
         for slot in slots:
             if queue:
                 task, index = queue.popleft()
-                running[slot] = {"task": task, "index": index, "steps": 0, "queue": deque(),
+                running[slot] = {"task": task, "index": index, "steps": 0, "executor": executor_for(policy),
+                                 "window": deque(maxlen=window),
                                  "frames": [] if index < videos_per_task else None}
                 out[slot] = (task.id, index, "eval")
             else:
@@ -82,9 +85,15 @@ def evaluate(
         started = assign(slots)
         obs = vec.start(started)
         for slot, episode in started.items():
-            if episode is not None and running[slot]["frames"] is not None:
-                running[slot]["frames"].append(obs["images"][cam][slot].copy())
+            if episode is not None:
+                first = observed(obs, slot)
+                running[slot]["window"].extend([first] * window)  # before the start: the first frame
+                if running[slot]["frames"] is not None:
+                    running[slot]["frames"].append(obs["images"][cam][slot].copy())
         return obs
+
+    def observed(obs, slot) -> np.ndarray:
+        return np.stack([obs["images"][c][slot] for c in spec.obs.cameras])
 
     total = len(queue)
     vec = SlotVector(suite, image_size, min(parallel_envs, total), workers, variant=variant)
@@ -92,25 +101,28 @@ def evaluate(
         with progress(total=total, desc="eval") as bar:
             obs = start(vec, range(vec.n))
             while running:
-                need = [s for s, ep in running.items() if not ep["queue"]]
+                need = [s for s, ep in running.items() if ep["executor"].needs_prediction()]
                 if need:
-                    images = np.stack([np.stack([obs["images"][c][s] for c in spec.obs.cameras]) for s in need])
                     batch = {
-                        "images": torch.from_numpy(images),
+                        "images": torch.from_numpy(np.stack([running[s]["window"][-1] for s in need])),
                         "state": torch.from_numpy(obs["state"][need].astype(np.float32)),
                         "instruction": torch.tensor([instruction_ids[running[s]["task"].id] for s in need]),
                     }
+                    if window > 1:
+                        batch["history"] = torch.from_numpy(np.stack([np.stack(list(running[s]["window"])[:-1])
+                                                                      for s in need]))
                     with torch.no_grad():
                         chunks = policy.predict(batch, with_confidence=False).actions.cpu().numpy()
                     for s, chunk in zip(need, chunks):
-                        running[s]["queue"].extend(chunk[: policy.execute_steps])
+                        running[s]["executor"].push(chunk)
                 actions = np.zeros((vec.n, spec.action.dim), np.float32)
                 for s, ep in running.items():
-                    actions[s] = spec.action.clip(ep["queue"].popleft())
+                    actions[s] = spec.action.clip(ep["executor"].next_action())
                 obs, success, slot_done = vec.step(actions)
                 finished = []
                 for s, ep in running.items():
                     ep["steps"] += 1
+                    ep["window"].append(observed(obs, s))
                     if ep["frames"] is not None:
                         ep["frames"].append(obs["images"][cam][s].copy())
                     if slot_done[s] or ep["steps"] >= limits[ep["task"].id]:

@@ -59,7 +59,7 @@ def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[
     torch.manual_seed(PRETRAIN_SEED)
     model = build()
     model.set_action_stats(np.concatenate([tr.actions for tr in trajs]))
-    data = LabeledDataset(trajs, spec.instructions, spec.obs.cameras, model.action_horizon)
+    data = LabeledDataset(trajs, spec.instructions, spec.obs.cameras, model.action_horizon, model.obs_window)
     sampler = BatchSampler(data, cfg.pretrain.batch_size, seed=PRETRAIN_SEED)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.pretrain.lr, weight_decay=cfg.train.weight_decay)
     tracker = Tracker(data_dir(), experiment=EXPERIMENT)

@@ -36,7 +36,7 @@ from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
-from methods.views import ViewConfig, strong_view, weak_view, with_images
+from methods.views import ViewConfig, cat_observations, next_frame, strong_view, weak_view, with_images
 
 RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")
 TEACHER_UPDATES = ("frozen", "ema", "reliability-ema", "bpa")
@@ -206,7 +206,7 @@ class SemiVLA(Method):
     def reliability(self, weak: dict, next_weak: dict | None, with_grad_predictor: bool = False) -> dict[str, Any]:
         """The teacher's pseudo-actions on the weak view and every reliability term."""
         b = weak["state"].shape[0]
-        both = weak if next_weak is None else {k: torch.cat([weak[k], next_weak[k]]) for k in ("images", "state", "instruction")}
+        both = weak if next_weak is None else cat_observations(weak, next_weak)
         pred = self.teacher.predict(both, with_features=True)
         norm = pred.normalized if pred.normalized is not None else self.teacher.normalizer.normalize(pred.actions)
         a_t, a_next = norm[:b], norm[b:] if next_weak is not None else norm[:b]
@@ -241,7 +241,7 @@ class SemiVLA(Method):
             out["stage"] = 3.0 if stage3 else 2.0
             g = self.generator
             weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, g))
-            next_weak = with_images(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
+            next_weak = next_frame(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
             next_weak["next_images"] = next_weak["images"]
             strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
             rel = self.reliability(weak, next_weak, with_grad_predictor=True)
@@ -324,7 +324,7 @@ class SemiVLA(Method):
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         if self.teacher is None:
             return None
-        nxt = with_images(unlabeled, unlabeled["next_images"])
+        nxt = next_frame(unlabeled)
         rel = self.reliability(unlabeled, nxt)
         return PseudoLabels(rel["actions"][:, 0], rel["mask"].bool())
 

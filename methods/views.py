@@ -101,3 +101,22 @@ def with_images(batch: dict, images: torch.Tensor) -> dict:
     out = dict(batch)
     out["images"] = images
     return out
+
+
+OBS_KEYS = ("images", "state", "instruction", "history")  # what a backbone reads of a batch
+
+
+def next_frame(batch: dict, images: torch.Tensor | None = None) -> dict:
+    """The observation one step later: ``next_images`` (or the given view of them), ``next_state``,
+    and the observation window shifted by one frame."""
+    out = dict(batch)
+    out["images"] = batch["next_images"] if images is None else images
+    out["state"] = batch["next_state"]
+    if "history" in batch:
+        out["history"] = torch.cat([batch["history"][:, 1:], batch["images"].unsqueeze(1)], 1)
+    return out
+
+
+def cat_observations(a: dict, b: dict) -> dict:
+    """Two observation batches as one (for a single forward pass)."""
+    return {k: torch.cat([a[k], b[k]]) for k in OBS_KEYS if k in a}

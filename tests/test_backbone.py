@@ -17,10 +17,12 @@ def _model(**kw):
 def _batch(n=8, seed=0):
     g = torch.Generator().manual_seed(seed)
     images = torch.randint(0, 255, (n, 1, 32, 32, 3), dtype=torch.uint8, generator=g)
+    state = torch.randn(n, 4, generator=g)
     return {
         "images": images,
         "next_images": torch.roll(images, 1, 0),
-        "state": torch.randn(n, 4, generator=g),
+        "state": state,
+        "next_state": torch.roll(state, 1, 0),
         "instruction": torch.randint(0, 2, (n,), generator=g),
         "actions": (torch.rand(n, 1, 3, generator=g) * torch.tensor([2.0, 4.0, 5.0]) + torch.tensor([-1.0, -2.0, 0.0])),
         "action_mask": torch.ones(n, 1, dtype=torch.bool),

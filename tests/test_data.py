@@ -96,6 +96,20 @@ def test_labeled_batch_action_chunks_and_mask():
     assert b["action_mask"].tolist() == [[True, True, True], [True, True, False], [True, False, False]]
 
 
+def test_observation_window_history_is_the_previous_frames_clamped_at_the_start():
+    trajs = _trajs(n_tasks=1, per_task=2, T=5)
+    ds = LabeledDataset(trajs, ("do thing 0",), ("fixed",), obs_window=3)
+    b = ds.batch(np.array([0, 1, 4, 5, 7]))  # frames 0, 1, 4 of the first trajectory; 0, 2 of the second
+    assert b["history"].shape == (5, 2, 1, 8, 8, 3)
+    im0, im1 = trajs[0].images["fixed"], trajs[1].images["fixed"]
+    expect = [(im0[0], im0[0]), (im0[0], im0[0]), (im0[2], im0[3]), (im1[0], im1[0]), (im1[0], im1[1])]
+    expect[1] = (im0[0], im0[0])  # t=1: t-2 clamps to 0, t-1 is 0
+    for row, (older, newer) in zip(b["history"].numpy(), expect):
+        np.testing.assert_array_equal(row[0, 0], older)
+        np.testing.assert_array_equal(row[1, 0], newer)
+    assert "history" not in LabeledDataset(trajs, ("do thing 0",), ("fixed",)).batch(np.array([0]))
+
+
 def test_sampler_state_round_trip():
     ds = LabeledDataset(_trajs(), ("do thing 0", "do thing 1", "do thing 2"), ("fixed",))
     s = BatchSampler(ds, 4, seed=3)
