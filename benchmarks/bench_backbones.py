@@ -21,10 +21,10 @@ SPEC = PolicySpec(ObsSpec(("fixed",), 64, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 
                   tuple(f"instruction {i}" for i in range(8)))
 
 
-def model(name: str, peft: str = "full"):
+def model(name: str, peft: str = "full", **trunk):
     torch.manual_seed(0)
     entry = BACKBONES.get(name)
-    m = entry.cls(SPEC, entry.config_cls())
+    m = entry.cls(SPEC, entry.config_cls(**trunk))
     m.set_action_stats(np.random.default_rng(0).uniform(-1, 1, (500, 2)))
     b = batch(m)
     strategy = PEFT.get(peft)
@@ -76,13 +76,18 @@ if __name__ == "__main__":
     args = p.parse_args()
     load_plugins()
     torch.set_num_threads(2)
-    print(f"{'backbone':<12} {'peft':<15} {'trainable':>10} {'samples/s':>10} {'latency ms':>11} {'harness/bare':>13}")
-    for name in BACKBONES.names():
-        for peft in ("full", "linear-probe", "adapter", "lora", "selective-lora"):
-            m, b = model(name, peft)
-            bare_loop(m, b, 2)  # warm up
-            bare = bare_loop(m, b, args.steps)
-            ours = harness_loop(m, b, args.steps) if peft == "full" else float("nan")
-            lat = latency(m, b)
-            ratio = f"{ours / bare:.2f}x" if peft == "full" else "-"
-            print(f"{name:<12} {peft:<15} {m.num_trainable():>10} {32 / bare:>10.1f} {1000 * lat:>11.1f} {ratio:>13}")
+    print(f"{'backbone':<12} {'peft / trunk':<22} {'trainable':>10} {'model MB':>9} {'samples/s':>10} "
+          f"{'latency ms':>11} {'harness/bare':>13}")
+    rows = [(name, peft, {}) for name in BACKBONES.names() for peft in PEFT.names()]
+    rows += [("openvla", "full", {"vision": "mobilenet-v2"}), ("openvla", "full", {"language": "minilm"}),
+             ("octo", "full", {"obs_window": 2})]
+    for name, peft, trunk in rows:
+        m, b = model(name, peft, **trunk)
+        bare_loop(m, b, 2)  # warm up
+        bare = bare_loop(m, b, args.steps)
+        ours = harness_loop(m, b, args.steps) if peft == "full" and not trunk else float("nan")
+        lat = latency(m, b)
+        ratio = f"{ours / bare:.2f}x" if peft == "full" and not trunk else "-"
+        label = peft + "".join(f" {k}={v}" for k, v in trunk.items())
+        print(f"{name:<12} {label:<22} {m.num_trainable():>10} {m.model_bytes() / 2**20:>9.2f} {32 / bare:>10.1f} "
+              f"{1000 * lat:>11.1f} {ratio:>13}", flush=True)

@@ -22,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--method")
     run.add_argument("--backbone")
     run.add_argument("--suite")
-    run.add_argument("--peft", help="adaptation strategy: full | linear-probe | adapter | lora | selective-lora")
+    run.add_argument("--peft", help="adaptation strategy (`harness list peft`): full | linear-probe | adapter | lora | qlora | selective-lora")
     regime = run.add_mutually_exclusive_group()
     regime.add_argument("--label-ratio", type=float, help="fraction of trajectories per task with actions, in (0, 1]")
     regime.add_argument("--shots", type=int, help="labelled trajectories per task (>= 1)")

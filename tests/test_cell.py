@@ -210,10 +210,23 @@ def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys
     assert "pretrain.use=false" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("peft", ["linear-probe", "adapter", "lora", "selective-lora"])
+@pytest.mark.parametrize("peft", ["linear-probe", "adapter", "lora", "qlora", "selective-lora"])
 def test_every_peft_strategy_runs_a_smoke_cell(home, peft):
     assert run_cli("run", *SMOKE, "--peft", peft, "--set", "eval.episodes_per_task=1",
                    "--set", "eval.videos_per_task=0") == 0
     (run,) = _runs("FINISHED")
     m = run.data.metrics
     assert run.data.tags["peft"] == peft and 0 < m["trainable_ratio"] < 1 and m["peak_rss_mb"] > 0
+    assert m["model_mb"] > 0
+
+
+def test_trunk_options_run_a_smoke_cell_together(home):
+    """ImageNet MobileNetV2, MiniLM instructions, a 2-frame window and temporal ensembling, end to end."""
+    assert run_cli("run", *SMOKE, "--backbone", "octo", "--set", "backbone.vision=mobilenet-v2",
+                   "--set", "backbone.language=minilm", "--set", "backbone.obs_window=2",
+                   "--set", "backbone.temporal_ensemble=true", "--set", "eval.episodes_per_task=1",
+                   "--set", "eval.videos_per_task=0") == 0
+    (run,) = _runs("FINISHED")
+    p = run.data.params
+    assert (p["backbone.vision"], p["backbone.language"], p["backbone.obs_window"]) == ("mobilenet-v2", "minilm", "2")
+    assert 0.0 <= run.data.metrics["success_mean"] <= 1.0
