@@ -17,7 +17,8 @@ from methods.base import OptimConfig
 
 def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
     images = torch.randint(0, 255, (n, 1, size, size, 3), dtype=torch.uint8, generator=g)
-    out = {"images": images, "next_images": torch.roll(images, 1, 0), "state": torch.randn(n, 6, generator=g),
+    state = torch.randn(n, 6, generator=g)
+    out = {"images": images, "next_images": torch.roll(images, 1, 0), "state": state, "next_state": torch.roll(state, 1, 0),
            "instruction": torch.randint(0, 8, (n,), generator=g)}
     if labeled:
         out["actions"] = torch.rand(n, 1, 2, generator=g) * 2 - 1

@@ -1,9 +1,11 @@
-"""The ``harness`` command line: run, list, leaderboard."""
+"""The ``harness`` command line: run, pretrain, sweep, report, leaderboard, server, list."""
 from __future__ import annotations
 
 import argparse
 import signal
 import sys
+import time
+from collections import Counter
 from pathlib import Path
 
 from harness.errors import HarnessError, UsageError
@@ -43,11 +45,128 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("list", help="list registered backbones, methods, suites, peft strategies")
     ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites", "peft"])
 
+    sw = sub.add_parser("sweep", help="run a preset's cells: skips finished ones, resumes interrupted ones, "
+                                      "retries a failed one once")
+    _selection_args(sw)
+    sw.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value in every cell")
+    sw.add_argument("--dry-run", action="store_true", help="list the cells, their state and the estimated time; run nothing")
+    sw.add_argument("--executor", default="local", help="local | ray")
+    sw.add_argument("--workers", type=int, default=0, help="cells at once (0: sized to this machine's cores and memory)")
+    sw.add_argument("--retries", type=int, default=1, help="reruns of a failed cell (resuming it)")
+    sw.add_argument("--gpus-per-cell", type=float, default=0.0, help="ray: GPUs each cell's task asks for")
+    sw.add_argument("--ray-address", help="ray: the cluster to join (default: RAY_ADDRESS, else a local instance)")
+
+    rp = sub.add_parser("report", help="Markdown, HTML and LaTeX report of a preset's finished cells, with plots")
+    _selection_args(rp)
+    rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="the same overrides the sweep had")
+    rp.add_argument("--out", type=Path, help="output folder (default: $HARNESS_HOME/reports/PRESET)")
+    rp.add_argument("--baseline", help="row the paired differences compare against (default: the supervised row "
+                                       "with the same PEFT, else the first supervised row)")
+
+    sv = sub.add_parser("server", help="start the MLflow tracking server on this data directory (for several workers)")
+    sv.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    sv.add_argument("--port", type=int, default=5000)
+
     lb = sub.add_parser("leaderboard", help="the comparison matrix of finished runs")
     lb.add_argument("--suite")
     lb.add_argument("--format", default="table", help="table | md | csv | html | latex")
     lb.add_argument("--out", type=Path, help="write to this file instead of stdout")
     return p
+
+
+def _selection_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", required=True, help="main | cross-benchmark | many-model | label-ratio | few-shot | "
+                                                   "efficiency | ablation-components | ablation-reliability | "
+                                                   "ablation-teacher | robustness")
+    p.add_argument("--suites", help="comma-separated suites (default: the preset's)")
+    p.add_argument("--backbones", help="comma-separated backbones to keep")
+    p.add_argument("--methods", help="comma-separated methods to keep")
+    p.add_argument("--seeds", type=int, default=1, help="seeds per cell (0 .. N-1)")
+    p.add_argument("--profile", default="default", help="smoke | default | paper")
+
+
+def _selection(args):
+    from harness.presets import Options, expand
+
+    split = lambda v: tuple(x.strip() for x in v.split(",") if x.strip()) if v else ()  # noqa: E731
+    opts = Options(split(args.suites), split(args.backbones), split(args.methods), args.seeds)
+    return expand(args.preset, opts)
+
+
+def cmd_sweep(args) -> int:
+    from harness.config import parse_set, resolve
+    from harness.paths import data_dir, sub
+    from harness.sweep import auto_workers, fmt_duration, label_collapse_warnings, make_executor, make_plan, run_plan
+    from harness.tracking import Tracker
+
+    cells = _selection(args)
+    extra = parse_set(args.set)
+    home = data_dir()
+    plan = make_plan(cells, args.profile, extra, Tracker(home), sub("sweeps") / args.preset)
+    threads = resolve(profile=args.profile, overrides=extra).train.threads
+    workers = args.workers or auto_workers(threads)
+    if args.workers < 0:
+        raise UsageError(f"--workers {args.workers} must be >= 0 (0: automatic)")
+    if args.retries < 0:
+        raise UsageError(f"--retries {args.retries} must be >= 0")
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"sweep {args.preset} ({args.profile} profile): {len(plan.jobs)} cells")
+    for col in ("key", "cell", "row", "column", "state", "estimate"):
+        table.add_column(col)
+    for j in plan.jobs:
+        table.add_row(j.key, j.spec.label(), j.spec.row, j.spec.column, plan.state[j.key], fmt_duration(j.estimate_s))
+    console = Console(width=220)
+    console.print(table)
+    todo = plan.todo()
+    known = [j.estimate_s for j in todo if j.estimate_s is not None]
+    unknown = len(todo) - len(known)
+    total = sum(known) / workers
+    sources = ", ".join(f"{n} from {how}" for how, n in plan.estimate_source.most_common())
+    states = ", ".join(f"{n} {s}" for s, n in sorted(Counter(plan.state.values()).items()))
+    print(f"{len(plan.jobs)} cells ({states}); {len(todo)} to run on {workers} worker(s) ({args.executor}); "
+          f"estimated {fmt_duration(total)}" + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
+          + f" [estimates: {sources}; medians of finished runs' wall times in this store]")
+    for w in label_collapse_warnings(plan, args.profile, extra):
+        print(f"warning: {w}")
+    if args.dry_run:
+        return 0
+    executor = make_executor(args.executor, workers, threads, args.gpus_per_cell, args.ray_address)
+    t0 = time.time()
+    counts = run_plan(plan, executor, retries=args.retries)
+    print(f"sweep {args.preset}: {counts['finished']} run, {counts['skipped']} already finished, "
+          f"{counts['failed']} failed, in {fmt_duration(time.time() - t0)}")
+    return 0 if counts["failed"] == 0 else 1
+
+
+def cmd_report(args) -> int:
+    from harness.config import parse_set
+    from harness.paths import data_dir, sub
+    from harness.report import write_report
+
+    cells = _selection(args)
+    out = args.out or sub("reports") / args.preset
+    files = write_report(args.preset, cells, args.profile, parse_set(args.set), out, data_dir(), baseline=args.baseline)
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
+def cmd_server(args) -> int:
+    import os
+
+    from harness.paths import data_dir
+
+    home = data_dir()
+    artifacts = home / "server-artifacts"
+    artifacts.mkdir(exist_ok=True)
+    cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{home / 'mlflow.db'}",
+           "--serve-artifacts", "--artifacts-destination", str(artifacts), "--host", args.host, "--port", str(args.port)]
+    print(f"MLflow tracking server on http://{args.host}:{args.port} for {home}; point workers at it with "
+          f"MLFLOW_TRACKING_URI=http://{args.host}:{args.port}", flush=True)
+    os.execv(sys.executable, cmd)  # the server replaces this process: signals reach it directly
+    return 0
 
 
 def cmd_list(args) -> int:
@@ -157,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
         command = args.command or "run"
         if args.command is None:
             args = build_parser().parse_args(["run", *(argv or [])])
-        handler = {"run": cmd_run, "list": cmd_list, "leaderboard": cmd_leaderboard, "pretrain": cmd_pretrain}[command]
+        handler = {"run": cmd_run, "list": cmd_list, "leaderboard": cmd_leaderboard, "pretrain": cmd_pretrain,
+                   "sweep": cmd_sweep, "report": cmd_report, "server": cmd_server}[command]
         return handler(args)
     except HarnessError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -50,3 +50,56 @@ def bootstrap_success(
     stats = draws.mean(axis=(1, 2))
     alpha = (1 - confidence) / 2
     return Estimate(point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha)))
+
+
+def iqm(values: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50% of the values (scipy's 25% trimmed mean)."""
+    from scipy.stats import trim_mean
+
+    return float(trim_mean(np.asarray(values, dtype=float).ravel(), 0.25))
+
+
+def stratified_bootstrap(scores: np.ndarray, statistic=np.mean, n_boot: int = 2000, seed: int = 0,
+                         confidence: float = 0.95) -> Estimate:
+    """rliable's interval: ``scores`` (runs x tasks); each task's runs are resampled with replacement
+    independently (the tasks are the strata), ``statistic`` is taken over the whole resampled matrix."""
+    scores = np.asarray(scores, dtype=float)
+    if scores.ndim != 2 or scores.size == 0:
+        raise ValueError("scores must be a non-empty runs x tasks matrix")
+    n_runs, n_tasks = scores.shape
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n_runs, size=(n_boot, n_runs, n_tasks))
+    draws = np.take_along_axis(np.broadcast_to(scores, (n_boot, n_runs, n_tasks)), idx, axis=1)
+    stats = np.array([statistic(d) for d in draws])
+    alpha = (1 - confidence) / 2
+    return Estimate(float(statistic(scores)), float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha)))
+
+
+def paired_difference(method: dict[tuple, float], baseline: dict[tuple, float], n_boot: int = 2000, seed: int = 0,
+                      confidence: float = 0.95) -> tuple[Estimate, int]:
+    """Mean of (method - baseline) over episodes that share seed, task and initial state, with a
+    bootstrap interval that resamples those pairs within each task; returns it and the pair count.
+
+    Keys are (seed, task, init_index); values are successes (0/1). The statistic is the mean over
+    tasks of each task's mean difference, so every task weighs the same, as in the tables.
+    """
+    common = sorted(set(method) & set(baseline))
+    if not common:
+        raise ValueError("no episodes in common (same seed, task and initial state) to pair")
+    by_task: dict[str, list[float]] = {}
+    for key in common:
+        by_task.setdefault(key[1], []).append(method[key] - baseline[key])
+    diffs = [np.array(v) for _, v in sorted(by_task.items())]
+    point = float(np.mean([d.mean() for d in diffs]))
+    rng = np.random.default_rng(seed)
+    stats = np.mean([d[rng.integers(0, len(d), size=(n_boot, len(d)))].mean(1) for d in diffs], axis=0)
+    alpha = (1 - confidence) / 2
+    return Estimate(point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))), len(common)
+
+
+def gap_closed(method: float, supervised: float, supervised_full: float) -> float:
+    """Share of the gap between ``supervised`` at this label regime and ``supervised`` with every
+    label that a method closes (1: as good as full labels; 0: no better than supervised; nan when
+    there is no gap)."""
+    gap = supervised_full - supervised
+    return float("nan") if abs(gap) < 1e-12 else (method - supervised) / gap

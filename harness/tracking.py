@@ -34,7 +34,10 @@ class Tracker:
         self.uri = tracking_uri(data_dir)
         self.client = MlflowClient(self.uri)
         exp = self.client.get_experiment_by_name(experiment)
-        if exp is None:
+        if exp is None and self.uri.startswith(("http://", "https://")):
+            # A tracking server (``harness server``) stores artifacts itself, for every worker.
+            self.experiment_id = self.client.create_experiment(experiment)
+        elif exp is None:
             artifacts = (data_dir / "artifacts").resolve()
             artifacts.mkdir(parents=True, exist_ok=True)
             self.experiment_id = self.client.create_experiment(experiment, artifact_location=artifacts.as_uri())

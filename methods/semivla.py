@@ -36,7 +36,7 @@ from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
-from methods.views import ViewConfig, cat_observations, next_frame, strong_view, weak_view, with_images
+from methods.views import ViewConfig, cat_batches, cat_observations, next_frame, strong_view, weak_view, with_images
 
 RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")
 TEACHER_UPDATES = ("frozen", "ema", "reliability-ema", "bpa")
@@ -203,8 +203,10 @@ class SemiVLA(Method):
         self.teacher = self.frozen_copy(self.student)  # xi <- theta
         self.h_model = self.frozen_copy(self.student)
 
-    def reliability(self, weak: dict, next_weak: dict | None, with_grad_predictor: bool = False) -> dict[str, Any]:
-        """The teacher's pseudo-actions on the weak view and every reliability term."""
+    def reliability(self, weak: dict, next_weak: dict | None, with_grad_predictor: bool = False,
+                    h: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, Any]:
+        """The teacher's pseudo-actions on the weak view and every reliability term (``h``: the
+        frozen encoder's h(o_t), h(o_t+1) when the caller has them already)."""
         b = weak["state"].shape[0]
         both = weak if next_weak is None else cat_observations(weak, next_weak)
         pred = self.teacher.predict(both, with_features=True)
@@ -216,7 +218,7 @@ class SemiVLA(Method):
         entropy = pred.entropy[:b] if pred.entropy is not None else None
         terms["act"] = r_act(a_t, a_next, self.cfg.tau_a, self.cfg.delta_a, entropy)
         terms["confidence"] = pred.confidence[:b] if pred.confidence is not None else torch.ones(b)
-        h_t, h_next = self._h(weak["images"]), self._h(weak["next_images"])
+        h_t, h_next = h if h is not None else (self._h(weak["images"]), self._h(weak["next_images"]))
         with torch.set_grad_enabled(with_grad_predictor):
             f = self.predictor(h_t, a_t, feats["z_q"])
             err = transition_error(h_next, f, h_t)
@@ -230,56 +232,64 @@ class SemiVLA(Method):
     # -- the step --------------------------------------------------------------------------------
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         self.student.train()
-        per_sample, feats_l = self.student.loss_and_features(labeled)  # z_q of labelled frames for F_psi, free
-        loss_sup = per_sample.mean()
-        out: dict[str, float] = {"loss_sup": float(loss_sup.detach()), "stage": 1.0}
-        loss = loss_sup
         if step >= self.warmup_steps and self.teacher is None:
             self._start_teacher()
-        if self.teacher is not None and unlabeled is not None:
-            stage3 = step >= self.bpa_start
-            out["stage"] = 3.0 if stage3 else 2.0
-            g = self.generator
-            weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, g))
-            next_weak = next_frame(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
-            next_weak["next_images"] = next_weak["images"]
-            strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
-            rel = self.reliability(weak, next_weak, with_grad_predictor=True)
-            w = (rel["mask"] * rel["r"]).detach()
-
-            dist, feats_s = self.student.loss_and_features(pseudo_batch(strong, rel["actions"]))
-            loss_sd = weighted_mean(dist, w)
-            ramp = sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
-            if self.cfg.self_distill:
-                loss = loss + self.cfg.lambda_sd * ramp * loss_sd
-
-            # L_trans: pseudo-labelled transitions weighted by reliability, plus labelled ones.
-            trans_u = weighted_mean(rel["trans_err"], w)
-            h_l, h_l_next = self._h(labeled["images"]), self._h(labeled["next_images"])
-            z_q_l = feats_l["z_q"].detach()
-            a_l = self.student.normalizer.normalize(labeled["actions"][:, : self.student.action_horizon])
-            trans_l = transition_error(h_l_next, self.predictor(h_l, a_l, z_q_l), h_l).mean()
-            loss_trans = trans_u + trans_l
-            loss = loss + self.cfg.lambda_trans * loss_trans
-
-            # L_align = M[(1 - r_vl) + lambda_a (1 - r_act) + lambda_t (1 - r_temp)]
-            m = rel["mask"]
-            vl_student = r_vl(feats_s["z_q"], feats_s["z_o"], self.cfg.tau_vl)
-            temp_grad = r_temp(rel["trans_err"], self.cfg.tau_temp)
-            align = m * ((1 - vl_student) + self.cfg.lambda_a * (1 - rel["terms"]["act"])
-                         + self.cfg.lambda_t * (1 - temp_grad))
-            loss_align = align.mean()
-            loss = loss + self.cfg.lambda_align * loss_align
-
-            out.update(loss_sd=float(loss_sd.detach()), loss_trans=float(loss_trans.detach()),
-                       loss_align=float(loss_align.detach()), unsup_weight=ramp,
-                       **{"pseudo/train_accept_ratio": float(m.mean()), "reliability/r": float(rel["r"].mean())},
-                       **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()})
-            out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
-            if stage3:
-                out.update(self._teacher_update(step, rel, weak, feats_s["visual_tokens"].detach(), dist.detach()))
+        if self.teacher is None or unlabeled is None:  # stage 1: supervised warm-up
+            loss_sup = self.student.loss(labeled).mean()
+            out = {"loss_sup": float(loss_sup.detach()), "stage": 1.0}
+            out.update(loss=float(loss_sup.detach()), grad_norm=self.optimize(loss_sup))
             return out
+        stage3 = step >= self.bpa_start
+        out: dict[str, float] = {"stage": 3.0 if stage3 else 2.0}
+        g = self.generator
+        weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, g))
+        next_weak = next_frame(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
+        next_weak["next_images"] = next_weak["images"]
+        strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
+        # h(.) of every frame this step needs, in one pass of the frozen encoder
+        n_u, n_l = weak["images"].shape[0], labeled["images"].shape[0]
+        h = self._h(torch.cat([weak["images"], weak["next_images"], labeled["images"], labeled["next_images"]]))
+        h_t, h_next, h_l, h_l_next = h.split([n_u, n_u, n_l, n_l])
+        rel = self.reliability(weak, next_weak, with_grad_predictor=True, h=(h_t, h_next))
+        w = (rel["mask"] * rel["r"]).detach()
+
+        # One student pass over the labelled frames and the strong view with its pseudo-actions
+        # (the same arithmetic as two passes; on a CPU, half the per-call overhead).
+        per_sample, feats = self.student.loss_and_features(cat_batches(labeled, pseudo_batch(strong, rel["actions"])))
+        loss_sup, dist = per_sample[:n_l].mean(), per_sample[n_l:]
+        feats_l = {k: v[:n_l] for k, v in feats.items()}
+        feats_s = {k: v[n_l:] for k, v in feats.items()}
+        out["loss_sup"] = float(loss_sup.detach())
+        loss = loss_sup
+        loss_sd = weighted_mean(dist, w)
+        ramp = sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
+        if self.cfg.self_distill:
+            loss = loss + self.cfg.lambda_sd * ramp * loss_sd
+
+        # L_trans: pseudo-labelled transitions weighted by reliability, plus labelled ones.
+        trans_u = weighted_mean(rel["trans_err"], w)
+        z_q_l = feats_l["z_q"].detach()
+        a_l = self.student.normalizer.normalize(labeled["actions"][:, : self.student.action_horizon])
+        trans_l = transition_error(h_l_next, self.predictor(h_l, a_l, z_q_l), h_l).mean()
+        loss_trans = trans_u + trans_l
+        loss = loss + self.cfg.lambda_trans * loss_trans
+
+        # L_align = M[(1 - r_vl) + lambda_a (1 - r_act) + lambda_t (1 - r_temp)]
+        m = rel["mask"]
+        vl_student = r_vl(feats_s["z_q"], feats_s["z_o"], self.cfg.tau_vl)
+        temp_grad = r_temp(rel["trans_err"], self.cfg.tau_temp)
+        align = m * ((1 - vl_student) + self.cfg.lambda_a * (1 - rel["terms"]["act"])
+                     + self.cfg.lambda_t * (1 - temp_grad))
+        loss_align = align.mean()
+        loss = loss + self.cfg.lambda_align * loss_align
+
+        out.update(loss_sd=float(loss_sd.detach()), loss_trans=float(loss_trans.detach()),
+                   loss_align=float(loss_align.detach()), unsup_weight=ramp,
+                   **{"pseudo/train_accept_ratio": float(m.mean()), "reliability/r": float(rel["r"].mean())},
+                   **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()})
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+        if stage3:
+            out.update(self._teacher_update(step, rel, weak, feats_s["visual_tokens"].detach(), dist.detach()))
         return out
 
     def _teacher_update(self, step: int, rel: dict, weak: dict, tokens_s: torch.Tensor, dist: torch.Tensor

@@ -120,3 +120,11 @@ def next_frame(batch: dict, images: torch.Tensor | None = None) -> dict:
 def cat_observations(a: dict, b: dict) -> dict:
     """Two observation batches as one (for a single forward pass)."""
     return {k: torch.cat([a[k], b[k]]) for k in OBS_KEYS if k in a}
+
+
+def cat_batches(a: dict, b: dict) -> dict:
+    """Two labelled (or pseudo-labelled) batches as one: observations, actions and their mask."""
+    out = cat_observations(a, b)
+    out["actions"] = torch.cat([a["actions"], b["actions"]])
+    out["action_mask"] = torch.cat([a["action_mask"], b["action_mask"]])
+    return out

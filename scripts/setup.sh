@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Installs everything the harness needs on a fresh Debian machine: the system libraries for
 # headless MuJoCo rendering (Mesa EGL / OSMesa), Mesa 25's lavapipe for SAPIEN (fetched into
-# .venv/lavapipe without touching the system's apt setup) and a virtual environment in .venv.
+# .venv/lavapipe without touching the system's apt setup), Chromium (the report's rendering test)
+# and a virtual environment in .venv.
 # Idempotent: a second run only checks what is there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PKGS=(libegl1 libgl1-mesa-dri libosmesa6 libglu1-mesa libvulkan1 ffmpeg)
+APT_PKGS=(libegl1 libgl1-mesa-dri libosmesa6 libglu1-mesa libvulkan1 ffmpeg chromium)
 missing=()
 for p in "${APT_PKGS[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from harness.stats import bootstrap_success, wilson
 
@@ -28,3 +29,43 @@ def test_bootstrap_is_deterministic():
     runs = [{"a": (3, 10), "b": (7, 10)}]
     assert bootstrap_success(runs) == bootstrap_success(runs)
     assert np.isfinite(bootstrap_success(runs).low)
+
+
+def test_iqm_trims_the_outer_quartiles():
+    from harness.stats import iqm
+
+    assert iqm([0, 1, 1, 1, 1, 1, 1, 100]) == 1.0
+    assert iqm(np.arange(8.0)) == pytest.approx(3.5)
+
+
+def test_stratified_bootstrap_resamples_runs_within_tasks():
+    from harness.stats import iqm, stratified_bootstrap
+
+    same = np.tile([[0.2, 0.8]], (5, 1))  # every run identical: no spread
+    e = stratified_bootstrap(same)
+    assert (e.mean, e.low, e.high) == pytest.approx((0.5, 0.5, 0.5))
+    rng = np.random.default_rng(0)
+    scores = rng.uniform(0, 1, (10, 4))
+    e = stratified_bootstrap(scores, n_boot=500)
+    assert e.low < scores.mean() < e.high and e.high - e.low < 0.5
+    # columns are strata: a resample never moves a score from one task to another
+    col = np.tile([[0.0, 1.0]], (6, 1))
+    col[:, 0] = rng.uniform(0, 0.1, 6)
+    e = stratified_bootstrap(col, statistic=lambda d: d[:, 1].mean(), n_boot=200)
+    assert e.low == e.high == 1.0
+    assert stratified_bootstrap(scores, statistic=iqm).mean == pytest.approx(iqm(scores))
+
+
+def test_paired_difference_pairs_the_same_initial_states():
+    from harness.stats import gap_closed, paired_difference
+
+    base = {(s, t, i): float(i % 2) for s in range(2) for t in ("a", "b") for i in range(10)}
+    better = {k: 1.0 for k in base}
+    e, n = paired_difference(better, base, n_boot=300)
+    assert n == 40 and e.mean == pytest.approx(0.5) and e.low < 0.5 < e.high
+    same, _ = paired_difference(base, base)
+    assert (same.mean, same.low, same.high) == (0.0, 0.0, 0.0)
+    only = {("x", "a", 0): 1.0}
+    with pytest.raises(ValueError, match="no episodes in common"):
+        paired_difference(only, base)
+    assert gap_closed(0.6, 0.4, 0.8) == pytest.approx(0.5) and np.isnan(gap_closed(0.5, 0.4, 0.4))

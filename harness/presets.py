@@ -1,0 +1,282 @@
+"""Sweep presets: one per table of the reference paper, each a list of cells.
+
+A preset fixes the *shape* of a table (which rows, which columns); ``--suites``, ``--backbones``,
+``--methods``, ``--seeds`` and ``--profile`` narrow or widen it. Every cell is a :class:`CellSpec`
+whose key is the resolved config's content hash, so a sweep and a report find the same runs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+from harness.errors import UsageError
+
+LIBERO = ("libero-spatial", "libero-object", "libero-goal", "libero-long")
+SIMPLER = ("simpler-pick", "simpler-move", "simpler-drawer")
+DMC = ("dmc-reacher", "dmc-reacher-hard", "dmc-point-mass", "dmc-cartpole")
+BACKBONES_ALL = ("octo", "openvla", "openvla-oft", "pi0-fast", "pi0")
+SSL_BASELINES = ("pseudoaction", "meanteacher", "fixmatch", "lam-pseudo", "lara-align", "idm-pseudo")
+ZERO, SUP, SEMI = "zero-shot", "supervised", "semi-supervised"  # the paper's row groups
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """One cell of a sweep: what ``harness run`` gets, plus the row/column it fills in its table."""
+
+    method: str
+    backbone: str
+    suite: str
+    peft: str = "full"
+    label_ratio: float | None = 0.1
+    shots: int | None = None
+    variant: str | None = None
+    seed: int = 0
+    sets: tuple[tuple[str, str], ...] = ()  # extra --set overrides (ablation switches)
+    row: str = ""  # the table row this cell belongs to (e.g. "SemiVLA + LoRA")
+    group: str = SUP  # zero-shot | supervised | semi-supervised
+    column: str = ""  # the table column (a suite, a label ratio, a variant ...)
+
+    def flags(self) -> dict:
+        return {"method.name": self.method, "backbone.name": self.backbone, "suite.name": self.suite,
+                "peft.name": self.peft, "data.label_ratio": self.label_ratio, "data.shots": self.shots,
+                "seed": self.seed, "eval.variant": self.variant}
+
+    def resolve(self, profile: str, extra: dict[str, str] | None = None):
+        from harness.config import resolve
+
+        return resolve(profile=profile, overrides={**dict(self.sets), **(extra or {})}, flags=self.flags())
+
+    def cli_args(self, profile: str, extra: dict[str, str] | None = None) -> list[str]:
+        args = ["run", "--method", self.method, "--backbone", self.backbone, "--suite", self.suite,
+                "--peft", self.peft, "--seed", str(self.seed), "--profile", profile]
+        args += ["--shots", str(self.shots)] if self.shots is not None else ["--label-ratio", str(self.label_ratio)]
+        if self.variant:
+            args += ["--variant", self.variant]
+        for k, v in (*self.sets, *(extra or {}).items()):
+            args += ["--set", f"{k}={v}"]
+        return args
+
+    def label(self) -> str:
+        regime = f"shots={self.shots}" if self.shots is not None else f"ratio={self.label_ratio:g}"
+        bits = [self.method, self.backbone, self.peft, self.suite, regime, f"seed={self.seed}"]
+        if self.variant:
+            bits.append(self.variant)
+        bits += [f"{k}={v}" for k, v in self.sets]
+        return " ".join(bits)
+
+
+@dataclass
+class Preset:
+    """A table of the paper as a generator of cells, with its caption and column axis."""
+
+    name: str
+    caption: str
+    columns: str  # what the columns are: "suite", "label_ratio", "shots", "variant"
+    build: Callable[["Options"], list[CellSpec]]
+    default_suites: tuple[str, ...] = LIBERO
+
+
+@dataclass
+class Options:
+    """What the sweep's command line narrows a preset to."""
+
+    suites: tuple[str, ...] = ()
+    backbones: tuple[str, ...] = ()
+    methods: tuple[str, ...] = ()
+    seeds: int = 1
+
+    def seed_list(self) -> range:
+        return range(self.seeds)
+
+
+PEFT_NAMES = {"linear-probe": "Linear Probe", "adapter": "Adapter", "lora": "LoRA", "qlora": "QLoRA",
+              "selective-lora": "Selective LoRA", "full": "Full FT"}
+METHOD_NAMES = {"supervised": "{backbone}", "semivla": "SemiVLA", "pseudoaction": "PseudoAction-VLA",
+                "meanteacher": "MeanTeacher-VLA", "fixmatch": "FixMatch-VLA", "lam-pseudo": "LAM-Pseudo",
+                "lara-align": "LARA-style Align", "idm-pseudo": "IDM-Pseudo", "zero-shot": "{backbone} Zero-shot"}
+
+
+def _name(method: str, backbone: str, peft: str | None = None) -> str:
+    base = METHOD_NAMES.get(method, method).format(backbone=backbone)
+    return f"{base} + {PEFT_NAMES[peft]}" if peft else base
+
+
+def _group(method: str) -> str:
+    return ZERO if method == "zero-shot" else SUP if method == "supervised" else SEMI
+
+
+def _keep(values: tuple[str, ...], chosen: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(v for v in values if v in chosen) if chosen else values
+
+
+def _cells(opts: Options, suites, rows, *, column=lambda s, **kw: s, **fixed) -> list[CellSpec]:
+    """Cells for rows (method, backbone, peft, label, extra) x suites x seeds, filtered by opts."""
+    out = []
+    for method, backbone, peft, row, extra in rows:
+        if opts.methods and method not in opts.methods:
+            continue
+        if opts.backbones and backbone not in opts.backbones:
+            continue
+        for suite in suites:
+            for seed in (opts.seed_list() if method != "zero-shot" else range(1)):
+                kw = {**fixed, **extra}
+                out.append(CellSpec(method, backbone, suite, peft, seed=seed, row=row, group=_group(method),
+                                    column=column(suite, **kw), **kw))
+    return out
+
+
+def _suites(opts: Options, default: tuple[str, ...]) -> tuple[str, ...]:
+    return opts.suites or default
+
+
+def _peft_rows(method: str, pefts: tuple[str, ...], backbone: str = "openvla") -> list[tuple]:
+    return [(method, backbone, p, _name(method, backbone, p), {}) for p in pefts]
+
+
+def _main(opts: Options) -> list[CellSpec]:
+    rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {})]
+    rows += _peft_rows("supervised", ("linear-probe", "adapter", "lora", "qlora", "full"))
+    rows += _peft_rows("semivla", ("adapter", "lora", "qlora", "selective-lora", "full"))
+    return _cells(opts, _suites(opts, LIBERO), rows)
+
+
+def _cross(opts: Options) -> list[CellSpec]:
+    rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {})]
+    rows += _peft_rows("supervised", ("lora", "adapter", "qlora", "selective-lora"))
+    rows += _peft_rows("semivla", ("lora", "adapter", "qlora", "selective-lora"))
+    return _cells(opts, _suites(opts, LIBERO + SIMPLER + ("dmc-reacher-hard",)), rows)
+
+
+def _many_model(opts: Options) -> list[CellSpec]:
+    rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {})]
+    rows += [("supervised", b, "full", f"{b}-FT", {}) for b in BACKBONES_ALL]
+    rows += [(m, "openvla", "full", _name(m, "openvla"), {}) for m in SSL_BASELINES]
+    rows += [("semivla", b, "full", f"SemiVLA-{b}", {}) for b in BACKBONES_ALL]
+    return _cells(opts, _suites(opts, LIBERO + SIMPLER), rows)
+
+
+RATIOS = (0.01, 0.05, 0.1, 0.2, 1.0)
+
+
+def _label_ratio(opts: Options) -> list[CellSpec]:
+    rows = _peft_rows("supervised", ("lora", "adapter", "qlora"))
+    rows += _peft_rows("semivla", ("lora", "adapter", "qlora", "selective-lora"))
+    out = []
+    for r in RATIOS:
+        out += _cells(opts, _suites(opts, LIBERO), rows, label_ratio=r,
+                      column=lambda s, label_ratio, **kw: "Full" if label_ratio == 1.0 else f"{100 * label_ratio:g}%")
+    return out
+
+
+SHOTS = (1, 5, 10, 20)
+
+
+def _few_shot(opts: Options) -> list[CellSpec]:
+    # More demonstrations than the largest shot count, so every regime has unlabelled data too.
+    demos = (("data.demos_per_task", str(2 * max(SHOTS))),)
+    zero = _cells(opts, _suites(opts, LIBERO), [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"),
+                                                {"sets": demos})], column=lambda s, **kw: "any")
+    rows = _peft_rows("supervised", ("lora", "adapter", "selective-lora"))
+    rows += _peft_rows("semivla", ("lora", "adapter", "selective-lora"))
+    out = zero
+    for k in SHOTS:
+        out += _cells(opts, _suites(opts, LIBERO), [(*r[:4], {"sets": demos}) for r in rows], shots=k, label_ratio=None,
+                      column=lambda s, shots, **kw: f"{shots}-shot")
+    return out
+
+
+def _efficiency(opts: Options) -> list[CellSpec]:
+    rows = _peft_rows("supervised", ("full", "adapter", "lora", "qlora", "selective-lora"))
+    rows += _peft_rows("semivla", ("adapter", "lora", "qlora", "selective-lora"))
+    return _cells(opts, _suites(opts, LIBERO), rows)
+
+
+def _ablation_components(opts: Options) -> list[CellSpec]:
+    def sv(label, **sets):
+        return ("semivla", "openvla", "lora", label, {"sets": tuple((f"method.{k}", str(v)) for k, v in sets.items())})
+
+    rows = [("supervised", "openvla", "lora", "Supervised LoRA", {}),
+            sv("Naive pseudo-action", reliability="", teacher_update="frozen"),
+            sv("+ VLA reliability controller", reliability="vl,act,temp", teacher_update="frozen"),
+            sv("+ Bottleneck-projected update", reliability="vl,act,temp", teacher_update="bpa", lambda_align=0.0),
+            sv("SemiVLA Full")]
+    return _cells(opts, _suites(opts, LIBERO), rows)
+
+
+RELIABILITY_DESIGNS = (("Confidence only", "confidence"), ("Vision-language only", "vl"),
+                       ("Action feasibility only", "act"), ("Temporal consistency only", "temp"),
+                       ("VL + Action", "vl,act"), ("VL + Action + Temporal", "vl,act,temp"))
+
+
+def _ablation_reliability(opts: Options) -> list[CellSpec]:
+    rows = [("semivla", "openvla", "lora", label, {"sets": (("method.reliability", terms),)})
+            for label, terms in RELIABILITY_DESIGNS]
+    return _cells(opts, _suites(opts, LIBERO), rows)
+
+
+TEACHER_UPDATES = (("Frozen teacher", "frozen"), ("Standard EMA", "ema"), ("Reliability-aware EMA", "reliability-ema"),
+                   ("Bottleneck-projected update", "bpa"))
+
+
+def _ablation_teacher(opts: Options) -> list[CellSpec]:
+    rows = [("semivla", "openvla", "lora", label, {"sets": (("method.teacher_update", u),)}) for label, u in TEACHER_UPDATES]
+    return _cells(opts, _suites(opts, LIBERO), rows)
+
+
+VARIANT_COLUMNS = (("unseen-task", "Unseen Task"), ("lighting", "Lighting Var."), ("object", "Object Var."),
+                   ("distractor", "Distractor"))
+
+
+def _robustness(opts: Options) -> list[CellSpec]:
+    rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {})]
+    rows += _peft_rows("supervised", ("lora", "adapter", "selective-lora"))
+    rows += _peft_rows("semivla", ("lora", "adapter", "selective-lora"))
+    out = []
+    for variant, col in VARIANT_COLUMNS:
+        out += _cells(opts, _suites(opts, LIBERO), rows, variant=variant, column=lambda s, col=col, **kw: col)
+    return out
+
+
+PRESETS: dict[str, Preset] = {p.name: p for p in [
+    Preset("main", "Main results under limited action supervision (OpenVLA backbone, 10% labels)", "suite", _main),
+    Preset("cross-benchmark", "Cross-benchmark evaluation (OpenVLA, 10% labels)", "suite", _cross,
+           LIBERO + SIMPLER + ("dmc-reacher-hard",)),
+    Preset("many-model", "Many-model comparison (10% labelled, 90% unlabelled trajectories)", "suite", _many_model,
+           LIBERO + SIMPLER),
+    Preset("label-ratio", "Effect of the labelled trajectory ratio (average over suites)", "label_ratio", _label_ratio),
+    Preset("few-shot", "Few-shot adaptation (average over suites)", "shots", _few_shot),
+    Preset("efficiency", "Efficiency under limited action supervision (OpenVLA, 10% labels)", "efficiency", _efficiency),
+    Preset("ablation-components", "Ablation of SemiVLA's components (OpenVLA + LoRA, 10% labels)", "avg",
+           _ablation_components),
+    Preset("ablation-reliability", "Ablation of the reliability controller (SemiVLA + LoRA, OpenVLA)", "reliability",
+           _ablation_reliability),
+    Preset("ablation-teacher", "Effect of the teacher update (SemiVLA + LoRA, OpenVLA)", "teacher", _ablation_teacher),
+    Preset("robustness", "Generalisation and robustness under limited supervision (OpenVLA)", "variant", _robustness),
+]}
+
+
+def get_preset(name: str) -> Preset:
+    if name not in PRESETS:
+        raise UsageError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def expand(name: str, opts: Options) -> list[CellSpec]:
+    """The preset's cells, narrowed by ``opts``; a selection that leaves nothing is an error."""
+    from harness.registry import BACKBONES, METHODS, SUITES
+
+    for kind, values, registry in (("suite", opts.suites, SUITES), ("backbone", opts.backbones, BACKBONES),
+                                   ("method", opts.methods, METHODS)):
+        for v in values:
+            if v not in registry:
+                raise UsageError(f"unknown {kind} {v!r}; valid: {', '.join(registry.names())}")
+    if opts.seeds < 1:
+        raise UsageError(f"--seeds {opts.seeds} must be >= 1")
+    cells = get_preset(name).build(opts)
+    if not cells:
+        raise UsageError(f"preset {name} has no cells for this selection (methods {', '.join(opts.methods) or 'all'}, "
+                         f"backbones {', '.join(opts.backbones) or 'all'})")
+    return cells
+
+
+__all__ = ["CellSpec", "Options", "PRESETS", "Preset", "expand", "get_preset"]

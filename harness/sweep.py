@@ -1,0 +1,342 @@
+"""The sweep engine: a preset's cells, run once each, resumably, on a local pool or on Ray.
+
+Every cell is keyed by its resolved config's content hash (the MLflow tag ``config_hash``, the
+same key the leaderboard counts once). A sweep skips keys already FINISHED, resumes interrupted
+ones from their last checkpoint (``harness run --resume``), retries a failed one once and reports
+done / running / failed and the time left as it goes.
+
+Each cell runs as its own ``harness run`` process: a crash, a kill or a memory blow-up of one cell
+cannot take the sweep or another cell with it, and a killed sweep leaves each run KILLED (the
+process ends its MLflow run on SIGTERM), to be resumed by the next sweep.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from harness.errors import UsageError
+from harness.presets import CellSpec
+
+EXECUTORS = ("local", "ray")
+
+
+@dataclass
+class Job:
+    """One cell to run: its key, the ``harness`` arguments and where its output goes."""
+
+    key: str
+    spec: CellSpec
+    argv: list[str]
+    log_path: Path
+    estimate_s: float | None = None
+    attempts: int = 0
+    status: str = "pending"  # pending | running | finished | failed
+    seconds: float = 0.0
+
+
+@dataclass
+class Plan:
+    """A preset expanded against the tracking store."""
+
+    jobs: list[Job]  # every distinct cell, in preset order
+    state: dict[str, str]  # key -> finished | interrupted | failed | new
+    estimate_source: Counter = field(default_factory=Counter)
+
+    def todo(self) -> list[Job]:
+        return [j for j in self.jobs if self.state[j.key] != "finished"]
+
+
+def make_plan(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker, log_dir: Path) -> Plan:
+    """Resolve every cell (bad values fail here, before anything runs), dedupe by key, look up state."""
+    jobs, seen = [], set()
+    for spec in cells:
+        cfg = spec.resolve(profile, extra)
+        key = cfg.config_hash()
+        if key in seen:
+            continue
+        seen.add(key)
+        argv = [*spec.cli_args(profile, extra), "--resume"]
+        jobs.append(Job(key, spec, argv, log_dir / f"{key}.log"))
+    state = cell_states(tracker, [j.key for j in jobs])
+    durations = measured_durations(tracker)
+    source: Counter = Counter()
+    for j in jobs:
+        j.estimate_s, how = estimate(j.spec, profile, durations)
+        source[how] += 1
+    return Plan(jobs, state, source)
+
+
+def cell_states(tracker, keys: list[str]) -> dict[str, str]:
+    """finished (some run FINISHED), interrupted (RUNNING / KILLED), failed, or new, per key."""
+    status: dict[str, set[str]] = {k: set() for k in keys}
+    for run in _all_runs(tracker):
+        key = run.data.tags.get("config_hash")
+        if key in status:
+            status[key].add(run.info.status)
+    out = {}
+    for k, seen in status.items():
+        out[k] = ("finished" if "FINISHED" in seen else "interrupted" if seen & {"RUNNING", "KILLED", "SCHEDULED"}
+                  else "failed" if "FAILED" in seen else "new")
+    return out
+
+
+def _all_runs(tracker) -> list[Any]:
+    out, token = [], None
+    while True:
+        page = tracker.client.search_runs([tracker.experiment_id], max_results=1000, page_token=token)
+        out += list(page)
+        token = page.token
+        if not token:
+            return out
+
+
+def measured_durations(tracker) -> dict[tuple, list[float]]:
+    """Wall seconds of FINISHED runs, by (method, backbone, peft, suite, profile) and coarser keys."""
+    out: dict[tuple, list[float]] = {}
+    for run in _all_runs(tracker):
+        if run.info.status != "FINISHED" or not run.info.end_time:
+            continue
+        t = run.data.tags
+        secs = (run.info.end_time - run.info.start_time) / 1000
+        for key in _estimate_keys(t.get("method"), t.get("backbone"), t.get("peft", "full"), t.get("suite"),
+                                  t.get("profile")):
+            out.setdefault(key, []).append(secs)
+    return out
+
+
+def _estimate_keys(method, backbone, peft, suite, profile) -> list[tuple]:
+    # From the exact cell kind to the coarsest: same profile on the same suite, same profile at all.
+    return [("cell", method, backbone, peft, suite, profile), ("method", method, backbone, suite, profile),
+            ("backbone", backbone, suite, profile), ("suite", suite, profile), ("profile", profile)]
+
+
+def estimate(spec: CellSpec, profile: str, durations: dict[tuple, list[float]]) -> tuple[float | None, str]:
+    """Median measured wall time of the closest kind of cell, and which kind it came from."""
+    for key in _estimate_keys(spec.method, spec.backbone, spec.peft, spec.suite, profile):
+        if key in durations:
+            return statistics.median(durations[key]), f"same {key[0]}"
+    return None, "no measured run"
+
+
+def label_collapse_warnings(plan: Plan, profile: str, extra: dict[str, str]) -> list[str]:
+    """Label regimes of one row and suite that give the same number of labelled demonstrations."""
+    seen: dict[tuple, dict[int, list[str]]] = {}
+    for j in plan.jobs:
+        s = j.spec
+        if s.label_ratio is None or s.method == "zero-shot":
+            continue
+        demos = s.resolve(profile, extra).data.demos_per_task
+        n = min(demos, max(1, int(round(s.label_ratio * demos))))
+        seen.setdefault((s.row, s.suite, s.seed), {}).setdefault(n, []).append(f"{s.label_ratio:g}")
+    out = set()
+    for (row, suite, _), counts in seen.items():
+        for n, ratios in counts.items():
+            if len(set(ratios)) > 1:
+                out.add(f"label ratios {', '.join(sorted(set(ratios)))} all give {n} labelled demonstration(s) per task "
+                        f"on {suite} ({row}); raise data.demos_per_task to tell them apart")
+    return sorted(out)
+
+
+def auto_workers(threads_per_cell: int) -> int:
+    """Cells at once on this machine: cores / threads per cell, and about 4 GiB of memory each."""
+    cores = os.cpu_count() or 1
+    try:
+        mem_gib = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError):
+        mem_gib = 8.0
+    return max(1, min(cores // max(1, threads_per_cell), int(mem_gib // 4)))
+
+
+def fmt_duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    m, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
+
+
+class Progress:
+    """Counts and time left, printed as cells start and end."""
+
+    def __init__(self, total: int, workers: int, log: Callable[[str], None]) -> None:
+        self.total, self.workers, self.log = total, workers, log
+        self.done = self.failed = self.running = 0
+        self.times: list[float] = []
+        self.lock = threading.Lock()
+        self.t0 = time.time()
+
+    def start(self, job: Job) -> None:
+        with self.lock:
+            self.running += 1
+            self.log(f"[sweep] start  {job.key} {job.spec.label()}  (log {job.log_path})")
+
+    def end(self, job: Job, ok: bool, final: bool = True) -> None:
+        with self.lock:
+            self.running -= 1
+            if ok:
+                self.done += 1
+                self.times.append(job.seconds)
+            elif final:
+                self.failed += 1
+            left = self.total - self.done - self.failed
+            mean = statistics.mean(self.times) if self.times else job.estimate_s
+            eta = None if mean is None else mean * left / self.workers
+            verdict = "done  " if ok else ("FAILED" if final else "failed, will retry")
+            self.log(f"[sweep] {verdict} {job.key} in {fmt_duration(job.seconds)} | {self.done}/{self.total} done, "
+                     f"{self.running} running, {self.failed} failed, about {fmt_duration(eta)} left")
+
+
+def run_job(job: Job, env: dict[str, str], procs: set | None = None) -> int:
+    """Run one cell as ``harness run ... --resume``; a signal to this call stops the cell cleanly.
+    ``procs`` (when given) holds the live process, for a pool that must stop it from outside."""
+    job.log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(job.log_path, "a") as out:
+        out.write(f"\n$ harness {' '.join(job.argv)}\n")
+        out.flush()
+        proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *job.argv], stdout=out, stderr=subprocess.STDOUT,
+                                env=env)
+        if procs is not None:
+            procs.add(proc)
+        try:
+            return proc.wait()
+        except BaseException:
+            _stop(proc)
+            raise
+        finally:
+            if procs is not None:
+                procs.discard(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)  # the cell ends its MLflow run KILLED and exits
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+class LocalExecutor:
+    """A pool of ``workers`` cell processes on this machine."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._procs: set[subprocess.Popen] = set()
+        self._stopping = threading.Event()
+
+    def run(self, jobs: list[Job], env: dict[str, str], progress: Progress, final: bool) -> None:
+        def one(job: Job) -> None:
+            if self._stopping.is_set():
+                return
+            progress.start(job)
+            t = time.time()
+            rc = run_job(job, env, self._procs)
+            job.seconds = time.time() - t
+            if self._stopping.is_set():
+                return  # stopped from outside: neither done nor failed, resumed next time
+            job.status = "finished" if rc == 0 else "failed"
+            progress.end(job, rc == 0, final)
+
+        with ThreadPoolExecutor(self.workers) as pool:
+            futures = [pool.submit(one, j) for j in jobs]
+            try:
+                for fut in as_completed(futures):
+                    fut.result()
+            except BaseException:
+                self._stopping.set()
+                for f in futures:
+                    f.cancel()
+                for p in list(self._procs):
+                    _stop(p)
+                raise
+
+
+def _ray_cell(argv: list[str], log_path: str, env: dict[str, str]) -> int:
+    """The Ray task: one cell process (module-level so Ray can pickle it by reference)."""
+    job = Job("", None, argv, Path(log_path))  # type: ignore[arg-type]
+    return run_job(job, env)
+
+
+class RayExecutor:
+    """One Ray task per cell with its CPU (and GPU) resources; a local Ray instance unless
+    ``address`` (or RAY_ADDRESS) names a cluster. MLflow must then be a tracking server every
+    node reaches (``harness server``, MLFLOW_TRACKING_URI)."""
+
+    def __init__(self, workers: int, cpus_per_cell: int, gpus_per_cell: float = 0.0, address: str | None = None) -> None:
+        self.workers, self.cpus, self.gpus, self.address = workers, cpus_per_cell, gpus_per_cell, address
+
+    def run(self, jobs: list[Job], env: dict[str, str], progress: Progress, final: bool) -> None:
+        try:
+            import ray
+        except ImportError as exc:
+            raise UsageError("--executor ray needs the package ray (pip install 'ray==2.60.0')") from exc
+        if not ray.is_initialized():
+            address = self.address or os.environ.get("RAY_ADDRESS")
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:  # a local instance sized to run `workers` cells at once
+                ray.init(num_cpus=self.workers * self.cpus, num_gpus=0, include_dashboard=False, log_to_driver=False)
+        task = ray.remote(num_cpus=self.cpus, num_gpus=self.gpus, max_retries=0)(_ray_cell)
+        pending: dict[Any, tuple[Job, float]] = {}
+        try:
+            for job in jobs:
+                progress.start(job)
+                pending[task.remote(job.argv, str(job.log_path), env)] = (job, time.time())
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    job, t = pending.pop(ref)
+                    try:
+                        rc = ray.get(ref)
+                    except Exception:  # noqa: BLE001 - the task itself died: a failed cell
+                        rc = 1
+                    job.seconds = time.time() - t
+                    job.status = "finished" if rc == 0 else "failed"
+                    progress.end(job, rc == 0, final)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref)  # KeyboardInterrupt in the task: run_job stops its cell process
+            raise
+
+
+def run_plan(plan: Plan, executor, *, retries: int = 1, log: Callable[[str], None] = print) -> dict[str, int]:
+    """Run the plan's unfinished cells; a failed cell is retried ``retries`` times (resuming)."""
+    todo = plan.todo()
+    env = dict(os.environ)
+    progress = Progress(len(todo), executor.workers, log)
+    for attempt in range(retries + 1):
+        round_jobs = [j for j in todo if j.status != "finished"]
+        if not round_jobs:
+            break
+        for j in round_jobs:
+            j.attempts += 1
+        if attempt:
+            log(f"[sweep] retrying {len(round_jobs)} failed cell(s) once, resuming from their checkpoints")
+            progress.failed = 0
+        executor.run(round_jobs, env, progress, final=attempt == retries)
+    counts = Counter(j.status for j in todo)
+    return {"finished": counts.get("finished", 0), "failed": counts.get("failed", 0),
+            "skipped": len(plan.jobs) - len(todo)}
+
+
+def make_executor(name: str, workers: int, threads_per_cell: int, gpus_per_cell: float = 0.0,
+                  address: str | None = None):
+    if name not in EXECUTORS:
+        raise UsageError(f"unknown executor {name!r}; valid executors: {', '.join(EXECUTORS)}")
+    if name == "ray":
+        return RayExecutor(workers, threads_per_cell, gpus_per_cell, address)
+    return LocalExecutor(workers)
+
+
+__all__ = ["EXECUTORS", "Job", "LocalExecutor", "Plan", "RayExecutor", "auto_workers", "label_collapse_warnings",
+           "make_executor", "make_plan", "run_plan"]

@@ -1,0 +1,66 @@
+"""Presets: one per table of the paper; every cell resolves; keys are distinct and stable."""
+import pytest
+
+from harness.errors import UsageError
+from harness.presets import PRESETS, Options, expand
+from harness.registry import load_plugins
+
+load_plugins()
+
+TABLES = {"main", "cross-benchmark", "many-model", "label-ratio", "few-shot", "efficiency", "ablation-components",
+          "ablation-reliability", "ablation-teacher", "robustness"}
+
+
+def test_every_table_has_a_preset_whose_cells_resolve_to_distinct_keys():
+    assert set(PRESETS) == TABLES
+    for name in PRESETS:
+        cells = expand(name, Options(seeds=2))
+        keys = [c.resolve("default").config_hash() for c in cells]
+        assert len(set(keys)) == len(keys), name  # no cell twice
+        assert {c.group for c in cells} <= {"zero-shot", "supervised", "semi-supervised"}
+        assert all(c.row and c.column for c in cells)
+        zero = [c for c in cells if c.method == "zero-shot"]
+        assert all(c.seed == 0 for c in zero)  # nothing trains: one seed is the whole cell
+
+
+def test_preset_shapes_follow_the_paper():
+    main = expand("main", Options())
+    assert {c.suite for c in main} == {"libero-spatial", "libero-object", "libero-goal", "libero-long"}
+    assert {(c.method, c.peft) for c in main if c.method == "semivla"} == {
+        ("semivla", p) for p in ("adapter", "lora", "qlora", "selective-lora", "full")}
+    ratios = {c.label_ratio for c in expand("label-ratio", Options())}
+    assert ratios == {0.01, 0.05, 0.1, 0.2, 1.0}
+    shots = expand("few-shot", Options())
+    assert {c.shots for c in shots if c.method != "zero-shot"} == {1, 5, 10, 20}
+    assert all(dict(c.sets)["data.demos_per_task"] == "40" for c in shots)
+    rel = {dict(c.sets)["method.reliability"] for c in expand("ablation-reliability", Options())}
+    assert rel == {"confidence", "vl", "act", "temp", "vl,act", "vl,act,temp"}
+    teacher = {dict(c.sets)["method.teacher_update"] for c in expand("ablation-teacher", Options())}
+    assert teacher == {"frozen", "ema", "reliability-ema", "bpa"}
+    assert {c.variant for c in expand("robustness", Options())} == {"unseen-task", "lighting", "object", "distractor"}
+    many = expand("many-model", Options(suites=("dmc-reacher",), methods=("semivla",)))
+    assert {c.backbone for c in many} == {"octo", "openvla", "openvla-oft", "pi0-fast", "pi0"}
+
+
+def test_selection_narrows_and_bad_names_are_one_line_errors():
+    cells = expand("main", Options(suites=("dmc-reacher",), methods=("supervised",), seeds=3))
+    assert {c.method for c in cells} == {"supervised"} and {c.seed for c in cells} == {0, 1, 2}
+    with pytest.raises(UsageError, match="unknown preset 'mian'; valid presets: main"):
+        expand("mian", Options())
+    with pytest.raises(UsageError, match="unknown suite 'libero'; valid: "):
+        expand("main", Options(suites=("libero",)))
+    with pytest.raises(UsageError, match="has no cells"):
+        expand("main", Options(backbones=("octo",)))
+
+
+def test_cli_arguments_reproduce_the_cell():
+    from harness.cli import build_parser, cmd_run  # noqa: F401 - the parser is the one `harness run` uses
+    from harness.config import parse_set, resolve
+
+    for cell in expand("ablation-components", Options(suites=("dmc-reacher",), seeds=2)):
+        args = build_parser().parse_args(cell.cli_args("smoke"))
+        flags = {"method.name": args.method, "backbone.name": args.backbone, "suite.name": args.suite,
+                 "peft.name": args.peft, "data.label_ratio": args.label_ratio, "data.shots": args.shots,
+                 "seed": args.seed, "eval.variant": args.variant}
+        cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)
+        assert cfg.config_hash() == cell.resolve("smoke").config_hash()

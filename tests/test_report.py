@@ -1,0 +1,102 @@
+"""The report: paper-shaped table from per-episode records, statistics, plots, and the HTML as
+headless Chromium renders it."""
+import csv
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from harness.presets import Options, expand
+from harness.registry import load_plugins
+
+load_plugins()
+RATES = {"frozen": 0.25, "ema": 0.5, "reliability-ema": 0.5, "bpa": 0.75}  # per task, every seed
+SEL = dict(suites=("dmc-reacher",), seeds=2)
+
+
+def _fake_runs(tmp_path, cells):
+    """FINISHED MLflow runs with the tags, params, metrics and episodes.csv a real cell logs."""
+    from harness.paths import data_dir
+    from harness.tracking import Tracker
+
+    tracker = Tracker(data_dir())
+    tasks = [f"task{i}" for i in range(4)]
+    for cell in cells:
+        cfg = cell.resolve("smoke")
+        rate = RATES[dict(cell.sets)["method.teacher_update"]]
+        tracker.start({"method": cell.method, "backbone": cell.backbone, "suite": cell.suite, "peft": cell.peft,
+                       "seed": str(cell.seed), "config_hash": cfg.config_hash(), "profile": "smoke",
+                       "labels": cfg.label_regime, "version.torch": "2.13.0", "git_commit": "abc"}, "fake")
+        tracker.log_params({"protocol.control_hz": 50, "data.image_size": 32, "eval.episodes_per_task": 8})
+        tracker.log_metrics({"pseudo/accept_ratio": rate / 2, "pseudo/action_error": 1 - rate,
+                             "trainable_params": 1000.0, "train_time_s": 10.0}, 1)
+        path = tmp_path / "episodes.csv"
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["task", "init_index", "seed", "steps", "success"])
+            for t in tasks:
+                for i in range(8):
+                    w.writerow([t, i, 1000 + i, 10, i < rate * 8])
+        tracker.log_artifacts([(path, None)])
+        tracker.end("FINISHED")
+    return tracker
+
+
+def test_report_table_statistics_plots_and_appendix(empty_home, tmp_path):
+    from harness.report import write_report
+
+    cells = expand("ablation-teacher", Options(**SEL))
+    _fake_runs(tmp_path, cells[:-1])  # one cell (bpa, seed 1) not run yet
+    out = tmp_path / "report"
+    files = write_report("ablation-teacher", cells, "smoke", {}, out, empty_home)
+    names = {f.name for f in files}
+    assert {"report.md", "report.html", "table.tex", "cells.csv", "success.png", "tasks.png", "acceptance.png"} <= names
+    md = (out / "report.md").read_text()
+    assert "| Frozen teacher | 10% | 25.0 [25.0, 25.0] |" in md
+    assert "**75.0**" in md and md.count("<u>50.0</u>") == 2  # ties share the second place
+    assert "| Frozen teacher | 2 | 4 | 25.0 [25.0, 25.0] | 25.0 [25.0, 25.0] | - |" in md  # no supervised row to pair with
+    assert "Cells of the preset with no finished run yet (1)" in md and "bpa" in md.split("no finished run yet")[1]
+    rows = {r["row"]: r for r in csv.DictReader(open(out / "cells.csv"))}
+    assert float(rows["Bottleneck-projected update"]["mean"]) == 0.75 and rows["Bottleneck-projected update"]["seeds"] == "1"
+    assert float(rows["Standard EMA"]["iqm"]) == 0.5
+    tex = (out / "table.tex").read_text()
+    assert r"\textbf{75.0}" in tex and tex.count(r"\underline{50.0}") == 2 and r"\toprule" in tex
+    from harness.tracking import Tracker
+
+    assert all(r.info.run_id in md for r in Tracker(empty_home).finished_runs())  # every number traces to its run
+    assert "control rate (Hz) | 50" in md and "torch 2.13.0" in md
+
+
+def test_html_report_renders_table_and_plots_in_headless_chromium(empty_home, tmp_path):
+    import imageio.v3 as iio
+
+    from harness.report import write_report
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "Chromium is needed to check the HTML report (scripts/setup.sh installs Debian's chromium)"
+    cells = expand("ablation-teacher", Options(**SEL))
+    _fake_runs(tmp_path, cells)
+    out = tmp_path / "report"
+    write_report("ablation-teacher", cells, "smoke", {}, out, empty_home)
+    flags = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars",
+             f"--user-data-dir={tmp_path / 'chromium'}", "--window-size=1280,2600"]
+    url = (out / "report.html").as_uri()
+    dom = subprocess.run([*flags, "--dump-dom", url], capture_output=True, text=True, timeout=120, check=True).stdout
+    assert dom.count("<img id=\"plot-") >= 3 and "id=\"main-table\"" in dom and "Reliability-aware EMA" in dom
+    shot = tmp_path / "shot.png"
+    subprocess.run([*flags, f"--screenshot={shot}", url], capture_output=True, timeout=120, check=True)
+    img = iio.imread(shot)[..., :3].astype(int)
+    assert img.shape[:2] == (2600, 1280)
+
+    def near(rgb, tol=12):
+        return (np.abs(img - np.array(rgb)).max(-1) <= tol)
+
+    header = np.argwhere(near((0xDD, 0xE8, 0xF5), 3))  # the table's header cells
+    bars = near((0x1F, 0x77, 0xB4))  # matplotlib's first colour: the bar chart's bars
+    assert len(header) > 500 and header[:, 0].min() < 400, "the table is not at the top of the page"
+    assert bars.sum() > 5000 and np.argwhere(bars)[:, 0].min() > header[:, 0].min(), "no bar chart below the table"
+    assert (near((0x44, 0x01, 0x54), 20) | near((0xFD, 0xE7, 0x25), 20)).sum() > 200, "no heatmap (viridis) drawn"
+    dark = (img.max(-1) < 80).sum()
+    assert dark > 5000  # text was rendered
