@@ -100,9 +100,9 @@ def _all_runs(tracker) -> list[Any]:
             return out
 
 
-def measured_durations(tracker) -> dict[tuple, list[float]]:
-    """Wall seconds of FINISHED runs, by (method, backbone, peft, suite, profile) and coarser keys."""
-    out: dict[tuple, list[float]] = {}
+def measured_durations(tracker) -> dict[tuple, list[tuple[float, str]]]:
+    """(wall seconds, suite) of FINISHED runs, by (method, backbone, peft, suite, profile) and coarser keys."""
+    out: dict[tuple, list[tuple[float, str]]] = {}
     for run in _all_runs(tracker):
         if run.info.status != "FINISHED" or not run.info.end_time:
             continue
@@ -110,21 +110,41 @@ def measured_durations(tracker) -> dict[tuple, list[float]]:
         secs = (run.info.end_time - run.info.start_time) / 1000
         for key in _estimate_keys(t.get("method"), t.get("backbone"), t.get("peft", "full"), t.get("suite"),
                                   t.get("profile")):
-            out.setdefault(key, []).append(secs)
+            out.setdefault(key, []).append((secs, t.get("suite")))
     return out
 
 
+def _family(suite: str | None) -> str:
+    return (suite or "").split("-")[0]  # libero-*, simpler-*, dmc-*: one simulator each
+
+
 def _estimate_keys(method, backbone, peft, suite, profile) -> list[tuple]:
-    # From the exact cell kind to the coarsest: same profile on the same suite, same profile at all.
+    # From the exact cell kind to the coarsest: the same method on the same suite, anything on the
+    # same suite, the same method on a suite of the same simulator (scaled), that simulator at all.
+    fam = _family(suite)
     return [("cell", method, backbone, peft, suite, profile), ("method", method, backbone, suite, profile),
-            ("backbone", backbone, suite, profile), ("suite", suite, profile), ("profile", profile)]
+            ("suite", suite, profile), ("method on a sibling suite", method, backbone, fam, profile),
+            ("sibling suite", fam, profile)]
 
 
-def estimate(spec: CellSpec, profile: str, durations: dict[tuple, list[float]]) -> tuple[float | None, str]:
-    """Median measured wall time of the closest kind of cell, and which kind it came from."""
+def episode_budget(suite: str) -> float:
+    """tasks x mean episode limit: how a suite's evaluation cost scales against a sibling's."""
+    from harness.registry import SUITES
+
+    if suite not in SUITES:
+        return 1.0
+    tasks = SUITES.get(suite).cls().tasks()
+    return len(tasks) * statistics.mean(t.max_episode_steps for t in tasks)
+
+
+def estimate(spec: CellSpec, profile: str, durations: dict[tuple, list[tuple[float, str]]]) -> tuple[float | None, str]:
+    """Median measured wall time of the closest kind of cell, and which kind it came from. A run on
+    a sibling suite is scaled by the ratio of the two suites' episode budgets."""
     for key in _estimate_keys(spec.method, spec.backbone, spec.peft, spec.suite, profile):
         if key in durations:
-            return statistics.median(durations[key]), f"same {key[0]}"
+            scaled = [secs * (episode_budget(spec.suite) / episode_budget(suite) if suite != spec.suite else 1.0)
+                      for secs, suite in durations[key]]
+            return statistics.median(scaled), f"same {key[0]}"
     return None, "no measured run"
 
 

@@ -1,0 +1,134 @@
+"""The sweep engine for real: a smoke sweep killed half-way and restarted repeats no finished cell;
+the Ray executor runs the same cells; estimates come from measured runs; the tracking server."""
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+
+import pytest
+
+from conftest import REPO, run_cli
+from harness.registry import load_plugins
+
+load_plugins()
+SWEEP = ["sweep", "--preset", "many-model", "--suites", "dmc-reacher", "--backbones", "openvla", "--profile", "smoke",
+         "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0", "--workers", "1"]
+
+
+def _runs(home):
+    from harness.tracking import Tracker
+
+    t = Tracker(home)
+    return t.client.search_runs([t.experiment_id], max_results=1000)
+
+
+def _finished_by_key(home):
+    out = {}
+    for r in _runs(home):
+        if r.info.status == "FINISHED":
+            out.setdefault(r.data.tags["config_hash"], []).append(r.info.run_id)
+    return out
+
+
+def _sweep_process(home, *extra):
+    env = dict(os.environ, HARNESS_HOME=str(home))
+    return subprocess.Popen([sys.executable, "-m", "harness.cli", *SWEEP, *extra], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def test_local_sweep_killed_half_way_resumes_without_repeating_finished_cells(home):
+    args = ["--methods", "supervised", "--seeds", "3"]
+    proc = _sweep_process(home, *args)
+    deadline = time.time() + 400
+    while time.time() < deadline and not _finished_by_key(home):
+        time.sleep(2)
+    assert _finished_by_key(home), "no cell finished in time"
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    before = _finished_by_key(home)
+    assert 1 <= len(before) < 3, out
+    states = {r.info.status for r in _runs(home)}
+    assert "RUNNING" not in states  # the interrupted cell ended its run (KILLED), it did not hang
+    proc = _sweep_process(home, *args)
+    out, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 0, out
+    assert f"{len(before)} already finished" in out and "0 failed" in out
+    after = _finished_by_key(home)
+    assert len(after) == 3 and all(len(ids) == 1 for ids in after.values())  # each cell counted once
+    assert all(after[k] == ids for k, ids in before.items())  # finished cells were not run again
+    # a third sweep has nothing to do
+    n_runs = len(_runs(home))
+    assert run_cli(*SWEEP, *args) == 0
+    assert len(_runs(home)) == n_runs and _finished_by_key(home) == after  # no new run
+
+
+def test_ray_executor_runs_the_cells(home):
+    args = ["--methods", "fixmatch", "--seeds", "2", "--executor", "ray", "--workers", "2"]
+    proc = _sweep_process(home, *args)
+    out, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 0, out
+    finished = _finished_by_key(home)
+    assert len(finished) == 2 and "2 run, 0 already finished, 0 failed" in out
+    methods = {r.data.tags["method"] for r in _runs(home)}
+    assert methods == {"fixmatch"}
+
+
+def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys):
+    from harness.presets import Options, expand
+    from harness.tracking import Tracker
+
+    t = Tracker(empty_home)
+    cell = expand("main", Options(suites=("dmc-reacher",), methods=("supervised",)))[0]
+    cfg = cell.resolve("smoke")
+    run = t.client.create_run(t.experiment_id, start_time=1_000_000, tags={
+        "method": "supervised", "backbone": "openvla", "peft": cell.peft, "suite": "dmc-reacher", "profile": "smoke",
+        "config_hash": cfg.config_hash()})
+    t.client.set_terminated(run.info.run_id, "FINISHED", end_time=1_000_000 + 120_000)  # 2 minutes
+    assert run_cli("sweep", "--preset", "main", "--suites", "dmc-reacher", "--profile", "smoke", "--dry-run",
+                   "--workers", "1") == 0
+    out = capsys.readouterr().out
+    assert "11 cells (1 finished, 10 new); 10 to run on 1 worker(s)" in out
+    assert "estimated 20m00s" in out  # 10 cells x the measured 2 minutes of the same profile and suite
+    assert "1 from same cell" in out and "finished" in out
+    assert run_cli("sweep", "--preset", "label-ratio", "--suites", "dmc-reacher", "--dry-run") == 0
+    assert "all give 1 labelled demonstration(s) per task" in capsys.readouterr().out  # 1%, 5%, 10% of 10 demos
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_tracking_server_serves_this_data_directory(empty_home, monkeypatch):
+    port = _free_port()
+    env = dict(os.environ, HARNESS_HOME=str(empty_home))
+    server = subprocess.Popen([sys.executable, "-m", "harness.cli", "server", "--port", str(port)], cwd=REPO, env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline:
+            try:
+                if urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=2).status == 200:
+                    break
+            except OSError:
+                time.sleep(1)
+        else:
+            pytest.fail("the tracking server did not answer")
+        from harness.tracking import Tracker
+
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", f"http://127.0.0.1:{port}")
+        t = Tracker(empty_home)
+        t.start({"method": "supervised"}, "via-server")
+        t.log_metrics({"x": 1.0}, 0)
+        t.end("FINISHED")
+        monkeypatch.delenv("MLFLOW_TRACKING_URI")
+        local = Tracker(empty_home)  # the same store, read directly
+        assert [r.data.metrics["x"] for r in local.finished_runs()] == [1.0]
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
