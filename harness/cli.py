@@ -99,16 +99,20 @@ def cmd_sweep(args) -> int:
     from harness.sweep import auto_workers, fmt_duration, label_collapse_warnings, make_executor, make_plan, run_plan
     from harness.tracking import Tracker
 
+    from harness.sweep import EXECUTORS
+
+    if args.executor not in EXECUTORS:
+        raise UsageError(f"unknown executor {args.executor!r}; valid executors: {', '.join(EXECUTORS)}")
+    if args.workers < 0:
+        raise UsageError(f"--workers {args.workers} must be >= 0 (0: automatic)")
+    if args.retries < 0:
+        raise UsageError(f"--retries {args.retries} must be >= 0")
     cells = _selection(args)
     extra = parse_set(args.set)
     home = data_dir()
     plan = make_plan(cells, args.profile, extra, Tracker(home), sub("sweeps") / args.preset)
     threads = resolve(profile=args.profile, overrides=extra).train.threads
     workers = args.workers or auto_workers(threads)
-    if args.workers < 0:
-        raise UsageError(f"--workers {args.workers} must be >= 0 (0: automatic)")
-    if args.retries < 0:
-        raise UsageError(f"--retries {args.retries} must be >= 0")
     from rich.console import Console
     from rich.table import Table
 
@@ -125,9 +129,12 @@ def cmd_sweep(args) -> int:
     total = sum(known) / workers
     sources = ", ".join(f"{n} from {how}" for how, n in plan.estimate_source.most_common())
     states = ", ".join(f"{n} {s}" for s, n in sorted(Counter(plan.state.values()).items()))
-    print(f"{len(plan.jobs)} cells ({states}); {len(todo)} to run on {workers} worker(s) ({args.executor}); "
-          f"estimated {fmt_duration(total)}" + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
-          + f" [estimates: {sources}; medians of finished runs' wall times in this store]")
+    if known:
+        guess = (f"estimated {fmt_duration(total)}" + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
+                 + f" [estimates: {sources}; medians of finished runs' wall times in this store]")
+    else:
+        guess = "no estimate: this store has no finished run of a comparable cell to measure from"
+    print(f"{len(plan.jobs)} cells ({states}); {len(todo)} to run on {workers} worker(s) ({args.executor}); {guess}")
     for w in label_collapse_warnings(plan, args.profile, extra):
         print(f"warning: {w}")
     if args.dry_run:

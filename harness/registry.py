@@ -80,7 +80,8 @@ class Registry:
         valid = self.names()
         close = difflib.get_close_matches(name, valid, n=1, cutoff=0.0) if valid else []
         hint = f"; did you mean {close[0]!r}?" if close else ""
-        return f"unknown {self.kind} {name!r}; valid {self.kind}s: {', '.join(valid) or '(none)'}{hint}"
+        plural = self.kind[:-1] + "ies" if self.kind.endswith("y") else self.kind + "s"
+        return f"unknown {self.kind} {name!r}; valid {plural}: {', '.join(valid) or '(none)'}{hint}"
 
     def names(self) -> list[str]:
         with self._lock:

@@ -132,3 +132,38 @@ def test_tracking_server_serves_this_data_directory(empty_home, monkeypatch):
     finally:
         server.terminate()
         server.wait(timeout=30)
+
+
+class _FlakyExecutor:
+    """Fails each cell whose key is in ``flaky`` on its first attempt, ``broken`` ones always."""
+
+    workers = 1
+
+    def __init__(self, flaky, broken):
+        self.flaky, self.broken, self.calls = set(flaky), set(broken), []
+
+    def run(self, jobs, env, progress, final):
+        for job in jobs:
+            self.calls.append(job.key)
+            progress.start(job)
+            ok = job.key not in self.broken and not (job.key in self.flaky and job.attempts == 1)
+            job.status = "finished" if ok else "failed"
+            progress.end(job, ok, final)
+
+
+def test_a_failed_cell_is_retried_once_and_finished_cells_are_skipped(empty_home):
+    from harness.presets import Options, expand
+    from harness.sweep import make_plan, run_plan
+    from harness.tracking import Tracker
+
+    cells = expand("ablation-teacher", Options(suites=("dmc-reacher",)))
+    plan = make_plan(cells, "smoke", {}, Tracker(empty_home), empty_home / "logs")
+    keys = [j.key for j in plan.jobs]
+    plan.state[keys[0]] = "finished"
+    ex = _FlakyExecutor(flaky=[keys[1]], broken=[keys[2]])
+    lines = []
+    counts = run_plan(plan, ex, retries=1, log=lines.append)
+    assert counts == {"finished": 2, "failed": 1, "skipped": 1}
+    assert keys[0] not in ex.calls and ex.calls.count(keys[1]) == 2 and ex.calls.count(keys[2]) == 2
+    assert ex.calls.count(keys[3]) == 1
+    assert any("retrying 2 failed cell(s) once" in l for l in lines) and any("FAILED" in l for l in lines)
