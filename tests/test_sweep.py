@@ -40,7 +40,7 @@ def _sweep_process(home, *extra):
 
 
 def test_local_sweep_killed_half_way_resumes_without_repeating_finished_cells(home):
-    args = ["--methods", "supervised", "--seeds", "3"]
+    args = ["--methods", "supervised", "--seeds", "2"]
     proc = _sweep_process(home, *args)
     deadline = time.time() + 400
     while time.time() < deadline and not _finished_by_key(home):
@@ -50,7 +50,7 @@ def test_local_sweep_killed_half_way_resumes_without_repeating_finished_cells(ho
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out
     before = _finished_by_key(home)
-    assert 1 <= len(before) < 3, out
+    assert len(before) == 1, out  # killed while the second cell ran
     states = {r.info.status for r in _runs(home)}
     assert "RUNNING" not in states  # the interrupted cell ended its run (KILLED), it did not hang
     proc = _sweep_process(home, *args)
@@ -58,7 +58,7 @@ def test_local_sweep_killed_half_way_resumes_without_repeating_finished_cells(ho
     assert proc.returncode == 0, out
     assert f"{len(before)} already finished" in out and "0 failed" in out
     after = _finished_by_key(home)
-    assert len(after) == 3 and all(len(ids) == 1 for ids in after.values())  # each cell counted once
+    assert len(after) == 2 and all(len(ids) == 1 for ids in after.values())  # each cell counted once
     assert all(after[k] == ids for k, ids in before.items())  # finished cells were not run again
     # a third sweep has nothing to do
     n_runs = len(_runs(home))
