@@ -129,7 +129,8 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     tags = {
         "method": cfg.method, "backbone": cfg.backbone, "suite": cfg.suite, "labels": cfg.label_regime,
         "peft": cfg.peft,
-        "seed": str(cfg.seed), "config_hash": chash, "profile": cfg.profile, "variant": variant or "none",
+        "seed": str(cfg.seed), "config_hash": chash, "group_hash": cfg.group_hash(), "overrides": cfg.overrides() or "-",
+        "profile": cfg.profile, "variant": variant or "none",
         "pretrained": pretrained_key,
         "git_commit": commit, "git_dirty": str(dirty),
         **{f"version.{k}": v for k, v in package_versions().items()},

@@ -220,6 +220,17 @@ class RunConfig:
         blob = json.dumps(flat, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
+    def group_hash(self) -> str:
+        """The cell's key without its seed: runs sharing it are seeds of one configuration."""
+        flat = {k: v for k, v in self.flat().items() if k not in NON_RESULT_KEYS and k != "seed"}
+        blob = json.dumps(flat, sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def overrides(self) -> str:
+        """The ``--set`` values that change results, as ``key=value`` (a short label for tables)."""
+        return ",".join(f"{k}={v}" for k, v in sorted(self.flat().items())
+                        if self.provenance.get(k) == "--set" and k not in NON_RESULT_KEYS)
+
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}

@@ -1,7 +1,9 @@
 """The comparison matrix from FINISHED MLflow runs: methods x backbones x label regimes x suites.
 
-Runs of the same cell (same config hash) are counted once (the latest); seeds aggregate with a
-hierarchical bootstrap over seeds and episodes (:mod:`harness.stats`).
+Runs of the same cell (same config hash) are counted once (the latest); seeds of one configuration
+(same ``group_hash``: the config without its seed) aggregate with a hierarchical bootstrap over
+seeds and episodes (:mod:`harness.stats`); runs with other settings are other rows, labelled with
+their ``--set`` overrides.
 """
 from __future__ import annotations
 
@@ -41,13 +43,23 @@ def collect(runs: list[Any]) -> list[Row]:
         method = t.get("method", "?")
         if t.get("peft", "full") != "full":
             method = f"{method}+{t['peft']}"
+        if t.get("overrides", "-") != "-":  # a changed setting is another configuration, not another seed
+            method = f"{method} [{t['overrides']}]"
+        if t.get("profile", "default") != "default":
+            method = f"{method} ({t['profile']})"
         suite = t.get("suite", "?")
         if t.get("variant", "none") != "none":  # a robustness variant is its own column
             suite = f"{suite}/{t['variant']}"
-        key = (method, t.get("backbone", "?"), suite, t.get("labels", "?"))
+        labels = "none" if t.get("method") == "zero-shot" else t.get("labels", "?")  # nothing trains on labels
+        key = (method, t.get("backbone", "?"), suite, labels, t.get("group_hash", ""))
         groups.setdefault(key, []).append(run)
+    shown: dict[tuple, int] = {}
+    for key in groups:
+        shown[key[:4]] = shown.get(key[:4], 0) + 1
     rows = []
-    for (method, backbone, suite, labels), group in sorted(groups.items()):
+    for (method, backbone, suite, labels, ghash), group in sorted(groups.items()):
+        if shown[(method, backbone, suite, labels)] > 1:  # same label, other settings: tell them apart
+            method = f"{method} #{ghash[:6]}"
         per_run = []
         for run in group:
             m = run.data.metrics

@@ -1,0 +1,23 @@
+"""The leaderboard pools seeds of one configuration only, and counts each cell once."""
+from types import SimpleNamespace
+
+from harness.leaderboard import collect
+
+
+def _run(run_id, seed, group, config, rate, overrides="-", start=0, method="supervised", profile="default"):
+    tags = {"method": method, "backbone": "openvla", "suite": "s", "labels": "ratio=0.1", "peft": "full",
+            "seed": str(seed), "config_hash": config, "group_hash": group, "overrides": overrides, "profile": profile}
+    return SimpleNamespace(info=SimpleNamespace(run_id=run_id, start_time=start),
+                           data=SimpleNamespace(tags=tags, metrics={"success/t": rate, "episodes/t": 10.0}))
+
+
+def test_other_settings_are_other_rows_not_seeds_and_reruns_count_once():
+    runs = [_run("a", 0, "g1", "c1", 0.2), _run("b", 1, "g1", "c2", 0.4),
+            _run("c", 0, "g2", "c3", 0.9, overrides="backbone.vision=mobilenet-v2"),
+            _run("d", 1, "g1", "c2", 0.6, start=5),  # a rerun of cell c2: replaces b
+            _run("e", 0, "g3", "c4", 0.5, method="zero-shot"), _run("f", 0, "g4", "c5", 0.1, profile="smoke")]
+    rows = {r.method: r for r in collect(runs)}
+    assert set(rows) == {"supervised", "supervised [backbone.vision=mobilenet-v2]", "zero-shot", "supervised (smoke)"}
+    assert rows["supervised"].seeds == [0, 1] and sorted(rows["supervised"].run_ids) == ["a", "d"]
+    assert abs(rows["supervised"].estimate.mean - 0.4) < 1e-9  # (0.2 + 0.6) / 2, not pooled with 0.9
+    assert rows["zero-shot"].labels == "none"
