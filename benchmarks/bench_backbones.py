@@ -41,8 +41,8 @@ def batch(m, n: int = 32) -> dict:
             "action_mask": torch.ones(n, m.action_horizon, dtype=torch.bool)}
 
 
-def bare_loop(m, b, steps: int) -> float:
-    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=1e-4)
+def bare_loop(m, b, steps: int, opt=None) -> float:
+    opt = opt or torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=1e-4)
     t = time.perf_counter()
     for _ in range(steps):
         loss = m.loss(b).mean()
@@ -52,12 +52,25 @@ def bare_loop(m, b, steps: int) -> float:
     return (time.perf_counter() - t) / steps
 
 
-def harness_loop(m, b, steps: int) -> float:
-    method = Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=steps))
+def harness_loop(method, b, steps: int) -> float:
     t = time.perf_counter()
     for s in range(steps):
         method.train_step(b, None, s)
     return (time.perf_counter() - t) / steps
+
+
+def overhead(m, b, steps: int, repeats: int = 3) -> tuple[float, float]:
+    """Best of ``repeats`` interleaved timings of the bare loop and of the harness's ``supervised``
+    step (the method's optimiser, gradient clipping, logging scalars), both warmed up first."""
+    opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=1e-4)
+    method = Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=steps))
+    bare_loop(m, b, 2, opt)
+    harness_loop(method, b, 2)
+    bare, ours = [], []
+    for _ in range(repeats):
+        bare.append(bare_loop(m, b, steps, opt))
+        ours.append(harness_loop(method, b, steps))
+    return min(bare), min(ours)
 
 
 def latency(m, b, calls: int = 10) -> float:
@@ -83,11 +96,13 @@ if __name__ == "__main__":
              ("octo", "full", {"obs_window": 2})]
     for name, peft, trunk in rows:
         m, b = model(name, peft, **trunk)
-        bare_loop(m, b, 2)  # warm up
-        bare = bare_loop(m, b, args.steps)
-        ours = harness_loop(m, b, args.steps) if peft == "full" and not trunk else float("nan")
         lat = latency(m, b)
-        ratio = f"{ours / bare:.2f}x" if peft == "full" and not trunk else "-"
+        if peft == "full" and not trunk:
+            bare, ours = overhead(m, b, args.steps)
+            ratio = f"{ours / bare:.2f}x"
+        else:
+            bare_loop(m, b, 2)  # warm up
+            bare, ratio = bare_loop(m, b, args.steps), "-"
         label = peft + "".join(f" {k}={v}" for k, v in trunk.items())
         print(f"{name:<12} {label:<22} {m.num_trainable():>10} {m.model_bytes() / 2**20:>9.2f} {32 / bare:>10.1f} "
               f"{1000 * lat:>11.1f} {ratio:>13}", flush=True)

@@ -26,7 +26,7 @@ def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
     return out
 
 
-def step_time(method_name: str, backbone: str, steps: int, size: int) -> float:
+def step_time(method_name: str, backbone: str, steps: int, size: int, repeats: int = 3) -> float:
     torch.manual_seed(0)
     spec = PolicySpec(ObsSpec(("fixed",), size, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
                       tuple(f"instruction {i}" for i in range(8)))
@@ -43,10 +43,13 @@ def step_time(method_name: str, backbone: str, steps: int, size: int) -> float:
     lab = [batch(32, size, g, True) for _ in range(4)]
     unl = [batch(32, size, g, False) for _ in range(4)]
     method.train_step(lab[0], unl[0], 0)  # warm caches
-    t = time.perf_counter()
-    for s in range(1, steps + 1):
-        method.train_step(lab[s % 4], unl[s % 4] if method.uses_unlabeled else None, s)
-    return (time.perf_counter() - t) / steps
+    best = float("inf")
+    for _ in range(repeats):  # best of a few: this machine's timings scatter by 10-20% run to run
+        t = time.perf_counter()
+        for s in range(1, steps + 1):
+            method.train_step(lab[s % 4], unl[s % 4] if method.uses_unlabeled else None, s)
+        best = min(best, (time.perf_counter() - t) / steps)
+    return best
 
 
 if __name__ == "__main__":
@@ -60,7 +63,7 @@ if __name__ == "__main__":
     base = step_time("supervised", args.backbone, args.steps, args.image_size)
     print(f"{'supervised':<14} {1000 * base:7.1f} ms/step  1.00x")
     for name in METHODS.names():
-        if name == "supervised":
+        if name == "supervised" or not METHODS.get(name).cls.trains:
             continue
         t = step_time(name, args.backbone, args.steps, args.image_size)
         print(f"{name:<14} {1000 * t:7.1f} ms/step  {t / base:.2f}x")

@@ -43,7 +43,7 @@ def test_frozen_mobilenet_stays_frozen_under_full_fine_tuning_and_in_train_mode(
     m.train()
     assert all(not mod.training for mod in enc.modules() if isinstance(mod, torch.nn.BatchNorm2d))
     opt = torch.optim.Adam([p for p in m.parameters() if p.requires_grad], lr=2e-3)
-    first = float(m.loss(b).mean())
+    first = float(m.loss(b).mean().detach())
     for _ in range(20):
         loss = m.loss(b).mean()
         opt.zero_grad()
