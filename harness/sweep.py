@@ -192,6 +192,7 @@ class Progress:
         self.total, self.workers, self.log = total, workers, log
         self.done = self.failed = self.running = 0
         self.times: list[float] = []
+        self.running_label = "running"  # Ray: submitted tasks wait for resources, so "running or queued"
         self.lock = threading.Lock()
         self.t0 = time.time()
 
@@ -213,7 +214,7 @@ class Progress:
             eta = None if mean is None else mean * left / self.workers
             verdict = "done  " if ok else ("FAILED" if final else "failed, will retry")
             self.log(f"[sweep] {verdict} {job.key} in {fmt_duration(job.seconds)} | {self.done}/{self.total} done, "
-                     f"{self.running} running, {self.failed} failed, about {fmt_duration(eta)} left")
+                     f"{self.running} {self.running_label}, {self.failed} failed, about {fmt_duration(eta)} left")
 
 
 def run_job(job: Job, env: dict[str, str], procs: set | None = None) -> int:
@@ -307,6 +308,7 @@ class RayExecutor:
             else:  # a local instance sized to run `workers` cells at once
                 ray.init(num_cpus=self.workers * self.cpus, num_gpus=0, include_dashboard=False, log_to_driver=False)
         task = ray.remote(num_cpus=self.cpus, num_gpus=self.gpus, max_retries=0)(_ray_cell)
+        progress.running_label = "running or queued"
         pending: dict[Any, tuple[Job, float]] = {}
         try:
             for job in jobs:
