@@ -15,7 +15,7 @@ import csv
 import html
 import tempfile
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +96,20 @@ def gather(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker) 
     return out, missing
 
 
+FULL_SUFFIX = " (all labels)"
+
+
+def reference_specs(cells: list[CellSpec]) -> list[CellSpec]:
+    """For every supervised cell with a label budget, its twin with every label: the upper end of
+    the gap a semi-supervised method can close (used when such runs exist in the store)."""
+    out = {}
+    for c in cells:
+        if c.method == "supervised" and (c.shots is not None or c.label_ratio not in (None, 1.0)):
+            ref = replace(c, label_ratio=1.0, shots=None, row=c.row + FULL_SUFFIX, group="reference")
+            out[(ref.row, ref.column, ref.suite, ref.seed, ref.variant)] = ref
+    return list(out.values())
+
+
 def _matrix(runs: list[CellRun], prefix=lambda r: "") -> tuple[np.ndarray, list[str]]:
     """seeds x tasks success rates over the tasks every seed has."""
     by_seed: dict[int, dict[str, float]] = defaultdict(dict)
@@ -159,7 +173,8 @@ def choose_baseline(row: str, rows: list[tuple[str, str]], runs: list[CellRun], 
     return (same or sup or [None])[0]
 
 
-def statistics_rows(table: Table, runs: list[CellRun], baseline: str | None) -> list[dict[str, Any]]:
+def statistics_rows(table: Table, runs: list[CellRun], baseline: str | None,
+                    references: list[CellRun] = ()) -> list[dict[str, Any]]:
     out = []
     for group, row in table.rows:
         cell = table.cells.get((row, AVG)) or next(table.cells[(row, c)] for c in table.columns if (row, c) in table.cells)
@@ -172,9 +187,31 @@ def statistics_rows(table: Table, runs: list[CellRun], baseline: str | None) -> 
                 diff = (*paired_difference(mine, theirs), base)
             except ValueError:
                 diff = None
+        gap = None
+        full = [r for r in references if base and r.spec.row == base + FULL_SUFFIX]
+        if base and base != row and full and (base, AVG if (base, AVG) in table.cells else table.columns[0]) in table.cells:
+            col = AVG if (row, AVG) in table.cells else table.columns[0]
+            base_mean = table.cells[(base, col)].mean.mean
+            full_mean = _cell(full, prefix=lambda r: f"{r.spec.column}|" if col == AVG else "").mean.mean
+            gap = (gap_closed(cell.mean.mean, base_mean, full_mean), base + FULL_SUFFIX)
         out.append({"group": group, "row": row, "mean": cell.mean, "iqm": cell.iqm, "seeds": cell.scores.shape[0],
-                    "tasks": cell.scores.shape[1], "diff": diff})
+                    "tasks": cell.scores.shape[1], "diff": diff, "gap": gap})
     return out
+
+
+def per_task(runs: list[CellRun], rows: list[tuple[str, str]]) -> tuple[list[str], dict[tuple[str, str], tuple]]:
+    """Per row and task: successes / episodes pooled over seeds and columns, with a Wilson interval."""
+    from harness.stats import wilson
+
+    tasks = sorted({f"{r.spec.suite}/{e['task']}" for r in runs for e in r.episodes})
+    out = {}
+    for _, row in rows:
+        for t in tasks:
+            eps = [e["success"] for r in runs if r.spec.row == row for e in r.episodes if f"{r.spec.suite}/{e['task']}" == t]
+            if eps:
+                k, n = int(sum(eps)), len(eps)
+                out[(row, t)] = (k, n, *wilson(k, n))
+    return tasks, out
 
 
 def gap_table(table: Table, runs: list[CellRun]) -> dict[tuple[str, str], float] | None:
@@ -340,7 +377,22 @@ def _table_lines(table: Table, runs: list[CellRun], kind: str) -> tuple[list[str
     return header, body
 
 
-def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, missing) -> str:
+def _diff_text(s: dict) -> str:
+    if s["diff"] is None:
+        return "-"
+    e, n, base = s["diff"]
+    return f"{100 * e.mean:+.1f} [{100 * e.low:+.1f}, {100 * e.high:+.1f}] vs {base} ({n} pairs)"
+
+
+def _gap_text(s: dict) -> str:
+    return "-" if s["gap"] is None else f"{s['gap'][0]:.2f} (to {s['gap'][1]})"
+
+
+def _task_text(v) -> str:
+    return "-" if v is None else f"{v[0]}/{v[1]} = {100 * v[0] / v[1]:.0f} [{100 * v[2]:.0f}, {100 * v[3]:.0f}]"
+
+
+def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, missing, per_task_data) -> str:
     def cell(v):
         if isinstance(v, tuple):
             text, ci, rank = v
@@ -357,12 +409,16 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
         out.append("| " + " | ".join(cell(v) for v in line) + " |")
     out += ["", "Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval; "
             "**best** and <u>second best</u> per column.", ""]
-    out += ["## Statistics", "", "| Row | seeds | tasks | mean [95% CI] | IQM [95% CI] | paired difference vs baseline |",
-            "|---|---|---|---|---|---|"]
+    out += ["## Statistics", "", "| Row | seeds | tasks | mean [95% CI] | IQM [95% CI] | paired difference vs baseline "
+            "| gap to full labels closed |", "|---|---|---|---|---|---|---|"]
     for s in stats:
-        d = "-" if s["diff"] is None else (f"{100 * s['diff'][0].mean:+.1f} [{100 * s['diff'][0].low:+.1f}, "
-                                           f"{100 * s['diff'][0].high:+.1f}] vs {s['diff'][2]} ({s['diff'][1]} pairs)")
-        out.append(f"| {s['row']} | {s['seeds']} | {s['tasks']} | {' '.join(_fmt(s['mean']))} | {' '.join(_fmt(s['iqm']))} | {d} |")
+        out.append(f"| {s['row']} | {s['seeds']} | {s['tasks']} | {' '.join(_fmt(s['mean']))} | {' '.join(_fmt(s['iqm']))} "
+                   f"| {_diff_text(s)} | {_gap_text(s)} |")
+    tasks, cells = per_task_data
+    out += ["", "## Per task", "", "Successes / episodes over seeds and columns, rate % and Wilson 95% interval.", "",
+            "| Row | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for row in dict.fromkeys(r for r, _ in cells):
+        out.append(f"| {row} | " + " | ".join(_task_text(cells.get((row, t))) for t in tasks) + " |")
     if gaps:
         out += ["", "Share of the gap between supervised at that ratio and supervised with every label, closed:", ""]
         cols = sorted({c for _, c in gaps}, key=lambda c: float(c.rstrip("%")))
@@ -377,7 +433,7 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
     return "\n".join(out) + "\n"
 
 
-def render_html(title, caption, header, body, stats, gaps, plots, appendix_html, missing) -> str:
+def render_html(title, caption, header, body, stats, gaps, plots, appendix_html, missing, per_task_data) -> str:
     esc = html.escape
 
     def cell(v):
@@ -395,10 +451,14 @@ def render_html(title, caption, header, body, stats, gaps, plots, appendix_html,
         rows.append("<tr>" + "".join(cell(v) for v in line) + "</tr>")
     stat_rows = "".join(
         f"<tr><td>{esc(s['row'])}</td><td>{s['seeds']}</td><td>{s['tasks']}</td><td>{' '.join(map(esc, _fmt(s['mean'])))}</td>"
-        f"<td>{' '.join(map(esc, _fmt(s['iqm'])))}</td><td>"
-        + ("-" if s["diff"] is None else esc(f"{100 * s['diff'][0].mean:+.1f} [{100 * s['diff'][0].low:+.1f}, "
-                                             f"{100 * s['diff'][0].high:+.1f}] vs {s['diff'][2]} ({s['diff'][1]} pairs)"))
-        + "</td></tr>" for s in stats)
+        f"<td>{' '.join(map(esc, _fmt(s['iqm'])))}</td><td>{esc(_diff_text(s))}</td><td>{esc(_gap_text(s))}</td></tr>"
+        for s in stats)
+    tasks, tcells = per_task_data
+    task_html = ("<h2>Per task</h2><p>Successes / episodes over seeds and columns, rate % and Wilson 95% interval.</p>"
+                 "<table id='per-task'><tr><th>Row</th>" + "".join(f"<th>{esc(t)}</th>" for t in tasks) + "</tr>"
+                 + "".join("<tr><td>" + esc(row) + "</td>" + "".join(f"<td>{esc(_task_text(tcells.get((row, t))))}</td>"
+                                                                    for t in tasks) + "</tr>"
+                           for row in dict.fromkeys(r for r, _ in tcells)) + "</table>")
     gap_html = ""
     if gaps:
         cols = sorted({c for _, c in gaps}, key=lambda c: float(c.rstrip("%")))
@@ -419,7 +479,8 @@ tr.group td{{background:#f1f1f1;font-style:italic}} .best{{font-weight:bold}} .s
 <table id="main-table"><thead><tr>{''.join(f'<th>{esc(h)}</th>' for h in header)}</tr></thead><tbody>{''.join(rows)}</tbody></table>
 <p>Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval; best in bold, second underlined.</p>
 <h2>Statistics</h2><table id="stats"><tr><th>Row</th><th>seeds</th><th>tasks</th><th>mean [95% CI]</th><th>IQM [95% CI]</th>
-<th>paired difference vs baseline</th></tr>{stat_rows}</table>{gap_html}
+<th>paired difference vs baseline</th><th>gap to full labels closed</th></tr>{stat_rows}</table>{gap_html}
+{task_html}
 <h2>Plots</h2>{imgs}<h2>Appendix: runs and protocol</h2>{appendix_html}{miss}</body></html>
 """
 
@@ -489,10 +550,12 @@ def write_report(preset_name: str, cells: list[CellSpec], profile: str, extra: d
     if not runs:
         raise UsageError(f"no finished runs of preset {preset_name} at the {profile} profile in {home}; "
                          f"run `harness sweep --preset {preset_name}` first")
+    references, _ = gather(reference_specs(cells), profile, extra, Tracker(home))
     out.mkdir(parents=True, exist_ok=True)
     table = build_table(runs)
     header, body = _table_lines(table, runs, preset.columns)
-    stats = statistics_rows(table, runs, baseline)
+    stats = statistics_rows(table, runs, baseline, references)
+    tasks = per_task(runs, table.rows)
     gaps = gap_table(table, runs)
     plots = make_plots(preset.columns, table, runs, out)
     app_md, app_html = appendix(runs)
@@ -500,8 +563,8 @@ def write_report(preset_name: str, cells: list[CellSpec], profile: str, extra: d
     caption = (f"{len(runs)} finished runs at the {profile} profile; success rates from per-episode records. "
                f"Columns: {preset.columns}.")
     files = [out / "report.md", out / "report.html", out / "table.tex", out / "cells.csv"]
-    files[0].write_text(render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing))
-    files[1].write_text(render_html(title, caption, header, body, stats, gaps, plots, app_html, missing))
+    files[0].write_text(render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks))
+    files[1].write_text(render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks))
     files[2].write_text(render_latex(preset.caption, header, body))
     with open(files[3], "w", newline="") as f:
         w = csv.writer(f)

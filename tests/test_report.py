@@ -15,7 +15,7 @@ RATES = {"frozen": 0.25, "ema": 0.5, "reliability-ema": 0.5, "bpa": 0.75}  # per
 SEL = dict(suites=("dmc-reacher",), seeds=2)
 
 
-def _fake_runs(tmp_path, cells):
+def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["method.teacher_update"]]):
     """FINISHED MLflow runs with the tags, params, metrics and episodes.csv a real cell logs."""
     from harness.paths import data_dir
     from harness.tracking import Tracker
@@ -24,7 +24,7 @@ def _fake_runs(tmp_path, cells):
     tasks = [f"task{i}" for i in range(4)]
     for cell in cells:
         cfg = cell.resolve("smoke")
-        rate = RATES[dict(cell.sets)["method.teacher_update"]]
+        rate = rate_of(cell)
         tracker.start({"method": cell.method, "backbone": cell.backbone, "suite": cell.suite, "peft": cell.peft,
                        "seed": str(cell.seed), "config_hash": cfg.config_hash(), "profile": "smoke",
                        "labels": cfg.label_regime, "version.torch": "2.13.0", "git_commit": "abc"}, "fake")
@@ -100,3 +100,22 @@ def test_html_report_renders_table_and_plots_in_headless_chromium(empty_home, tm
     assert (near((0x44, 0x01, 0x54), 20) | near((0xFD, 0xE7, 0x25), 20)).sum() > 200, "no heatmap (viridis) drawn"
     dark = (img.max(-1) < 80).sum()
     assert dark > 5000  # text was rendered
+
+
+def test_paired_difference_and_gap_to_full_labels(empty_home, tmp_path):
+    from dataclasses import replace
+
+    from harness.report import write_report
+
+    cells = [c for c in expand("main", Options(suites=("dmc-reacher",), methods=("supervised", "semivla"), seeds=2))
+             if c.peft == "lora"]
+    full = [replace(c, label_ratio=1.0) for c in cells if c.method == "supervised"]
+    rates = lambda c: 0.75 if c.label_ratio == 1.0 else 0.25 if c.method == "supervised" else 0.5  # noqa: E731
+    _fake_runs(tmp_path, cells + full, rates)
+    write_report("main", cells, "smoke", {}, tmp_path / "r", empty_home)
+    md = (tmp_path / "r" / "report.md").read_text()
+    line = next(l for l in md.splitlines() if l.startswith("| SemiVLA + LoRA | 2 |"))
+    # 2 seeds x 4 tasks x 8 initial states; per pair the difference is 1 on a quarter of them, else 0
+    assert "| +25.0 [+1" in line and "] vs openvla + LoRA (64 pairs)" in line
+    assert "0.50 (to openvla + LoRA (all labels))" in line  # (50 - 25) / (75 - 25)
+    assert "| openvla + LoRA | 16/64 = 25 [" in md  # per task: pooled over seeds, Wilson interval
