@@ -118,4 +118,4 @@ def test_paired_difference_and_gap_to_full_labels(empty_home, tmp_path):
     # 2 seeds x 4 tasks x 8 initial states; per pair the difference is 1 on a quarter of them, else 0
     assert "| +25.0 [+1" in line and "] vs openvla + LoRA (64 pairs)" in line
     assert "0.50 (to openvla + LoRA (all labels))" in line  # (50 - 25) / (75 - 25)
-    assert "| openvla + LoRA | 16/64 = 25 [" in md  # per task: pooled over seeds, Wilson interval
+    assert "| openvla + LoRA | 4/16 = 25 [" in md  # per task: 8 states x 2 seeds pooled, Wilson interval
