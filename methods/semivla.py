@@ -20,8 +20,11 @@ Choices the paper leaves open, and why:
   gate is 1 - |A_w - A_s| (channels whose energy survives the perturbation), r_ib =
   exp(-||A_w - A_s|| / tau_ib). A semantic parameter whose first (or last) dimension is the
   feature width is gated per channel; any other semantic parameter by the gate's mean.
-- e_g is the mean self-distillation distance d(student(o^s), teacher(o^w)) (the token CE for token
-  heads), shared by both groups: it is a property of the predictions, not of a parameter group.
+- e_g is the mean self-distillation distance d = d(student(o^s), teacher(o^w)) (the token CE for
+  token heads, the head's own loss otherwise), mapped to d / (1 + d) so it lies in [0, 1) like
+  omega: raw, a token CE of ~6 nats drove sigmoid(w1 omega - w2 e - w3 v) to ~0 and froze the
+  teacher (rho ~ 2e-4 in a default libero-spatial cell), while an L1 of ~0.2 barely moved it.
+  Shared by both groups: it is a property of the predictions, not of a parameter group.
 """
 from __future__ import annotations
 
@@ -311,7 +314,8 @@ class SemiVLA(Method):
         r_ib, gate = bottleneck_gate(tokens_w, tokens_s, self.cfg.tau_ib)
         terms = rel["terms"]
         omega = {"sem": float((r_ib * terms["vl"]).mean()), "act": float((terms["act"] * terms["temp"]).mean())}
-        deviation = float(dist.mean())
+        raw = float(dist.mean())
+        deviation = raw / (1.0 + raw)  # bounded in [0, 1) like omega: a token head's CE and an L1 weigh alike
         s_params = dict(self.student.named_parameters())
         t_params = dict(self.teacher.named_parameters())
         rho_max = self.cfg.rho_max * sigmoid_rampup(step - self.bpa_start, self.rho_rampup_steps)
@@ -327,7 +331,7 @@ class SemiVLA(Method):
         bpa_update(t_params, s_params, self.groups, rho, {"sem": gate, "act": omega["act"]})
         for tb, sb in zip(self.teacher.buffers(), self.student.buffers()):
             tb.copy_(sb)
-        return {"bpa/rho_sem": rho["sem"], "bpa/rho_act": rho["act"], "bpa/deviation": deviation,
+        return {"bpa/rho_sem": rho["sem"], "bpa/rho_act": rho["act"], "bpa/deviation": deviation, "bpa/distance": raw,
                 "bpa/omega_sem": omega["sem"], "bpa/omega_act": omega["act"], "bpa/r_ib": float(r_ib.mean()),
                 "bpa/volatility_sem": vol["sem"], "bpa/volatility_act": vol["act"], "bpa/gate_mean": float(gate.mean())}
 
