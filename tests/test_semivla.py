@@ -87,7 +87,8 @@ def test_semivla_stages_teacher_gets_no_gradient_and_mask_follows_tau():
     assert out["pseudo/train_accept_ratio"] == 1.0  # tau_r = 0 keeps everything
     for k in ("reliability/vl", "reliability/act", "reliability/temp", "bpa/rho_sem", "bpa/rho_act", "bpa/deviation"):
         assert k in out and 0.0 <= out[k] < float("inf"), k
-    assert out["bpa/deviation"] == pytest.approx(out["bpa/distance"] / (1 + out["bpa/distance"])) < 1.0
+    assert out["bpa/deviation"] == pytest.approx(out["bpa/distance"] / (1 + out["bpa/distance"]))
+    assert out["bpa/deviation"] < 1.0
     # the teacher moved in stage 3 (BPA), but not to the student
     diff = [float((a - b.detach()).abs().max()) for a, b in zip(m.teacher.parameters(), m.student.parameters())]
     assert max(diff) > 0
