@@ -73,7 +73,7 @@ def evaluate(
             if queue:
                 task, index = queue.popleft()
                 running[slot] = {"task": task, "index": index, "steps": 0, "executor": executor_for(policy),
-                                 "window": deque(maxlen=window),
+                                 "window": deque(maxlen=max(window - 1, 1)),  # earlier frames only
                                  "frames": [] if index < videos_per_task else None}
                 out[slot] = (task.id, index, "eval")
             else:
@@ -86,8 +86,8 @@ def evaluate(
         obs = vec.start(started)
         for slot, episode in started.items():
             if episode is not None:
-                first = observed(obs, slot)
-                running[slot]["window"].extend([first] * window)  # before the start: the first frame
+                if window > 1:  # before the start: the first frame
+                    running[slot]["window"].extend([observed(obs, slot)] * (window - 1))
                 if running[slot]["frames"] is not None:
                     running[slot]["frames"].append(obs["images"][cam][slot].copy())
         return obs
@@ -104,13 +104,12 @@ def evaluate(
                 need = [s for s, ep in running.items() if ep["executor"].needs_prediction()]
                 if need:
                     batch = {
-                        "images": torch.from_numpy(np.stack([running[s]["window"][-1] for s in need])),
+                        "images": torch.from_numpy(np.stack([observed(obs, s) for s in need])),
                         "state": torch.from_numpy(obs["state"][need].astype(np.float32)),
                         "instruction": torch.tensor([instruction_ids[running[s]["task"].id] for s in need]),
                     }
                     if window > 1:
-                        batch["history"] = torch.from_numpy(np.stack([np.stack(list(running[s]["window"])[:-1])
-                                                                      for s in need]))
+                        batch["history"] = torch.from_numpy(np.stack([np.stack(running[s]["window"]) for s in need]))
                     with torch.no_grad():
                         chunks = policy.predict(batch, with_confidence=False).actions.cpu().numpy()
                     for s, chunk in zip(need, chunks):
@@ -118,11 +117,12 @@ def evaluate(
                 actions = np.zeros((vec.n, spec.action.dim), np.float32)
                 for s, ep in running.items():
                     actions[s] = spec.action.clip(ep["executor"].next_action())
+                    if window > 1:
+                        ep["window"].append(observed(obs, s))  # this frame is history after the step
                 obs, success, slot_done = vec.step(actions)
                 finished = []
                 for s, ep in running.items():
                     ep["steps"] += 1
-                    ep["window"].append(observed(obs, s))
                     if ep["frames"] is not None:
                         ep["frames"].append(obs["images"][cam][s].copy())
                     if slot_done[s] or ep["steps"] >= limits[ep["task"].id]:

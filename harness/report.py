@@ -16,6 +16,7 @@ import html
 import tempfile
 from collections import defaultdict
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -41,12 +42,16 @@ class CellRun:
     tags: dict[str, str]
     episodes: list[dict[str, Any]]
 
-    def rates(self) -> dict[str, float]:
-        """suite/task -> success rate of this run."""
+    @cached_property
+    def _rates(self) -> dict[str, float]:
         by: dict[str, list[float]] = defaultdict(list)
         for e in self.episodes:
             by[f"{self.spec.suite}/{e['task']}"].append(e["success"])
         return {t: float(np.mean(v)) for t, v in by.items()}
+
+    def rates(self) -> dict[str, float]:
+        """suite/task -> success rate of this run (computed once)."""
+        return self._rates
 
 
 @dataclass

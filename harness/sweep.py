@@ -67,8 +67,9 @@ def make_plan(cells: list[CellSpec], profile: str, extra: dict[str, str], tracke
         seen.add(key)
         argv = [*spec.cli_args(profile, extra), "--resume"]
         jobs.append(Job(key, spec, argv, log_dir / f"{key}.log"))
-    state = cell_states(tracker, [j.key for j in jobs])
-    durations = measured_durations(tracker)
+    runs = tracker.search()  # one read of the store for states and estimates
+    state = cell_states(runs, [j.key for j in jobs])
+    durations = measured_durations(runs)
     source: Counter = Counter()
     for j in jobs:
         j.estimate_s, how = estimate(j.spec, profile, durations)
@@ -76,10 +77,10 @@ def make_plan(cells: list[CellSpec], profile: str, extra: dict[str, str], tracke
     return Plan(jobs, state, source)
 
 
-def cell_states(tracker, keys: list[str]) -> dict[str, str]:
+def cell_states(runs: list[Any], keys: list[str]) -> dict[str, str]:
     """finished (some run FINISHED), interrupted (RUNNING / KILLED), failed, or new, per key."""
     status: dict[str, set[str]] = {k: set() for k in keys}
-    for run in _all_runs(tracker):
+    for run in runs:
         key = run.data.tags.get("config_hash")
         if key in status:
             status[key].add(run.info.status)
@@ -90,20 +91,10 @@ def cell_states(tracker, keys: list[str]) -> dict[str, str]:
     return out
 
 
-def _all_runs(tracker) -> list[Any]:
-    out, token = [], None
-    while True:
-        page = tracker.client.search_runs([tracker.experiment_id], max_results=1000, page_token=token)
-        out += list(page)
-        token = page.token
-        if not token:
-            return out
-
-
-def measured_durations(tracker) -> dict[tuple, list[tuple[float, str]]]:
+def measured_durations(runs: list[Any]) -> dict[tuple, list[tuple[float, str]]]:
     """(wall seconds, suite) of FINISHED runs, by (method, backbone, peft, suite, profile) and coarser keys."""
     out: dict[tuple, list[tuple[float, str]]] = {}
-    for run in _all_runs(tracker):
+    for run in runs:
         if run.info.status != "FINISHED" or not run.info.end_time:
             continue
         t = run.data.tags

@@ -127,9 +127,14 @@ class Tracker:
         flt = "attributes.status = 'FINISHED'"
         if suite:
             flt += f" and tags.suite = '{suite}'"
+        return self.search(flt)
+
+    def search(self, filter_string: str = "") -> list[Any]:
+        """Every run of the experiment matching the filter, across result pages."""
         out, token = [], None
         while True:
-            page = self.client.search_runs([self.experiment_id], filter_string=flt, max_results=1000, page_token=token)
+            page = self.client.search_runs([self.experiment_id], filter_string=filter_string, max_results=1000,
+                                           page_token=token)
             out += list(page)
             token = page.token
             if not token:
