@@ -44,22 +44,41 @@ for suite_name in ("dmc-reacher",):
 """
 
 
+@pytest.fixture(scope="session")
+def empty_store(tmp_path_factory) -> Path:
+    """An MLflow sqlite file with its schema migrated and no runs, made once per test session:
+    creating a store runs ~30 schema migrations (2-4 s), which every fresh data directory
+    would otherwise repeat. It holds no harness experiment, so each test's Tracker creates its
+    own, with artifacts under that test's data directory."""
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    d = tmp_path_factory.mktemp("empty-store")
+    store = SqlAlchemyStore(f"sqlite:///{d / 'mlflow.db'}", str(d / "unused-artifacts"))
+    store.engine.dispose()
+    return d / "mlflow.db"
+
+
+def _fresh_home(path: Path, store: Path, monkeypatch) -> Path:
+    path.mkdir(parents=True)
+    shutil.copyfile(store, path / "mlflow.db")
+    monkeypatch.setenv("HARNESS_HOME", str(path))
+    return path
+
+
 @pytest.fixture
-def home(tmp_path, monkeypatch, smoke_demo_cache) -> Path:
+def home(tmp_path, monkeypatch, smoke_demo_cache, empty_store) -> Path:
     """A fresh data directory holding a copy of the smoke demos and pretrained openvla weights
-    (not the MLflow store: runs never leak between tests)."""
-    h = tmp_path / "home"
+    and an empty MLflow store (runs never leak between tests)."""
+    h = _fresh_home(tmp_path / "home", empty_store, monkeypatch)
     for part in ("demos", "pretrained"):
         shutil.copytree(smoke_demo_cache / part, h / part)
-    monkeypatch.setenv("HARNESS_HOME", str(h))
     return h
 
 
 @pytest.fixture
-def empty_home(tmp_path, monkeypatch) -> Path:
-    h = tmp_path / "empty-home"
-    monkeypatch.setenv("HARNESS_HOME", str(h))
-    return h
+def empty_home(tmp_path, monkeypatch, empty_store) -> Path:
+    """A fresh data directory with nothing in it but an empty MLflow store."""
+    return _fresh_home(tmp_path / "empty-home", empty_store, monkeypatch)
 
 
 def run_cli(*args: str) -> int:
