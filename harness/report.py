@@ -24,7 +24,7 @@ import numpy as np
 
 from harness.errors import UsageError
 from harness.presets import SEMI, SUP, ZERO, CellSpec, get_preset
-from harness.stats import Estimate, gap_closed, iqm, paired_difference, stratified_bootstrap
+from harness.stats import Estimate, bootstrap_success, gap_closed, iqm, paired_difference, stratified_bootstrap
 
 GROUP_TITLES = {ZERO: "Zero-shot", SUP: "Supervised adaptation with limited action labels",
                 SEMI: "Semi-supervised adaptation with unlabelled trajectories"}
@@ -126,7 +126,16 @@ def _matrix(runs: list[CellRun], prefix=lambda r: "") -> tuple[np.ndarray, list[
 
 def _cell(runs: list[CellRun], prefix=lambda r: "") -> Cell:
     scores, tasks = _matrix(runs, prefix)
-    return Cell(runs, stratified_bootstrap(scores), stratified_bootstrap(scores, statistic=iqm), scores, tasks)
+    if scores.shape[0] > 1:
+        return Cell(runs, stratified_bootstrap(scores), stratified_bootstrap(scores, statistic=iqm), scores, tasks)
+    # One seed: resampling seeds has nothing to vary (a zero-width interval); resample its episodes
+    # within each task instead (the hierarchical bootstrap with one seed).
+    counts: dict[str, list[float]] = defaultdict(list)
+    for r in runs:
+        for e in r.episodes:
+            counts[prefix(r) + f"{r.spec.suite}/{e['task']}"].append(e["success"])
+    one = [{t: (int(sum(counts[t])), len(counts[t])) for t in tasks}]
+    return Cell(runs, bootstrap_success(one), bootstrap_success(one, statistic=iqm), scores, tasks)
 
 
 AVG = "Avg."
@@ -412,7 +421,8 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
             out.append(f"| *{GROUP_TITLES.get(g, g)}* |" + " |" * (len(header) - 1))
             group = g
         out.append("| " + " | ".join(cell(v) for v in line) + " |")
-    out += ["", "Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval; "
+    out += ["", "Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; "
+            "a single-seed row resamples its episodes per task); "
             "**best** and <u>second best</u> per column.", ""]
     out += ["## Statistics", "", "| Row | seeds | tasks | mean [95% CI] | IQM [95% CI] | paired difference vs baseline "
             "| gap to full labels closed |", "|---|---|---|---|---|---|---|"]
@@ -482,7 +492,7 @@ tr.group td{{background:#f1f1f1;font-style:italic}} .best{{font-weight:bold}} .s
 .ci{{color:#666;font-size:11px}} img{{max-width:100%;border:1px solid #ddd}} figure{{margin:8px 0}}
 </style></head><body><h1>{esc(title)}</h1><p>{esc(caption)}</p>
 <table id="main-table"><thead><tr>{''.join(f'<th>{esc(h)}</th>' for h in header)}</tr></thead><tbody>{''.join(rows)}</tbody></table>
-<p>Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval; best in bold, second underlined.</p>
+<p>Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; a single-seed row resamples its episodes per task); best in bold, second underlined.</p>
 <h2>Statistics</h2><table id="stats"><tr><th>Row</th><th>seeds</th><th>tasks</th><th>mean [95% CI]</th><th>IQM [95% CI]</th>
 <th>paired difference vs baseline</th><th>gap to full labels closed</th></tr>{stat_rows}</table>{gap_html}
 {task_html}

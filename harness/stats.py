@@ -31,11 +31,13 @@ class Estimate:
 
 
 def bootstrap_success(
-    runs: list[dict[str, tuple[int, int]]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95
+    runs: list[dict[str, tuple[int, int]]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95,
+    statistic=None,
 ) -> Estimate:
     """Mean success over tasks, averaged over runs (seeds), with a hierarchical bootstrap interval.
 
-    ``runs`` holds one ``{task: (successes, episodes)}`` per seed.
+    ``runs`` holds one ``{task: (successes, episodes)}`` per seed. ``statistic`` (default the
+    mean) maps a seeds x tasks matrix of success rates to a number, e.g. ``iqm``.
     """
     if not runs:
         raise ValueError("no runs to aggregate")
@@ -43,11 +45,11 @@ def bootstrap_success(
     k = np.array([[r[t][0] for t in tasks] for r in runs], dtype=float)  # seeds x tasks
     n = np.array([[r[t][1] for t in tasks] for r in runs], dtype=float)
     p = k / np.maximum(n, 1)
-    point = float(p.mean())
+    point = float(p.mean() if statistic is None else statistic(p))
     rng = np.random.default_rng(seed)
     seeds = rng.integers(0, len(runs), size=(n_boot, len(runs)))
     draws = rng.binomial(n[seeds].astype(int), p[seeds]) / np.maximum(n[seeds], 1)
-    stats = draws.mean(axis=(1, 2))
+    stats = draws.mean(axis=(1, 2)) if statistic is None else np.array([statistic(d) for d in draws])
     alpha = (1 - confidence) / 2
     return Estimate(point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha)))
 

@@ -69,3 +69,14 @@ def test_paired_difference_pairs_the_same_initial_states():
     with pytest.raises(ValueError, match="no episodes in common"):
         paired_difference(only, base)
     assert gap_closed(0.6, 0.4, 0.8) == pytest.approx(0.5) and np.isnan(gap_closed(0.5, 0.4, 0.4))
+
+
+def test_single_seed_interval_resamples_episodes_and_takes_any_statistic():
+    from harness.stats import iqm, stratified_bootstrap
+
+    one = [{"a": (6, 10), "b": (9, 10), "c": (3, 10), "d": (7, 10)}]
+    seeds_only = stratified_bootstrap(np.array([[0.6, 0.9, 0.3, 0.7]]))
+    assert seeds_only.low == seeds_only.high  # nothing to resample across one seed
+    mean, middle = bootstrap_success(one), bootstrap_success(one, statistic=iqm)
+    assert mean.low < mean.mean < mean.high and abs(mean.mean - 0.625) < 1e-9
+    assert abs(middle.mean - iqm(np.array([0.6, 0.9, 0.3, 0.7]))) < 1e-9 and middle.low < middle.mean < middle.high
