@@ -5,7 +5,6 @@ import pytest
 from harness.registry import SUITES, load_plugins
 
 load_plugins()
-pytestmark = pytest.mark.xdist_group("libero-long-env")  # the module's robosuite env is built once
 
 
 def _put(rs, name, xyz):

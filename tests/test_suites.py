@@ -5,8 +5,6 @@ from harness.registry import SUITES, load_plugins
 from suites.base import init_seed
 
 load_plugins()
-# One xdist worker for the module: its envs are built once and shared by every test here.
-pytestmark = pytest.mark.xdist_group("suite-envs")
 DMC = ["dmc-reacher", "dmc-reacher-hard", "dmc-point-mass", "dmc-cartpole"]
 LIBERO = ["libero-spatial", "libero-object", "libero-goal", "libero-long"]
 SIMPLER = ["simpler-pick", "simpler-move", "simpler-drawer"]
