@@ -43,15 +43,19 @@ class CellRun:
     episodes: list[dict[str, Any]]
 
     @cached_property
-    def _rates(self) -> dict[str, float]:
+    def _counts(self) -> dict[str, tuple[int, int]]:
         by: dict[str, list[float]] = defaultdict(list)
         for e in self.episodes:
             by[f"{self.spec.suite}/{e['task']}"].append(e["success"])
-        return {t: float(np.mean(v)) for t, v in by.items()}
+        return {t: (int(sum(v)), len(v)) for t, v in by.items()}
+
+    def counts(self) -> dict[str, tuple[int, int]]:
+        """suite/task -> (successes, episodes) of this run (computed once)."""
+        return self._counts
 
     def rates(self) -> dict[str, float]:
-        """suite/task -> success rate of this run (computed once)."""
-        return self._rates
+        """suite/task -> success rate of this run."""
+        return {t: k / n for t, (k, n) in self._counts.items()}
 
 
 @dataclass
@@ -130,11 +134,8 @@ def _cell(runs: list[CellRun], prefix=lambda r: "") -> Cell:
         return Cell(runs, stratified_bootstrap(scores), stratified_bootstrap(scores, statistic=iqm), scores, tasks)
     # One seed: resampling seeds has nothing to vary (a zero-width interval); resample its episodes
     # within each task instead (the hierarchical bootstrap with one seed).
-    counts: dict[str, list[float]] = defaultdict(list)
-    for r in runs:
-        for e in r.episodes:
-            counts[prefix(r) + f"{r.spec.suite}/{e['task']}"].append(e["success"])
-    one = [{t: (int(sum(counts[t])), len(counts[t])) for t in tasks}]
+    one = [{prefix(r) + t: c for r in runs for t, c in r.counts().items()}]
+    one = [{t: one[0][t] for t in tasks}]
     return Cell(runs, bootstrap_success(one), bootstrap_success(one, statistic=iqm), scores, tasks)
 
 
