@@ -82,6 +82,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         held = {t.id for t in eval_tasks}
         trajs = [tr for tr in trajs if tr.task_id not in held]
         log(f"variant unseen-task: {', '.join(sorted(held))} held out of training and evaluated")
+    expert_change = demos.action_change(trajs)
     parts = split(trajs, seed=cfg.seed, label_ratio=cfg.data.label_ratio, shots=cfg.data.shots)
     del trajs  # from here on the harness holds the hidden actions only inside `parts.hidden`
     spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
@@ -107,7 +108,8 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     set_determinism(cfg.seed, cfg.train.threads)  # pretraining (when it ran) must not shift this cell's randomness
     strategy = PEFT.get(cfg.peft).cls(cfg.peft_cfg)
     strategy.apply(backbone, BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 3).next)
-    optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed)
+    optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed,
+                        cfg.train.schedule, cfg.train.warmup_steps)
     method: Method = method_cls(backbone, cfg.method_cfg, optim)
 
     unlabeled = (
@@ -130,7 +132,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         "method": cfg.method, "backbone": cfg.backbone, "suite": cfg.suite, "labels": cfg.label_regime,
         "peft": cfg.peft,
         "seed": str(cfg.seed), "config_hash": chash, "group_hash": cfg.group_hash(), "overrides": cfg.overrides() or "-",
-        "profile": cfg.profile, "variant": variant or "none",
+        "profile": cfg.profile, "variant": variant or "none", "eval_split": cfg.eval.split,
         "pretrained": pretrained_key,
         "git_commit": commit, "git_dirty": str(dirty),
         **{f"version.{k}": v for k, v in package_versions().items()},
@@ -151,14 +153,25 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                                 "peft.selected_layers": ",".join(getattr(strategy, "selected", [])) or "-"})
         diagnose = (PseudoDiagnostics(unlabeled, parts.hidden, backbone.normalizer, cfg.seed)
                     if unlabeled is not None and method.uses_unlabeled else None)
+        def validate(m: Method) -> dict[str, float]:
+            # The training RNG is put back afterwards: a learning curve must not change the run.
+            rng = torch.get_rng_state()
+            records = evaluate(m.policy(), suite, eval_tasks, spec, episodes_per_task=cfg.train.val_episodes_per_task,
+                               parallel_envs=cfg.eval.parallel_envs, workers=cfg.eval.workers, variant=variant,
+                               image_size=cfg.data.image_size, max_episode_steps=cfg.eval.max_episode_steps, split="val")
+            torch.set_rng_state(rng)
+            return {f"val/{k}": v for k, v in success_metrics(records).items()}
+
         t0 = time.time()
-        train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log, diagnose)
+        train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log, diagnose,
+              validate if cfg.train.val_every else None)
         train_time = time.time() - t0
         metrics = {"train_time_s": train_time, "trainable_params": float(backbone.num_trainable()),
                    "trainable_ratio": backbone.num_trainable() / backbone.num_parameters(),
                    "model_mb": backbone.model_bytes() / 2**20,
                    "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
         metrics.update({f"expert_success/{k}": v for k, v in expert_rates.items()})
+        metrics["expert/action_change"] = expert_change
         if diagnose is not None:
             metrics.update(diagnose(method))
 
@@ -170,7 +183,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                 episodes_per_task=cfg.eval.episodes_per_task, parallel_envs=cfg.eval.parallel_envs,
                 workers=cfg.eval.workers, variant=variant, image_size=cfg.data.image_size,
                 max_episode_steps=cfg.eval.max_episode_steps,
-                videos_per_task=cfg.eval.videos_per_task, video_dir=out / "videos",
+                videos_per_task=cfg.eval.videos_per_task, video_dir=out / "videos", split=cfg.eval.split,
             )
             metrics["eval_time_s"] = time.time() - t1
             metrics.update(success_metrics(records))
@@ -181,7 +194,8 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
 
 
 def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunConfig, tracker: Tracker,
-          ckpt_dir: Path, log: Callable[[str], None], diagnose: Callable | None = None) -> None:
+          ckpt_dir: Path, log: Callable[[str], None], diagnose: Callable | None = None,
+          validate: Callable | None = None) -> None:
     """The training loop: checkpoints every ``train.checkpoint_every`` steps, resumable exactly."""
     t = cfg.train
     window: dict[str, list[float]] = defaultdict(list)
@@ -215,6 +229,11 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
             every = t.diagnose_every or t.checkpoint_every
             if diagnose is not None and step % every == 0 and step < t.steps:
                 tracker.log_metrics(diagnose(method), step)  # the final step is diagnosed after training
+            if validate is not None and step % t.val_every == 0:
+                scores = validate(method)
+                method.student.train()
+                tracker.log_metrics(scores, step)
+                log(f"step {step}: validation success {100 * scores['val/success_mean']:.1f}%")
             if step % t.checkpoint_every == 0 or step == t.steps:
                 checkpoint.save(
                     {

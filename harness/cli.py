@@ -77,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _selection_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", required=True, help="main | cross-benchmark | many-model | label-ratio | few-shot | "
                                                    "efficiency | ablation-components | ablation-reliability | "
-                                                   "ablation-teacher | robustness")
+                                                   "ablation-teacher | robustness | headroom")
     p.add_argument("--suites", help="comma-separated suites (default: the preset's)")
     p.add_argument("--backbones", help="comma-separated backbones to keep")
     p.add_argument("--methods", help="comma-separated methods to keep")

@@ -1,7 +1,7 @@
 """Run configuration: harness sections plus each plug-in's own config dataclass.
 
-Resolution order (later wins): dataclass defaults < profile < ``--set key=value`` < explicit
-CLI flags. Every size is a config value, addressed by a dotted key: ``train.steps``,
+Resolution order (later wins): dataclass defaults < the suite's own ``defaults`` < profile <
+``--set key=value`` < explicit CLI flags. Every size is a config value, addressed by a dotted key: ``train.steps``,
 ``data.image_size``, ``backbone.d_model``, ``method.warmup_fraction``, ``suite.camera`` ...
 """
 from __future__ import annotations
@@ -41,12 +41,18 @@ class TrainConfig:
     batch_size: int = 32
     unlabeled_batch_size: int = 32
     lr: float = 5e-4
+    schedule: str = "constant"  # after warm-up: "constant" or "cosine" (decays to 0 at the last step)
+    warmup_steps: int = 0  # linear learning-rate warm-up
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     checkpoint_every: int = 250
     diagnose_every: int | None = None  # pseudo-action diagnostics; None: at every checkpoint
     log_every: int = 25
     threads: int = 2
+    # Closed-loop success on the validation initial states every N steps (None: never), logged as
+    # val/success_mean: a learning curve that never looks at the evaluation states.
+    val_every: int | None = None
+    val_episodes_per_task: int = 5
 
 
 @dataclass
@@ -59,6 +65,12 @@ class EvalConfig:
     variant: str | None = None  # robustness variant of the suite (evaluation only); None: as trained
     videos_per_task: int = 1
     max_episode_steps: int | None = None  # None: the suite's own per-task limit
+    # Initial states evaluated: "eval" (the reported ones) or "val" (disjoint validation states, for
+    # choosing a recipe without looking at the evaluation states).
+    split: str = "eval"
+
+
+EVAL_SPLITS = ("eval", "val")
 
 
 @dataclass
@@ -118,7 +130,7 @@ DEFAULT_CELL = {"method.name": "supervised", "backbone.name": "openvla", "suite.
 # Keys that change how a run is presented or checkpointed, not its numbers: left out of the hash.
 NON_RESULT_KEYS = frozenset(
     {"profile", "eval.videos_per_task", "eval.parallel_envs", "eval.workers", "data.workers", "train.log_every",
-     "train.checkpoint_every", "train.diagnose_every"}
+     "train.checkpoint_every", "train.diagnose_every", "train.val_every", "train.val_episodes_per_task"}
 )
 
 
@@ -284,7 +296,11 @@ def resolve(
             provenance[f"{section}.{f.name}"] = "default"
     values["seed"], provenance["seed"] = 0, "default"
 
-    layers: list[tuple[str, dict[str, Any], bool]] = [(f"profile:{profile}", dict(PROFILE_OVERRIDES[profile]), False)]
+    # A suite's own defaults for harness keys (its demonstrations, steps ...) sit under every profile:
+    # the smoke and paper profiles still decide their sizes.
+    suite_defaults = dict(getattr(SUITES.get(names["suite"]).cls, "defaults", {}) or {})
+    layers: list[tuple[str, dict[str, Any], bool]] = [(f"suite:{names['suite']}", suite_defaults, False),
+                                                      (f"profile:{profile}", dict(PROFILE_OVERRIDES[profile]), False)]
     for kind, cls in plugin_classes.items():
         plugin_profile = getattr(cls, "PROFILES", {}).get(profile, {}) if cls is not None else {}
         layers.append((f"profile:{profile}", {f"{kind}.{k}": v for k, v in plugin_profile.items()}, False))
@@ -363,9 +379,15 @@ def validate(cfg: RunConfig) -> None:
     _require(t.batch_size >= 1, f"train.batch_size {t.batch_size} must be >= 1")
     _require(t.unlabeled_batch_size >= 1, f"train.unlabeled_batch_size {t.unlabeled_batch_size} must be >= 1")
     _require(t.lr > 0, f"train.lr {t.lr:g} must be > 0")
+    from methods.base import SCHEDULES
+
+    _require(t.schedule in SCHEDULES, f"unknown train.schedule {t.schedule!r}; valid: {', '.join(SCHEDULES)}")
+    _require(t.warmup_steps >= 0, f"train.warmup_steps {t.warmup_steps} must be >= 0")
     _require(t.checkpoint_every >= 1, f"train.checkpoint_every {t.checkpoint_every} must be >= 1")
     _require(t.diagnose_every is None or t.diagnose_every >= 1, f"train.diagnose_every {t.diagnose_every} must be >= 1")
     _require(t.log_every >= 1, f"train.log_every {t.log_every} must be >= 1")
+    _require(t.val_every is None or t.val_every >= 1, f"train.val_every {t.val_every} must be >= 1")
+    _require(t.val_episodes_per_task >= 1, f"train.val_episodes_per_task {t.val_episodes_per_task} must be >= 1")
     _require(t.threads >= 1, f"train.threads {t.threads} must be >= 1")
     p = cfg.pretrain
     _require(p.demos_per_task >= 1, f"pretrain.demos_per_task {p.demos_per_task} must be >= 1")
@@ -377,6 +399,7 @@ def validate(cfg: RunConfig) -> None:
     _require(e.videos_per_task >= 0, f"eval.videos_per_task {e.videos_per_task} must be >= 0")
     _require(e.max_episode_steps is None or e.max_episode_steps >= 1,
              f"eval.max_episode_steps {e.max_episode_steps} must be >= 1")
+    _require(e.split in EVAL_SPLITS, f"unknown eval.split {e.split!r}; valid: {', '.join(EVAL_SPLITS)}")
     for kind in PLUGIN_KINDS:
         plugin_cfg = getattr(cfg, f"{kind}_cfg")
         check = getattr(plugin_cfg, "validate", None)

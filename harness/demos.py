@@ -44,13 +44,11 @@ class Trajectory:
 
 def cache_key(suite: Suite, tasks: list[Task], count: int, image_size: int) -> str:
     """Content key of a demo set: suite, its config, tasks, count, image size, expert version."""
-    from dataclasses import asdict
-
     blob = json.dumps(
         {
             "format": FORMAT_VERSION,
             "suite": suite.name,
-            "suite_cfg": asdict(suite.cfg),
+            "suite_cfg": suite.config_key(tasks),
             "tasks": [[t.id, t.instruction, t.max_episode_steps] for t in tasks],
             "count": count,
             "image_size": image_size,
@@ -224,3 +222,11 @@ def build_or_load(
     generate(suite, tasks, count, image_size, path, workers=workers)
     trajs, rates = load(path)
     return trajs, rates, path
+
+
+def action_change(trajs: list[Trajectory]) -> float:
+    """Mean over demonstrations of the mean L1 step-to-step change |a_t - a_t-1| (suite units):
+    how smooth the expert is (a teleoperator's actions change little from one step to the next)."""
+    per = [float(np.abs(np.diff(tr.actions, axis=0)).sum(-1).mean()) for tr in trajs
+           if tr.actions is not None and len(tr.actions) > 1]
+    return float(np.mean(per)) if per else float("nan")

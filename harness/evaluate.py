@@ -48,8 +48,10 @@ def evaluate(
     max_episode_steps: int | None = None,
     videos_per_task: int = 0,
     video_dir: Path | None = None,
+    split: str = "eval",
 ) -> list[EpisodeRecord]:
-    """Run ``episodes_per_task`` episodes per task (initial states 0..n-1); return the records.
+    """Run ``episodes_per_task`` episodes per task (initial states 0..n-1 of ``split``: "eval", or
+    "val" for the disjoint validation states); return the records.
 
     ``parallel_envs`` episodes run at once (the policy's batch), in ``workers`` subprocesses
     (0: in this process). Results depend on neither: each episode's initial state comes from its
@@ -75,7 +77,7 @@ def evaluate(
                 running[slot] = {"task": task, "index": index, "steps": 0, "executor": executor_for(policy),
                                  "window": deque(maxlen=max(window - 1, 1)),  # earlier frames only
                                  "frames": [] if index < videos_per_task else None}
-                out[slot] = (task.id, index, "eval")
+                out[slot] = (task.id, index, split)
             else:
                 running.pop(slot, None)
                 out[slot] = None
@@ -127,7 +129,7 @@ def evaluate(
                         ep["frames"].append(obs["images"][cam][s].copy())
                     if slot_done[s] or ep["steps"] >= limits[ep["task"].id]:
                         task = ep["task"]
-                        seed = init_seed(suite.name, task.id, "eval", ep["index"])
+                        seed = init_seed(suite.name, task.id, split, ep["index"])
                         records.append(EpisodeRecord(task.id, ep["index"], seed, ep["steps"], bool(success[s])))
                         if ep["frames"] is not None:
                             videos.setdefault(task.id, {})[ep["index"]] = ep["frames"]

@@ -50,6 +50,8 @@ def collect(runs: list[Any]) -> list[Row]:
         suite = t.get("suite", "?")
         if t.get("variant", "none") != "none":  # a robustness variant is its own column
             suite = f"{suite}/{t['variant']}"
+        if t.get("eval_split", "eval") != "eval":  # validation states: never pooled with evaluation ones
+            suite = f"{suite}@{t['eval_split']}"
         labels = "none" if t.get("method") == "zero-shot" else t.get("labels", "?")  # nothing trains on labels
         key = (method, t.get("backbone", "?"), suite, labels, t.get("group_hash", ""))
         groups.setdefault(key, []).append(run)

@@ -74,6 +74,8 @@ class Preset:
     columns: str  # what the columns are: "suite", "label_ratio", "shots", "variant"
     build: Callable[["Options"], list[CellSpec]]
     default_suites: tuple[str, ...] = LIBERO
+    # A table the report puts first and writes as ``<name>.csv`` (see :mod:`harness.headroom`).
+    summary: Callable[[list], dict] | None = None
 
 
 @dataclass
@@ -237,6 +239,25 @@ def _robustness(opts: Options) -> list[CellSpec]:
     return out
 
 
+HEADROOM_SUITES = ("dmc-reacher", "dmc-point-mass", "libero-spatial", "simpler-pick")
+HEADROOM_LOW_RATIO = 0.1
+
+
+def _headroom(opts: Options) -> list[CellSpec]:
+    # Zero-shot, few labels, all labels: every cell adapts (or evaluates) the same pretrained checkpoint.
+    rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {}),
+            ("supervised", "openvla", "full", f"openvla, {100 * HEADROOM_LOW_RATIO:g}% labels",
+             {"label_ratio": HEADROOM_LOW_RATIO}),
+            ("supervised", "openvla", "full", "openvla, all labels", {"label_ratio": 1.0})]
+    return _cells(opts, _suites(opts, HEADROOM_SUITES), rows)
+
+
+def _headroom_summary(runs: list) -> dict:
+    from harness.headroom import summary
+
+    return summary(runs)
+
+
 PRESETS: dict[str, Preset] = {p.name: p for p in [
     Preset("main", "Main results under limited action supervision (OpenVLA backbone, 10% labels)", "suite", _main),
     Preset("cross-benchmark", "Cross-benchmark evaluation (OpenVLA, 10% labels)", "suite", _cross,
@@ -252,6 +273,8 @@ PRESETS: dict[str, Preset] = {p.name: p for p in [
            _ablation_reliability),
     Preset("ablation-teacher", "Effect of the teacher update (SemiVLA + LoRA, OpenVLA)", "teacher", _ablation_teacher),
     Preset("robustness", "Generalisation and robustness under limited supervision (OpenVLA)", "variant", _robustness),
+    Preset("headroom", "Headroom: zero-shot < few labels < all labels (supervised, one pretrained checkpoint)",
+           "suite", _headroom, HEADROOM_SUITES, summary=_headroom_summary),
 ]}
 
 

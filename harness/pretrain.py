@@ -34,7 +34,7 @@ PRETRAIN_SEED = 0
 def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
     blob = json.dumps({
         "backbone": cfg.backbone, "backbone_cfg": asdict(cfg.backbone_cfg), "suite": suite.name,
-        "suite_cfg": asdict(suite.cfg), "source": [t.id for t in suite.source_tasks()],
+        "suite_cfg": suite.config_key(suite.source_tasks()), "source": [t.id for t in suite.source_tasks()],
         "instructions": spec.instructions, "image_size": cfg.data.image_size, "pretrain": asdict(cfg.pretrain),
         "expert": suite.expert_version, "seed": PRETRAIN_SEED,
     }, sort_keys=True, default=str)

@@ -407,7 +407,29 @@ def _task_text(v) -> str:
     return "-" if v is None else f"{v[0]}/{v[1]} = {100 * v[0] / v[1]:.0f} [{100 * v[2]:.0f}, {100 * v[3]:.0f}]"
 
 
-def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, missing, per_task_data) -> str:
+def _summary_markdown(summary: dict | None) -> list[str]:
+    if not summary:
+        return []
+    out = [f"## {summary['title']}", "", "| " + " | ".join(summary["header"]) + " |", "|" + "---|" * len(summary["header"])]
+    out += ["| " + " | ".join(v or "-" for v in row) + " |" for row in summary["rows"]]
+    out += ["", summary["note"], ""]
+    out += [f"- {k}: {v}" for k, v in summary.get("notes", {}).items()]
+    return out + [""]
+
+
+def _summary_html(summary: dict | None) -> str:
+    if not summary:
+        return ""
+    esc = html.escape
+    rows = "".join("<tr>" + "".join(f"<td>{esc(v or '-')}</td>" for v in row) + "</tr>" for row in summary["rows"])
+    notes = "".join(f"<li>{esc(k)}: {esc(v)}</li>" for k, v in summary.get("notes", {}).items())
+    return (f"<h2>{esc(summary['title'])}</h2><table id='summary-{esc(summary['name'])}'><tr>"
+            + "".join(f"<th>{esc(h)}</th>" for h in summary["header"]) + f"</tr>{rows}</table><p>{esc(summary['note'])}</p>"
+            + (f"<ul>{notes}</ul>" if notes else ""))
+
+
+def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, missing, per_task_data,
+                    summary: dict | None = None) -> str:
     def cell(v):
         if isinstance(v, tuple):
             text, ci, rank = v
@@ -415,7 +437,8 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
             return f"{text} {ci}".strip()
         return str(v)
 
-    out = [f"# {title}", "", caption, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out = [f"# {title}", "", caption, "", *_summary_markdown(summary), "| " + " | ".join(header) + " |",
+           "|" + "---|" * len(header)]
     group = None
     for g, line in body:
         if g != group:
@@ -449,7 +472,8 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
     return "\n".join(out) + "\n"
 
 
-def render_html(title, caption, header, body, stats, gaps, plots, appendix_html, missing, per_task_data) -> str:
+def render_html(title, caption, header, body, stats, gaps, plots, appendix_html, missing, per_task_data,
+                summary: dict | None = None) -> str:
     esc = html.escape
 
     def cell(v):
@@ -491,7 +515,7 @@ body{{font-family:sans-serif;margin:24px;color:#111}} table{{border-collapse:col
 td,th{{border:1px solid #bbb;padding:4px 8px;font-size:13px}} th{{background:#dde8f5}}
 tr.group td{{background:#f1f1f1;font-style:italic}} .best{{font-weight:bold}} .second{{text-decoration:underline}}
 .ci{{color:#666;font-size:11px}} img{{max-width:100%;border:1px solid #ddd}} figure{{margin:8px 0}}
-</style></head><body><h1>{esc(title)}</h1><p>{esc(caption)}</p>
+</style></head><body><h1>{esc(title)}</h1><p>{esc(caption)}</p>{_summary_html(summary)}
 <table id="main-table"><thead><tr>{''.join(f'<th>{esc(h)}</th>' for h in header)}</tr></thead><tbody>{''.join(rows)}</tbody></table>
 <p>Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; a single-seed row resamples its episodes per task); best in bold, second underlined.</p>
 <h2>Statistics</h2><table id="stats"><tr><th>Row</th><th>seeds</th><th>tasks</th><th>mean [95% CI]</th><th>IQM [95% CI]</th>
@@ -579,8 +603,15 @@ def write_report(preset_name: str, cells: list[CellSpec], profile: str, extra: d
     caption = (f"{len(runs)} finished runs at the {profile} profile; success rates from per-episode records. "
                f"Columns: {preset.columns}.")
     files = [out / "report.md", out / "report.html", out / "table.tex", out / "cells.csv"]
-    files[0].write_text(render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks))
-    files[1].write_text(render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks))
+    summary = preset.summary(runs) if preset.summary else None
+    files[0].write_text(render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summary))
+    files[1].write_text(render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks, summary))
+    if summary:
+        files.append(out / f"{summary['name']}.csv")
+        with open(files[-1], "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(summary["header"])
+            w.writerows(summary["rows"])
     files[2].write_text(render_latex(preset.caption, header, body))
     with open(files[3], "w", newline="") as f:
         w = csv.writer(f)

@@ -7,6 +7,7 @@ harness calls ``train_step(labeled_batch, unlabeled_batch, step)`` for ``step`` 
 from __future__ import annotations
 
 import copy
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
@@ -26,6 +27,21 @@ class OptimConfig:
     grad_clip: float = 1.0
     total_steps: int = 1000
     seed: int = 0
+    schedule: str = "constant"  # learning rate after warm-up: "constant" or "cosine" (to 0 at total_steps)
+    warmup_steps: int = 0  # linear warm-up from lr / warmup_steps
+
+    def lr_factor(self, update: int) -> float:
+        """The learning rate of update ``update`` (0-based) as a fraction of ``lr``."""
+        warmup = min(self.warmup_steps, self.total_steps)
+        if update < warmup:
+            return (update + 1) / warmup
+        if self.schedule == "cosine":
+            t = (update - warmup) / max(1, self.total_steps - warmup)
+            return 0.5 * (1.0 + math.cos(math.pi * min(t, 1.0)))
+        return 1.0
+
+
+SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -57,6 +73,7 @@ class Method(ABC):
         self.optimizer = torch.optim.AdamW(self.trainable_parameters(), lr=optim.lr, weight_decay=optim.weight_decay)
         # Randomness of the method itself (views, sampling), checkpointed with it.
         self.generator = torch.Generator().manual_seed(optim.seed + 7919)
+        self.updates = 0  # optimiser steps taken: the learning-rate schedule's clock
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         """What the optimiser updates (subclasses add their own modules, e.g. a predictor)."""
@@ -97,7 +114,11 @@ class Method(ABC):
         loss.backward()
         params = [p for g in self.optimizer.param_groups for p in g["params"]]
         norm = torch.nn.utils.clip_grad_norm_(params, self.optim_cfg.grad_clip)
+        factor = self.optim_cfg.lr_factor(self.updates)
+        for g in self.optimizer.param_groups:  # groups a method adds later follow the same schedule
+            g["lr"] = g.setdefault("base_lr", g["lr"]) * factor
         self.optimizer.step()
+        self.updates += 1
         return float(norm)
 
     @staticmethod
@@ -113,13 +134,14 @@ class Method(ABC):
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: student, optimiser and the method's own state."""
         return {"student": self.student.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "generator": self.generator.get_state(), "extra": self.extra_state()}
+                "generator": self.generator.get_state(), "updates": self.updates, "extra": self.extra_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.student.load_state_dict(state["student"])
         self.load_extra_state(state["extra"])  # may add modules whose parameters the optimiser holds
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
+        self.updates = int(state.get("updates", 0))
 
     def extra_state(self) -> dict[str, Any]:
         return {}

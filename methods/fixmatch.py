@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
@@ -19,6 +20,10 @@ class FixMatchConfig(ViewConfig):
     threshold: float = 0.7  # on the head's confidence (token heads: mean probability of the chosen bins)
     lambda_u: float = 1.0
     warmup_fraction: float = 0.2  # labelled-only steps first, so early pseudo-actions are not noise
+    # After a smoke cell's few steps no head is 0.7 confident anywhere: the mask would keep nothing
+    # and the cell would train exactly as supervised; the smoke profile keeps every pseudo-action
+    # so the unlabelled path runs (tests/test_unlabeled_path.py).
+    PROFILES: ClassVar[dict] = {"smoke": {"threshold": 0.0}}
 
     def validate(self) -> None:
         if not 0.0 <= self.threshold <= 1.0:

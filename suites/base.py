@@ -11,14 +11,14 @@ import numpy as np
 
 from harness.specs import ActionSpec, ObsSpec, Task
 
-SPLITS = ("demo", "eval")
+SPLITS = ("demo", "val", "eval")  # demonstrations; validation (choosing a recipe); evaluation (reporting)
 
 
 def init_seed(suite: str, task_id: str, split: str, index: int) -> int:
     """Seed of one initial state: a pure function of (suite, task, split, index).
 
     It depends on nothing else (not on batch size, not on when other episodes end), and the
-    demonstration and evaluation splits never share a state.
+    demonstration, validation and evaluation splits never share a state.
     """
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
@@ -33,6 +33,39 @@ def episode_seed(suite: str, task_id: str, seed: int | None, options: dict[str, 
         return seed
     options = options or {}
     return init_seed(suite, task_id, options.get("split", "eval"), int(options.get("init_index", 0)))
+
+
+@dataclass(frozen=True)
+class ActionMap:
+    """How a robot's actuators read the policy's action vector: ``robot[j] = signs[j] * action[perm[j]]``.
+
+    A suite's target tasks may run on a *rewired* robot whose motor interface takes the action
+    dimensions in another order and sign (a new robot setup with its own action convention): the
+    observations look the same, the meaning of the action does not. Experts compute robot-side
+    commands and hand the policy-side action back through :meth:`to_policy`.
+    """
+
+    perm: tuple[int, ...]
+    signs: tuple[float, ...]
+
+    @classmethod
+    def identity(cls, dim: int) -> "ActionMap":
+        return cls(tuple(range(dim)), (1.0,) * dim)
+
+    @property
+    def is_identity(self) -> bool:
+        return self.perm == tuple(range(len(self.perm))) and all(s == 1.0 for s in self.signs)
+
+    def to_robot(self, action: np.ndarray) -> np.ndarray:
+        return np.asarray(action)[list(self.perm)] * np.asarray(self.signs)
+
+    def to_policy(self, command: np.ndarray) -> np.ndarray:
+        out = np.empty_like(np.asarray(command, dtype=np.float64))
+        out[list(self.perm)] = np.asarray(command) * np.asarray(self.signs)
+        return out
+
+
+EMBODIMENTS = ("rewired", "source")  # the robot target tasks run on; source tasks always use "source"
 
 
 class Expert(Protocol):
@@ -63,6 +96,22 @@ class Suite(ABC):
     expert_version: str = "1"
     control_hz: float = 0.0
     num_eval_states: int = 50  # initial states available per task for evaluation
+    target_only_fields: tuple[str, ...] = ()  # config fields that change target tasks only
+    # Harness config values this suite's cells start from ("data.demos_per_task": 30, ...), under
+    # every profile: a manipulation suite needs more demonstrations and steps than a reacher.
+    defaults: dict[str, Any] = {}
+
+    def config_key(self, tasks: list[Task]) -> dict[str, Any]:
+        """The suite's config as it bears on ``tasks`` (a cache key part): fields that change
+        target tasks only are left out when ``tasks`` are all source tasks, so pretraining and its
+        demonstrations are shared across them."""
+        from dataclasses import asdict
+
+        cfg = asdict(self.cfg)
+        sources = {t.id for t in self.source_tasks()}
+        if all(t.id in sources for t in tasks):
+            cfg = {k: v for k, v in cfg.items() if k not in self.target_only_fields}
+        return cfg
 
     def __init__(self, cfg: Any = None) -> None:
         self.cfg = cfg if cfg is not None else self.Config()

@@ -17,7 +17,7 @@ import numpy as np
 
 from harness.registry import SUITES
 from harness.specs import ActionSpec, ObsSpec, Task
-from suites.base import Suite, SuiteConfig, episode_seed
+from suites.base import EMBODIMENTS, ActionMap, Suite, SuiteConfig, episode_seed
 from suites.variants import PERTURBATIONS, MujocoVariant, distractor_xml, variant_rng
 
 _DIRECTIONS = {  # name -> (angle range in degrees, measured counter-clockwise from +x)
@@ -51,6 +51,15 @@ class DMCConfig(SuiteConfig):
 
     max_episode_steps: int | None = None  # None: the suite's own limit (about 2x its expert's longest demo)
     fast_render: bool = True  # offscreen buffer sized to the image and small shadow map
+    # The robot the target tasks run on: "rewired" (its actuators read the action dimensions in
+    # another order and sign: see the suite's ``rewiring``) or "source" (the pretraining robot).
+    embodiment: str = "rewired"
+
+    def validate(self) -> None:
+        if self.embodiment not in EMBODIMENTS:
+            from harness.errors import UsageError
+
+            raise UsageError(f"unknown suite.embodiment {self.embodiment!r}; valid: {', '.join(EMBODIMENTS)}")
 
 
 class _DMCEnv(gym.Env):
@@ -95,6 +104,7 @@ class _DMCEnv(gym.Env):
         )
         spec = suite.action_spec()
         self.action_space = gym.spaces.Box(np.array(spec.low, np.float32), np.array(spec.high, np.float32))
+        self.action_map = suite.action_map(task)
         self._t = 0
         self._held = 0  # consecutive steps the success condition has held
 
@@ -126,7 +136,7 @@ class _DMCEnv(gym.Env):
 
     def step(self, action: np.ndarray):
         action = np.clip(np.asarray(action, np.float64), self.action_space.low, self.action_space.high)
-        self.physics.set_control(action)
+        self.physics.set_control(self.action_map.to_robot(action))
         self.physics.step()
         self._t += 1
         self._update_success()
@@ -151,12 +161,27 @@ class _DMCSuite(Suite):
     default_max_steps = 100
     success_hold = 1  # steps the task's success condition must hold in a row
 
+    # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
+    rewiring: ActionMap | None = None
+    target_only_fields = ("embodiment",)
+
     @property
     def max_steps(self) -> int:
         return self.cfg.max_episode_steps or self.default_max_steps
 
     def cameras(self) -> tuple[str, ...]:
         return tuple(self.cfg.cameras) or ("fixed",)
+
+    def action_map(self, task: Task) -> ActionMap:
+        """The actuator interface ``task`` runs on: source tasks always on the pretraining robot."""
+        dim = self.action_spec().dim
+        if self.cfg.embodiment == "source" or self.rewiring is None or task.id in {t.id for t in self.source_tasks()}:
+            return ActionMap.identity(dim)
+        return self.rewiring
+
+    def protocol(self) -> dict[str, Any]:
+        return {**super().protocol(), "embodiment": self.cfg.embodiment,
+                "rewiring": None if self.rewiring is None else {"perm": self.rewiring.perm, "signs": self.rewiring.signs}}
 
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         return _DMCEnv(self, task, image_size, variant)
@@ -204,10 +229,12 @@ _L1, _L2 = 0.12, 0.12  # shoulder->wrist and wrist->finger lengths in reacher.xm
 class ReacherSuite(_DMCSuite):
     """dm-control reacher: reach the target named by direction and distance (2 joint torques)."""
 
-    expert_version = "reacher-ik-pd-2"
-    default_max_steps = 60  # the expert needs at most ~32 steps
+    expert_version = "reacher-minjerk-3"
+    default_max_steps = 80  # the expert needs at most ~50 steps
     distances = {"close to the base": (0.07, 0.12), "far from the base": (0.15, 0.20)}
     Config = ReacherConfig
+    # Rewired target arm: the first action dimension drives the wrist, the second the shoulder, reversed.
+    rewiring = ActionMap(perm=(1, 0), signs=(-1.0, 1.0))
 
     def _tasks(self, directions: dict[str, tuple[float, float]], prefix: str = "") -> list[Task]:
         out = []
@@ -284,12 +311,20 @@ class ReacherHardSuite(ReacherSuite):
 
 
 class ReacherExpert:
-    """Analytic two-link inverse kinematics to the target, then a PD controller on the joints."""
+    """Analytic two-link inverse kinematics to the target, a minimum-jerk joint trajectory there,
+    tracked by a PD controller: smooth, rarely saturated torques, as a person's demonstration.
 
-    kp, kd = 6.0, 0.6
+    (A plain PD on the goal with high gains saturates both torques on most steps and flips the
+    wrist's sign from step to step; mean |a_t - a_t-1| 0.86 against this expert's 0.07.)
+    """
+
+    kp, kd = 2.0, 0.2
+    max_speed = 0.05  # rad per step of the reference at its fastest joint, on average
+    min_steps = 25  # the reference's shortest duration
 
     def reset(self, env: gym.Env) -> None:
         self._goal: np.ndarray | None = None
+        self._t = 0
 
     def _solve(self, physics) -> np.ndarray:
         x, y = physics.named.model.geom_pos["target", ["x", "y"]]
@@ -308,10 +343,18 @@ class ReacherExpert:
 
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
         physics = env.unwrapped.physics
+        q, v = physics.data.qpos[:2].copy(), physics.data.qvel[:2].copy()
         if self._goal is None:
             self._goal = self._solve(physics)
-        err = _joint_error(self._goal, physics.data.qpos[:2])
-        return np.clip(self.kp * err - self.kd * physics.data.qvel[:2], -1.0, 1.0)
+            self._q0, self._dq = q, _joint_error(self._goal, q)
+            self._steps = max(self.min_steps, float(np.abs(self._dq).max()) / self.max_speed)
+        self._t += 1
+        tau = min(self._t / self._steps, 1.0)
+        s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5  # minimum-jerk profile
+        ds = (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / (self._steps * physics.model.opt.timestep)
+        err = _joint_error(self._q0 + self._dq * s, q)
+        command = np.clip(self.kp * err + self.kd * (self._dq * ds - v), -1.0, 1.0)
+        return env.unwrapped.action_map.to_policy(command)
 
 
 def _joint_error(goal: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -343,6 +386,8 @@ class PointMassSuite(_DMCSuite):
     expert_version = "pointmass-pd-1"
     default_max_steps = 200  # the expert needs at most ~100 steps
     target_size = 0.03
+    # Rewired target robot: its motor frame is turned by 90 degrees (x reads -a_y, y reads a_x).
+    rewiring = ActionMap(perm=(1, 0), signs=(-1.0, 1.0))
 
     def tasks(self) -> list[Task]:
         return [
@@ -406,7 +451,8 @@ class PointMassExpert:
         physics = env.unwrapped.physics
         target = physics.named.model.geom_pos["target", ["x", "y"]]
         err = target - physics.data.qpos[:2]
-        return np.clip(self.kp * err - self.kd * physics.data.qvel[:2], -1.0, 1.0)
+        command = np.clip(self.kp * err - self.kd * physics.data.qvel[:2], -1.0, 1.0)
+        return env.unwrapped.action_map.to_policy(command)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -421,6 +467,7 @@ class CartpoleSuite(_DMCSuite):
     """dm-control cartpole: keep the pole upright while moving the cart to the named place (1 force)."""
 
     expert_version = "cartpole-lqr-1"
+    rewiring = ActionMap(perm=(0,), signs=(-1.0,))  # rewired target cart: its motor's polarity reversed
     control_hz = 100.0  # cartpole steps physics at 0.01 s per action
     default_max_steps = 450  # the expert needed at most 359 steps in 45 episodes
     success_hold = 25  # dm_control's sparse balance reward, held for a quarter second
@@ -499,7 +546,7 @@ class CartpoleExpert:
         q, v = physics.data.qpos[:2].copy(), physics.data.qvel[:2].copy()
         q[1] = (q[1] + np.pi) % (2 * np.pi) - np.pi
         err = np.concatenate([q - [self.ref, 0.0], v - [move / self.dt, 0.0]])
-        return np.clip(-self.gain @ err, -1.0, 1.0)
+        return env.unwrapped.action_map.to_policy(np.clip(-self.gain @ err, -1.0, 1.0))
 
 
 def _cartpole_lqr(physics) -> np.ndarray:

@@ -61,3 +61,18 @@ def test_method_state_round_trip_includes_teacher():
     u = _unlabeled()
     assert torch.equal(other.pseudo_actions(u).actions, method.pseudo_actions(u).actions)
     assert np.isfinite(other.train_step(_batch(), u, 1)["loss"])
+
+
+def test_learning_rate_schedule_warms_up_decays_and_resumes():
+    o = OptimConfig(lr=1.0, total_steps=10, schedule="cosine", warmup_steps=2)
+    f = [o.lr_factor(u) for u in range(10)]
+    assert f[:2] == [0.5, 1.0] and f[2] == 1.0
+    assert all(a > b for a, b in zip(f[2:], f[3:])) and f[-1] < 0.05
+    assert OptimConfig(total_steps=10).lr_factor(7) == 1.0  # constant by default
+    method = Supervised(_student(), Supervised.Config(), OptimConfig(lr=1e-3, total_steps=10, schedule="cosine"))
+    for s in range(4):
+        method.train_step(_batch(), None, s)
+    assert method.optimizer.param_groups[0]["lr"] == 1e-3 * method.optim_cfg.lr_factor(3)
+    other = Supervised(_student(), Supervised.Config(), OptimConfig(lr=1e-3, total_steps=10, schedule="cosine"))
+    other.load_state_dict(method.state_dict())
+    assert other.updates == 4

@@ -7,7 +7,7 @@ from harness.registry import load_plugins
 
 load_plugins()
 
-TABLES = {"main", "cross-benchmark", "many-model", "label-ratio", "few-shot", "efficiency", "ablation-components",
+TABLES = {"headroom", "main", "cross-benchmark", "many-model", "label-ratio", "few-shot", "efficiency", "ablation-components",
           "ablation-reliability", "ablation-teacher", "robustness"}
 
 

@@ -1,0 +1,122 @@
+"""The headroom verdict: does a suite leave room for unlabelled data to matter?
+
+A suite can rank adaptation methods only when labels help and are not yet enough:
+zero-shot < supervised with few labels < supervised with all labels, each step clearly. Per suite
+this module reads the ``headroom`` preset's runs (zero-shot, supervised at the low label ratio and
+with every label, adapted from one pretrained checkpoint) and measures, on the same initial states:
+
+- ``full_minus_low``: supervised(all) - supervised(low), paired per seed, task and initial state;
+- ``low_minus_zero``: supervised(low) - zero-shot, each seed's episode paired with zero-shot's
+  episode on the same task and initial state (zero-shot trains nothing: one run stands for every seed);
+
+each with a bootstrap interval that resamples the pairs within each task (:func:`harness.stats.paired_difference`).
+Success and differences are in percent.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from harness.stats import paired_difference
+
+COLUMNS = ("suite", "zero_shot", "sup_low", "sup_full", "full_minus_low", "full_minus_low_ci_low", "low_minus_zero",
+           "low_minus_zero_ci_low", "verdict")
+
+# The thresholds of the verdict (percentage points).
+MIN_SUP_FULL = 50.0  # all labels must solve the suite at least half the time
+MIN_FULL_MINUS_LOW = 15.0  # labels still help: a gap for unlabelled data to close
+MIN_ZERO_GAP = 20.0  # the pretrained policy alone must not already do it
+
+
+@dataclass
+class Headroom:
+    """One suite's headroom numbers (percent; None where a run is missing) and its verdict."""
+
+    suite: str
+    zero_shot: float | None
+    sup_low: float | None
+    sup_full: float | None
+    full_minus_low: float | None
+    full_minus_low_ci_low: float | None
+    low_minus_zero: float | None
+    low_minus_zero_ci_low: float | None
+    reasons: list[str]
+
+    @property
+    def verdict(self) -> str:
+        return "no" if self.reasons else "yes"
+
+    def row(self) -> list[str]:
+        vals = [getattr(self, c) for c in COLUMNS[1:-1]]
+        return [self.suite, *("" if v is None else f"{v:.1f}" for v in vals), self.verdict]
+
+
+def _episodes(run) -> dict[tuple[str, int], float]:
+    return {(e["task"], e["init_index"]): e["success"] for e in run.episodes}
+
+
+def _mean_success(runs: list) -> float:
+    """Mean over seeds of the mean over tasks (every task weighs the same, as in the tables)."""
+    return 100 * float(np.mean([np.mean(list(r.rates().values())) for r in runs]))
+
+
+def judge(suite: str, zero: list, low: list, full: list) -> Headroom:
+    """The headroom of one suite from its zero-shot, low-label and all-label supervised runs."""
+    z = _mean_success(zero) if zero else None
+    lo = _mean_success(low) if low else None
+    fu = _mean_success(full) if full else None
+    fml = fml_lo = lmz = lmz_lo = None
+    if low and full:
+        a = {(r.spec.seed, t, i): s for r in full for (t, i), s in _episodes(r).items()}
+        b = {(r.spec.seed, t, i): s for r in low for (t, i), s in _episodes(r).items()}
+        est, _ = paired_difference(a, b)
+        fml, fml_lo = 100 * est.mean, 100 * est.low
+    if zero and low:
+        zero_eps = _episodes(zero[-1])
+        a = {(r.spec.seed, t, i): s for r in low for (t, i), s in _episodes(r).items()}
+        b = {(r.spec.seed, t, i): zero_eps[(t, i)] for r in low for (t, i) in _episodes(r) if (t, i) in zero_eps}
+        est, _ = paired_difference(a, b)
+        lmz, lmz_lo = 100 * est.mean, 100 * est.low
+    reasons = []
+    if None in (z, lo, fu):
+        missing = [n for n, v in (("zero-shot", z), ("supervised low", lo), ("supervised full", fu)) if v is None]
+        reasons.append(f"no finished run of {', '.join(missing)}")
+    else:
+        if fu < MIN_SUP_FULL:
+            reasons.append(f"sup_full {fu:.1f} < {MIN_SUP_FULL:g}")
+        if fml < MIN_FULL_MINUS_LOW or fml_lo <= 0:
+            reasons.append(f"full_minus_low {fml:.1f} (CI low {fml_lo:.1f}) not >= {MIN_FULL_MINUS_LOW:g} with CI low > 0")
+        if lmz_lo < 0:
+            reasons.append(f"low_minus_zero CI low {lmz_lo:.1f} < 0 (few labels hurt)")
+        if z > fu - MIN_ZERO_GAP:
+            reasons.append(f"zero_shot {z:.1f} > sup_full - {MIN_ZERO_GAP:g}")
+    return Headroom(suite, z, lo, fu, fml, fml_lo, lmz, lmz_lo, reasons)
+
+
+def headroom_table(runs: list) -> list[Headroom]:
+    """Per suite of ``runs`` (the headroom preset's), in the order they first appear."""
+    suites = list(dict.fromkeys(r.spec.suite for r in runs))
+    out = []
+    for suite in suites:
+        mine = [r for r in runs if r.spec.suite == suite]
+        zero = [r for r in mine if r.spec.method == "zero-shot"]
+        sup = [r for r in mine if r.spec.method == "supervised"]
+        low = [r for r in sup if r.spec.label_ratio is not None and r.spec.label_ratio < 1.0]
+        full = [r for r in sup if r.spec.label_ratio == 1.0]
+        out.append(judge(suite, zero, low, full))
+    return out
+
+
+def summary(runs: list) -> dict[str, Any]:
+    """The table a report puts first and writes as ``headroom.csv``."""
+    rows = headroom_table(runs)
+    note = ("Success % on the evaluation states; differences paired on seed, task and initial state, with the "
+            "lower end of their 95% bootstrap interval. Verdict yes: sup_full >= 50, full_minus_low >= 15 with "
+            "its CI low > 0, low_minus_zero CI low >= 0, zero_shot <= sup_full - 20.")
+    return {"name": "headroom", "title": "Headroom", "header": list(COLUMNS), "rows": [h.row() for h in rows],
+            "notes": {h.suite: "; ".join(h.reasons) for h in rows if h.reasons}, "note": note}
+
+
+__all__ = ["COLUMNS", "Headroom", "headroom_table", "judge", "summary"]

@@ -1,0 +1,80 @@
+"""The headroom verdict: paired differences on the same seeds and initial states, the four rules,
+and headroom.csv with its exact columns at the top of the report."""
+import csv
+
+import pytest
+
+from harness.headroom import COLUMNS, headroom_table, judge
+from harness.presets import Options, expand
+from harness.registry import load_plugins
+from harness.report import CellRun
+from test_report import _fake_runs
+
+load_plugins()
+
+
+def _run(method, ratio, seed, success_of):
+    from harness.presets import CellSpec
+
+    spec = CellSpec(method, "openvla", "dmc-reacher", label_ratio=ratio, seed=seed)
+    eps = [{"task": t, "init_index": i, "seed": 0, "success": float(success_of(seed, t, i))}
+           for t in ("a", "b") for i in range(20)]
+    return CellRun(spec, f"{method}{ratio}{seed}", "h", {}, {}, {}, eps)
+
+
+def test_paired_differences_and_verdict():
+    zero = [_run("zero-shot", 0.1, 0, lambda s, t, i: i < 2)]  # 10%
+    low = [_run("supervised", 0.1, s, lambda s, t, i: i < 8 + s) for s in range(3)]  # 40, 45, 50
+    full = [_run("supervised", 1.0, s, lambda s, t, i: i < 16) for s in range(3)]  # 80
+    h = judge("dmc-reacher", zero, low, full)
+    assert h.zero_shot == pytest.approx(10.0) and h.sup_low == pytest.approx(45.0) and h.sup_full == pytest.approx(80.0)
+    assert h.full_minus_low == pytest.approx(35.0) and 0 < h.full_minus_low_ci_low < 35.0
+    assert h.low_minus_zero == pytest.approx(35.0) and h.low_minus_zero_ci_low >= 0  # no pair is negative
+    assert h.verdict == "yes" and h.row()[0] == "dmc-reacher" and h.row()[-1] == "yes"
+
+    # a pretrained policy that already solves the suite: no headroom, and the note says why
+    zero_high = [_run("zero-shot", 0.1, 0, lambda s, t, i: i < 14)]  # 70%
+    h = judge("dmc-reacher", zero_high, low, full)
+    assert h.verdict == "no" and any("zero_shot" in r for r in h.reasons) and any("few labels hurt" in r for r in h.reasons)
+    # labels that stop helping: full - low below 15 points
+    h = judge("dmc-reacher", zero, low, [_run("supervised", 1.0, s, lambda s, t, i: i < 10) for s in range(3)])
+    assert h.verdict == "no" and any("full_minus_low" in r for r in h.reasons)
+    # a missing role is never a yes
+    h = judge("dmc-reacher", zero, low, [])
+    assert h.verdict == "no" and h.sup_full is None and h.row()[3] == ""
+
+
+def test_headroom_preset_and_report_write_headroom_csv(empty_home, tmp_path):
+    from harness.report import write_report
+
+    sel = Options(suites=("dmc-reacher", "dmc-point-mass"), seeds=3)
+    cells = expand("headroom", sel)
+    roles = {(c.method, c.label_ratio) for c in cells}
+    assert roles == {("zero-shot", 0.1), ("supervised", 0.1), ("supervised", 1.0)}
+    assert sum(c.method == "zero-shot" for c in cells) == 2 and len(cells) == 2 * (1 + 3 + 3)
+    assert len({c.resolve("default").config_hash() for c in cells}) == len(cells)
+
+    def rate(cell):
+        if cell.method == "zero-shot":
+            return 0.125
+        return (0.375 if cell.label_ratio < 1 else 0.75) if cell.suite == "dmc-reacher" else 0.5
+
+    _fake_runs(tmp_path, cells, rate_of=rate)
+    out = tmp_path / "report"
+    files = write_report("headroom", cells, "smoke", {}, out, empty_home)
+    assert out / "headroom.csv" in files
+    rows = list(csv.reader(open(out / "headroom.csv")))
+    assert tuple(rows[0]) == COLUMNS
+    by = {r[0]: dict(zip(COLUMNS, r)) for r in rows[1:]}
+    assert by["dmc-reacher"]["zero_shot"] == "12.5" and by["dmc-reacher"]["sup_full"] == "75.0"
+    assert by["dmc-reacher"]["full_minus_low"] == "37.5" and by["dmc-reacher"]["verdict"] == "yes"
+    assert by["dmc-point-mass"]["full_minus_low"] == "0.0" and by["dmc-point-mass"]["verdict"] == "no"
+    md = (out / "report.md").read_text()
+    assert md.index("## Headroom") < md.index("| Method |")  # the verdict comes first
+    assert "| dmc-reacher | 12.5 | 37.5 | 75.0 | 37.5 |" in md
+    assert "id='summary-headroom'" in (out / "report.html").read_text()
+
+
+def test_headroom_table_orders_suites_as_run():
+    runs = [_run("zero-shot", 0.1, 0, lambda s, t, i: False)]
+    assert [h.suite for h in headroom_table(runs)] == ["dmc-reacher"]
