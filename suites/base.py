@@ -65,6 +65,14 @@ class ActionMap:
         return out
 
 
+def rate_limited(previous: np.ndarray | None, target: np.ndarray, max_change: float) -> np.ndarray:
+    """``target`` with each dimension moved at most ``max_change`` from ``previous``: a scripted
+    expert's commands ramp as a teleoperator's do instead of jumping at every waypoint switch."""
+    if previous is None:
+        return np.clip(target, -max_change, max_change)
+    return previous + np.clip(target - previous, -max_change, max_change)
+
+
 EMBODIMENTS = ("rewired", "source")  # the robot target tasks run on; source tasks always use "source"
 
 

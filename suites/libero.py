@@ -45,7 +45,7 @@ class _LiberoSuite(Suite):
     Config = LiberoConfig
     control_hz = 20.0  # OSC_POSE at robosuite's default 20 Hz
     default_max_steps = 200
-    expert_version = "tabletop-osc-1"
+    expert_version = "tabletop-osc-2"  # 2: arm commands rate-limited
     state_dim = 8  # end-effector position, orientation (rotation vector), two finger joints
 
     @property

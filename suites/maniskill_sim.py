@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from harness.errors import HarnessError
-from suites.base import episode_seed
+from suites.base import episode_seed, rate_limited
 from suites.layout import place, shuffled_slots
 from suites.variants import PERTURBATIONS, variant_rng
 
@@ -380,9 +380,11 @@ class SimplerExpert:
     """
 
     gain = 8.0  # action units per metre (an action of 1 moves the target 10 cm)
+    max_change = 0.2  # per step and dimension of the arm's command (the gripper stays open/closed)
 
     def reset(self, env: gym.Env) -> None:
         self.phase, self.count = None, 0
+        self.arm: np.ndarray | None = None
 
     def _towards(self, env, target: np.ndarray, grip: float) -> tuple[np.ndarray, float]:
         err = target - env.tcp[:3]
@@ -409,6 +411,8 @@ class SimplerExpert:
             i = order.index(self.phase)
             if i + 1 < len(order):
                 self.phase, self.count = order[i + 1], 0
+        self.arm = rate_limited(self.arm, action[:6], self.max_change)
+        action[:6] = self.arm
         return action
 
     def _pick_plan(self, ms: SimplerSceneEnv, goal: tuple) -> dict[str, tuple]:

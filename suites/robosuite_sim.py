@@ -14,7 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from suites.base import episode_seed
+from suites.base import episode_seed, rate_limited
 from suites.dmc import ensure_mujoco_gl
 from suites.layout import place, shuffled_slots
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
@@ -295,9 +295,11 @@ class TabletopExpert:
 
     pos_gain = 12.0  # action units per metre of error (OSC scales an action of 1 to 5 cm)
     rot_gain = 3.0
+    max_change = 0.2  # per step and dimension of the arm's command (the gripper stays open/closed)
 
     def reset(self, env: gym.Env) -> None:
         self.goal_i, self.phase, self.count = 0, "above", 0
+        self.arm: np.ndarray | None = None
         self.target_quat: Rotation | None = None
         self.yaw = 0.0
 
@@ -359,11 +361,9 @@ class TabletopExpert:
         if done:
             self._advance(rs, goal, eef)
         rot_err = (self.target_quat * cur.inv()).as_rotvec()
-        action = np.zeros(7)
-        action[:3] = np.clip(self.pos_gain * err, -1.0, 1.0)
-        action[3:6] = np.clip(self.rot_gain * rot_err, -1.0, 1.0)
-        action[6] = grip
-        return action
+        arm = np.concatenate([np.clip(self.pos_gain * err, -1.0, 1.0), np.clip(self.rot_gain * rot_err, -1.0, 1.0)])
+        self.arm = rate_limited(self.arm, arm, self.max_change)
+        return np.concatenate([self.arm, [grip]])
 
     def _advance(self, rs: TabletopEnv, goal: tuple, eef: np.ndarray) -> None:
         order = ["above", "down", "close", "lift"] + (["carry", "place", "open", "retreat"] if goal[0] == "on" else [])

@@ -34,7 +34,7 @@ class _SimplerSuite(Suite):
     Config = SimplerConfig
     control_hz = 20.0  # ManiSkill's default control rate for the Panda tabletop tasks
     default_max_steps = 80
-    expert_version = "simpler-ee-delta-1"
+    expert_version = "simpler-ee-delta-2"  # 2: arm commands rate-limited
     state_dim = 8  # TCP position, orientation (rotation vector), two finger joints
 
     @property

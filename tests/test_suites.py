@@ -90,7 +90,9 @@ def test_initial_states_reproducible_from_index_and_splits_disjoint(suite):
     assert not (np.array_equal(a["state"], c["state"]) and np.array_equal(a["images"][cam], c["images"][cam]))
     eval_seeds = {init_seed(suite.name, task.id, "eval", i) for i in range(suite.num_eval_states)}
     demo_seeds = {init_seed(suite.name, task.id, "demo", i) for i in range(200)}
+    val_seeds = {init_seed(suite.name, task.id, "val", i) for i in range(suite.num_eval_states)}
     assert len(eval_seeds) == suite.num_eval_states and not eval_seeds & demo_seeds
+    assert len(val_seeds) == suite.num_eval_states and not val_seeds & (eval_seeds | demo_seeds)
 
 
 def test_expert_succeeds_and_zero_policy_does_not(suite):
@@ -130,3 +132,30 @@ def test_reacher_instruction_matches_target_direction():
         assert ("left" in task.instruction) == (x < 0)
         r = np.hypot(x, y)
         assert (r > 0.14) == ("far" in task.instruction)
+
+
+def test_rewired_targets_keep_source_tasks_on_the_pretraining_robot():
+    from suites.base import ActionMap
+
+    for name in ("dmc-reacher", "dmc-point-mass", "dmc-cartpole"):
+        entry = SUITES.get(name)
+        suite = entry.cls()
+        target, source = suite.tasks()[0], suite.source_tasks()[0]
+        assert suite.action_map(target) == suite.rewiring and not suite.rewiring.is_identity
+        assert suite.action_map(source).is_identity
+        assert entry.cls(entry.config_cls(embodiment="source")).action_map(target).is_identity
+        a = np.arange(1.0, suite.action_spec().dim + 1)
+        np.testing.assert_array_equal(suite.rewiring.to_policy(suite.rewiring.to_robot(a)), a)
+    # On the rewired reacher the first action dimension turns the wrist, on the source robot the shoulder.
+    suite = SUITES.get("dmc-reacher").cls()
+    moved = {}
+    for task in (suite.tasks()[0], suite.source_tasks()[0]):
+        env = suite.make_env(task, 16)
+        env.reset(options={"init_index": 0})
+        q0 = env.unwrapped.physics.data.qpos[:2].copy()
+        for _ in range(5):
+            env.step(np.array([1.0, 0.0]))
+        moved[task.id in {t.id for t in suite.source_tasks()}] = np.abs(env.unwrapped.physics.data.qpos[:2] - q0)
+        env.close()
+    assert moved[True][0] > moved[True][1] and moved[False][1] > moved[False][0]
+    assert ActionMap.identity(2).is_identity
