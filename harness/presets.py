@@ -249,7 +249,8 @@ def _headroom(opts: Options) -> list[CellSpec]:
             ("supervised", "openvla", "full", f"openvla, {100 * HEADROOM_LOW_RATIO:g}% labels",
              {"label_ratio": HEADROOM_LOW_RATIO}),
             ("supervised", "openvla", "full", "openvla, all labels", {"label_ratio": 1.0})]
-    return _cells(opts, _suites(opts, HEADROOM_SUITES), rows)
+    # Suite by suite, so a sweep finishes one suite's verdict before it starts the next.
+    return [c for suite in _suites(opts, HEADROOM_SUITES) for c in _cells(opts, (suite,), rows)]
 
 
 def _headroom_summary(runs: list) -> dict:

@@ -126,6 +126,11 @@ def _build_cabinet(scene, name: str):
     return b.build(name, fix_root_link=True)
 
 
+CAMERAS = ("base_camera", "hand_camera")
+HAND_CAMERA_P = [0.0465, -0.02, 0.036]  # panda_v3.urdf's camera_link in the panda_hand frame
+HAND_CAMERA_Q = [0.0, 0.7071068, 0.0, 0.7071068]  # wxyz: the camera's +x along the hand's +z
+
+
 class SimplerSceneEnv(BaseEnv):
     """A Panda at a table with primitive objects (and optionally a two-drawer cabinet).
 
@@ -136,9 +141,14 @@ class SimplerSceneEnv(BaseEnv):
 
     SUPPORTED_ROBOTS = ["panda"]
 
-    def __init__(self, *args, scene_spec: dict[str, Any], camera_size: int = 64, **kwargs: Any) -> None:
+    def __init__(self, *args, scene_spec: dict[str, Any], camera_size: int = 64,
+                 cameras: tuple[str, ...] = ("base_camera",), **kwargs: Any) -> None:
         self.spec = scene_spec
         self.camera_size = camera_size
+        unknown = set(cameras) - set(CAMERAS)
+        if unknown:
+            raise ValueError(f"unknown camera(s) {', '.join(sorted(unknown))}; valid: {', '.join(CAMERAS)}")
+        self.camera_names = tuple(cameras)
         self.layout: dict[str, Any] = {}
         super().__init__(*args, robot_uids="panda", **kwargs)
 
@@ -146,7 +156,13 @@ class SimplerSceneEnv(BaseEnv):
     def _default_sensor_configs(self):
         eye, target = self.spec.get("camera", ([0.3, 0.0, 0.45], [-0.06, 0.0, 0.06]))
         pose = sapien_utils.look_at(eye=eye, target=target)
-        return [CameraConfig("base_camera", pose, self.camera_size, self.camera_size, np.pi / 3.2, 0.01, 100)]
+        out = [CameraConfig("base_camera", pose, self.camera_size, self.camera_size, np.pi / 3.2, 0.01, 100)]
+        if "hand_camera" in self.camera_names:
+            # Where panda_wristcam's RealSense sits on the hand, looking along the fingers.
+            out.append(CameraConfig("hand_camera", sapien.Pose(HAND_CAMERA_P, HAND_CAMERA_Q), self.camera_size,
+                                    self.camera_size, np.pi / 2, 0.01, 100,
+                                    mount=self.agent.robot.links_map["panda_hand"]))
+        return [c for c in out if c.uid in self.camera_names]
 
     @property
     def _default_human_render_camera_configs(self):
@@ -304,7 +320,7 @@ class ManiSkillTaskEnv(gym.Env):
         if "camera" in task.params:
             spec["camera"] = task.params["camera"]
         self.ms = SimplerSceneEnv(
-            scene_spec=spec, camera_size=image_size, obs_mode="rgb", control_mode="pd_ee_delta_pose",
+            scene_spec=spec, camera_size=image_size, cameras=self.cameras, obs_mode="rgb", control_mode="pd_ee_delta_pose",
             sim_backend="physx_cpu", render_backend="sapien_cpu", num_envs=1, render_mode=None,
         )
         self.observation_space = gym.spaces.Dict(
