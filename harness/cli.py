@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("list", help="list registered backbones, methods, suites, peft strategies")
     ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites", "peft"])
+    ls.add_argument("--details", action="store_true", help="suites: protocol constants, target robot, and what the "
+                                                          "demonstrations cached in this data directory measured "
+                                                          "of each expert (success, mean |a_t - a_t-1|)")
 
     sw = sub.add_parser("sweep", help="run a preset's cells: skips finished ones, resumes interrupted ones, "
                                       "retries a failed one once")
@@ -188,7 +191,30 @@ def cmd_list(args) -> int:
                 suite = entry.cls()
                 extra = f" [{len(suite.tasks())} tasks, {len(suite.source_tasks())} source tasks]"
             print(f"  {entry.name:<16} {entry.description}{extra}")
+            if kind == "suites" and getattr(args, "details", False):
+                _suite_details(entry.cls())
     return 0
+
+
+def _suite_details(suite) -> None:
+    from harness.demos import cached_expert_stats
+    from harness.paths import sub
+
+    proto = suite.protocol()
+    limits = sorted(set(proto["max_episode_steps"].values()))
+    robot = proto.get("embodiment", "source")
+    rewiring = proto.get("rewiring")
+    robot += f" (robot[j] = signs[j] * action[perm[j]], perm {rewiring['perm']}, signs {rewiring['signs']})" \
+        if robot == "rewired" and rewiring else ""
+    print(f"      control {proto['control_hz']:g} Hz; episode limit {', '.join(map(str, limits))} steps; "
+          f"expert {proto['expert_version']}; target robot: {robot}")
+    stats = cached_expert_stats(sub("demos"), suite.name)
+    if not stats:
+        print("      expert: no demonstrations cached in this data directory yet (a cell makes them)")
+    for st in stats:
+        kind = "source" if set(st["tasks"]) <= {t.id for t in suite.source_tasks()} else "target"
+        print(f"      expert on {len(st['tasks'])} {kind} tasks ({st['demos']} demos): success {100 * st['success']:.0f}%, "
+              f"mean |a_t - a_t-1| {st['action_change']:.3f}, length {st['mean_length']:.0f} (max {st['max_length']})")
 
 
 def print_config(cfg) -> None:

@@ -230,3 +230,25 @@ def action_change(trajs: list[Trajectory]) -> float:
     per = [float(np.abs(np.diff(tr.actions, axis=0)).sum(-1).mean()) for tr in trajs
            if tr.actions is not None and len(tr.actions) > 1]
     return float(np.mean(per)) if per else float("nan")
+
+
+def cached_expert_stats(cache_dir: Path, suite_name: str) -> list[dict[str, Any]]:
+    """What each complete cached demo file of a suite measured of its expert: tasks, demos,
+    success (kept / tried, mean over tasks), mean |a_t - a_t-1|, mean and longest length."""
+    out = []
+    for path in sorted((cache_dir / suite_name).glob("*.hdf5")):
+        try:
+            with h5py.File(path, "r") as f:
+                data = f["data"]
+                if not data.attrs.get("complete", False):
+                    continue
+                rates = json.loads(data.attrs["expert_success"])
+                actions = [data[f"demo_{k}"]["actions"][()] for k in range(int(data.attrs["total"]))]
+        except Exception:  # a damaged cache file says nothing about the expert
+            continue
+        changes = [float(np.abs(np.diff(a, axis=0)).sum(-1).mean()) for a in actions if len(a) > 1]
+        lengths = [len(a) for a in actions]
+        out.append({"file": path.name, "tasks": sorted(rates), "demos": len(actions),
+                    "success": float(np.mean(list(rates.values()))), "action_change": float(np.mean(changes)),
+                    "mean_length": float(np.mean(lengths)), "max_length": int(max(lengths))})
+    return out

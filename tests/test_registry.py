@@ -55,3 +55,13 @@ def test_list_one_kind():
     r = harness_subprocess("list", "suites")
     assert r.returncode == 0
     assert "dmc-reacher" in r.stdout and "supervised" not in r.stdout
+
+
+def test_list_suites_details_reads_the_expert_from_cached_demos(home):
+    r = harness_subprocess("list", "suites", "--details")
+    assert r.returncode == 0, r.stderr
+    block = r.stdout.split("dmc-reacher ")[1].split("dmc-reacher-hard")[0]
+    assert "target robot: rewired" in block and "expert reacher-minjerk" in block
+    # the smoke demos of the test session's cache: measured, not declared
+    assert "expert on 8 target tasks (32 demos): success 100%, mean |a_t - a_t-1| 0.0" in block
+    assert "no demonstrations cached" in r.stdout.split("dmc-point-mass")[1].split("dmc-reacher")[0]
