@@ -53,6 +53,7 @@ def cache_key(suite: Suite, tasks: list[Task], count: int, image_size: int) -> s
             "count": count,
             "image_size": image_size,
             "expert": suite.expert_version,
+            "observation": suite.observation_version,
         },
         sort_keys=True,
         default=str,

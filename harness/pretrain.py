@@ -36,7 +36,8 @@ def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
         "backbone": cfg.backbone, "backbone_cfg": asdict(cfg.backbone_cfg), "suite": suite.name,
         "suite_cfg": suite.config_key(suite.source_tasks()), "source": [t.id for t in suite.source_tasks()],
         "instructions": spec.instructions, "image_size": cfg.data.image_size, "pretrain": asdict(cfg.pretrain),
-        "expert": suite.expert_version, "seed": PRETRAIN_SEED,
+        "expert": suite.expert_version,
+        "observation": suite.observation_version, "seed": PRETRAIN_SEED,
     }, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -102,6 +102,7 @@ class Suite(ABC):
 
     Config = SuiteConfig
     expert_version: str = "1"
+    observation_version: str = "1"  # bumped when what an observation holds changes (stale demo caches)
     control_hz: float = 0.0
     num_eval_states: int = 50  # initial states available per task for evaluation
     target_only_fields: tuple[str, ...] = ()  # config fields that change target tasks only
@@ -189,6 +190,7 @@ class Suite(ABC):
         return {
             "control_hz": self.control_hz,
             "expert_version": self.expert_version,
+            "observation_version": self.observation_version,
             "num_eval_states": self.num_eval_states,
             "max_episode_steps": {t.id: t.max_episode_steps for t in self.tasks()},
         }

@@ -35,3 +35,19 @@ def place(name: str, slots: dict[str, np.ndarray], rng: np.random.Generator, jit
                 break
     taken.append(xy)
     return xy
+
+
+# The gripper pointing straight down (half a turn about x), the pose every tabletop expert holds.
+_DOWN_QUAT_XYZW = (1.0, 0.0, 0.0, 0.0)
+
+
+def gripper_orientation(quat_xyzw) -> np.ndarray:
+    """The end effector's orientation as a rotation vector relative to the downward gripper.
+
+    A rotation vector of the absolute orientation sits near angle pi for a downward gripper, where
+    it jumps between (pi - e) n and -(pi - e) n for nearly equal poses (demonstrations flipped sign
+    up to 3 times each); relative to the downward pose it is small and continuous.
+    """
+    from scipy.spatial.transform import Rotation
+
+    return (Rotation.from_quat(_DOWN_QUAT_XYZW).inv() * Rotation.from_quat(quat_xyzw)).as_rotvec()

@@ -19,7 +19,7 @@ import numpy as np
 
 from harness.errors import HarnessError
 from suites.base import episode_seed, rate_limited
-from suites.layout import place, shuffled_slots
+from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.variants import PERTURBATIONS, variant_rng
 
 
@@ -339,7 +339,7 @@ class ManiSkillTaskEnv(gym.Env):
         images = {c: raw["sensor_data"][c]["rgb"][0].cpu().numpy().astype(np.uint8) for c in self.cameras}
         tcp = raw["extra"]["tcp_pose"][0].cpu().numpy().astype(np.float64)  # p (3), q wxyz (4)
         self.tcp = tcp
-        rotvec = Rotation.from_quat([tcp[4], tcp[5], tcp[6], tcp[3]]).as_rotvec()
+        rotvec = gripper_orientation([tcp[4], tcp[5], tcp[6], tcp[3]])
         fingers = raw["agent"]["qpos"][0, -2:].cpu().numpy()
         return {"images": images, "state": np.concatenate([tcp[:3], rotvec, fingers]).astype(np.float32)}
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from suites.base import episode_seed, rate_limited
 from suites.dmc import ensure_mujoco_gl
-from suites.layout import place, shuffled_slots
+from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
 ensure_mujoco_gl()
@@ -230,8 +230,7 @@ class RobosuiteTaskEnv(gym.Env):
         # robosuite renders in OpenGL convention (bottom row first): flip to the usual top-down image.
         images = {c: np.ascontiguousarray(raw[f"{c}_image"][::-1]) for c in self.cameras}
         quat = raw["robot0_eef_quat"]  # xyzw
-        rotvec = Rotation.from_quat(quat).as_rotvec()
-        state = np.concatenate([raw["robot0_eef_pos"], rotvec, raw["robot0_gripper_qpos"]]).astype(np.float32)
+        state = np.concatenate([raw["robot0_eef_pos"], gripper_orientation(quat), raw["robot0_gripper_qpos"]]).astype(np.float32)
         return {"images": images, "state": state}
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, tuple[np.ndarray, np.ndarray]]:

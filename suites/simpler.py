@@ -34,8 +34,9 @@ class _SimplerSuite(Suite):
     Config = SimplerConfig
     control_hz = 20.0  # ManiSkill's default control rate for the Panda tabletop tasks
     default_max_steps = 80
+    observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
     expert_version = "simpler-ee-delta-2"  # 2: arm commands rate-limited
-    state_dim = 8  # TCP position, orientation (rotation vector), two finger joints
+    state_dim = 8  # TCP position, orientation (rotation vector from the downward gripper), two fingers
 
     @property
     def max_steps(self) -> int:
