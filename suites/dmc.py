@@ -160,6 +160,9 @@ class _DMCSuite(Suite):
     control_hz = 50.0  # both tasks step physics at 0.02 s per action
     default_max_steps = 100
     success_hold = 1  # steps the task's success condition must hold in a row
+    # The adaptation recipe chosen on validation states with supervised cells (README: Headroom):
+    # every method adapts 3000 steps with a cosine-decayed learning rate.
+    defaults = {"train.steps": 3000, "train.schedule": "cosine"}
 
     # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
     rewiring: ActionMap | None = None
@@ -235,6 +238,8 @@ class ReacherSuite(_DMCSuite):
     Config = ReacherConfig
     # Rewired target arm: the first action dimension drives the wrist, the second the shoulder, reversed.
     rewiring = ActionMap(perm=(1, 0), signs=(-1.0, 1.0))
+    # 20 demonstrations per task: all labels reach 59% on validation states against 52% with 10.
+    defaults = {**_DMCSuite.defaults, "data.demos_per_task": 20}
 
     def _tasks(self, directions: dict[str, tuple[float, float]], prefix: str = "") -> list[Task]:
         out = []

@@ -1,6 +1,6 @@
 import pytest
 
-from harness.config import parse_set, resolve
+from harness.config import TrainConfig, parse_set, resolve
 from harness.errors import UsageError
 from harness.registry import load_plugins
 
@@ -67,3 +67,16 @@ def test_config_hash_ignores_presentation_only():
     c = resolve(profile="smoke", overrides={"train.steps": "41"})
     assert a.config_hash() == b.config_hash() != c.config_hash()
     assert resolve(flags={"seed": 1}).config_hash() != resolve(flags={"seed": 2}).config_hash()
+
+
+def test_suite_defaults_sit_between_the_dataclass_and_the_profile():
+    from harness.registry import SUITES
+
+    suite_defaults = SUITES.get("dmc-reacher").cls.defaults
+    assert suite_defaults["train.steps"] != TrainConfig().steps
+    cfg = resolve(flags={"suite.name": "dmc-reacher"})
+    assert cfg.train.steps == suite_defaults["train.steps"] and cfg.provenance["train.steps"] == "suite:dmc-reacher"
+    smoke = resolve(profile="smoke", flags={"suite.name": "dmc-reacher"})
+    assert smoke.train.steps == 40 and smoke.provenance["train.steps"] == "profile:smoke"
+    chosen = resolve(overrides={"train.steps": "123"}, flags={"suite.name": "dmc-reacher"})
+    assert chosen.train.steps == 123 and chosen.provenance["train.steps"] == "--set"
