@@ -46,7 +46,7 @@ class _LiberoSuite(Suite):
     control_hz = 20.0  # OSC_POSE at robosuite's default 20 Hz
     default_max_steps = 200
     observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
-    expert_version = "tabletop-osc-2"  # 2: arm commands rate-limited
+    expert_version = "tabletop-osc-3"  # 2: arm commands rate-limited; 3: phases end on observed state
     state_dim = 8  # end-effector position, orientation (rotation vector from the downward gripper), two fingers
 
     @property

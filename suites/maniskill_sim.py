@@ -221,7 +221,7 @@ class SimplerSceneEnv(BaseEnv):
     def _load_scene(self, options: dict):
         self.table_scene = TableSceneBuilder(self, robot_init_qpos_noise=0.0)
         self.table_scene.build()
-        self.objects, self.half_height = {}, {}
+        self.objects, self.half_height, self.grasp_width = {}, {}, {}
         for o in self.spec["objects"]:
             colour = COLOURS[o["colour"]]
             if o["kind"] == "cube":
@@ -229,12 +229,14 @@ class SimplerSceneEnv(BaseEnv):
                 actor = actors.build_cube(self.scene, half_size=hs, color=colour, name=o["name"],
                                           initial_pose=sapien.Pose(p=[0, 0, hs]))
                 self.half_height[o["name"]] = hs
+                self.grasp_width[o["name"]] = 2 * hs
             elif o["kind"] == "cylinder":
                 r, hl = o.get("size", (0.018, 0.035))
                 # ManiSkill's cylinder axis is x: stand it up with a quarter turn about y.
                 actor = actors.build_cylinder(self.scene, radius=r, half_length=hl, color=colour, name=o["name"],
                                               initial_pose=sapien.Pose(p=[0, 0, hl], q=[0.7071068, 0, 0.7071068, 0]))
                 self.half_height[o["name"]] = hl
+                self.grasp_width[o["name"]] = 2 * r
             else:
                 raise ValueError(f"unknown object kind {o['kind']!r}; valid: cube, cylinder")
             self.objects[o["name"]] = actor
@@ -387,16 +389,27 @@ class ManiSkillTaskEnv(gym.Env):
             self.ms = None
 
 
+KNOB_WIDTH = 0.024  # across the fingers
+
+
 class SimplerExpert:
     """Scripted ``pd_ee_delta_pose`` expert with privileged poses: pick-and-lift, move-near, drawers.
 
     ManiSkill's motion planners plan joint-space paths (``pd_joint_pos``); the suite's action
     space is end-effector deltas, as SIMPLER's policies use, so the expert scripts waypoints in
     that space directly: above, down, close, lift, (carry, lower, open, retreat).
+
+    Every phase ends on something the policy observes (the TCP within a tolerance of its
+    waypoint, the fingers closed on the object or open again), never on a step count: a phase
+    that held for N steps would label identical frames "hold" and "go on", which a policy that
+    sees one frame cannot tell apart (a cloned policy then grasped and never lifted).
     """
 
     gain = 8.0  # action units per metre (an action of 1 moves the target 10 cm)
     max_change = 0.2  # per step and dimension of the arm's command (the gripper stays open/closed)
+    open_width = 0.07  # finger opening (m) that counts as open again
+    grip_margin = 0.004  # closed: the opening within this of the object's width
+    patience = 60  # steps a phase may take before the expert gives up on it (the demo is then dropped)
 
     def reset(self, env: gym.Env) -> None:
         self.phase, self.count = None, 0
@@ -414,16 +427,16 @@ class SimplerExpert:
         ms: SimplerSceneEnv = genv.ms
         goal = tuple(ms.spec["goals"][0])
         self.count += 1
-        if goal[0] == "drawer":
-            plan = self._drawer_plan(ms, goal)
-        else:
-            plan = self._pick_plan(ms, goal)
+        plan = self._drawer_plan(ms, goal) if goal[0] == "drawer" else self._pick_plan(ms, goal)
         order = list(plan)
         if self.phase is None:
             self.phase = order[0]
-        target, grip, tol, hold = plan[self.phase]
+        target, grip, until, value = plan[self.phase]
         action, dist = self._towards(genv, target, grip)
-        if (dist < tol and self.count >= hold) or self.count > 60:
+        width = float(np.sum(obs["state"][-2:]))  # the two finger joints: the gripper's opening
+        done = (until == "reach" and dist < value) or (until == "closed" and width <= value) or (
+            until == "opened" and width >= value)
+        if done or self.count > self.patience:
             i = order.index(self.phase)
             if i + 1 < len(order):
                 self.phase, self.count = order[i + 1], 0
@@ -438,10 +451,10 @@ class SimplerExpert:
             self.grasp_xy = p[:2]
         gz = max(p[2], 0.015)
         plan = {
-            "above": (np.array([*self.grasp_xy, gz + 0.1]), 1.0, 0.015, 2),
-            "down": (np.array([*self.grasp_xy, gz]), 1.0, 0.008, 2),
-            "close": (np.array([*self.grasp_xy, gz]), -1.0, 1.0, 6),
-            "lift": (np.array([*self.grasp_xy, 0.16]), -1.0, 0.015, 2),
+            "above": (np.array([*self.grasp_xy, gz + 0.1]), 1.0, "reach", 0.015),
+            "down": (np.array([*self.grasp_xy, gz]), 1.0, "reach", 0.008),
+            "close": (np.array([*self.grasp_xy, gz]), -1.0, "closed", ms.grasp_width[a] + self.grip_margin),
+            "lift": (np.array([*self.grasp_xy, 0.16]), -1.0, "reach", 0.015),
         }
         if goal[0] == "near":
             if self.phase in (None, "above", "down", "close", "lift"):
@@ -451,13 +464,13 @@ class SimplerExpert:
                 self.dest = b[:2] + np.array([0.05 * side, 0.0])  # fixed once carrying starts
             dest, h = self.dest, ms.half_height[a]
             plan.update({
-                "carry": (np.array([*dest, 0.16]), -1.0, 0.015, 2),
-                "lower": (np.array([*dest, h + 0.006]), -1.0, 0.008, 2),
-                "open": (np.array([*dest, h + 0.006]), 1.0, 1.0, 6),
-                "retreat": (np.array([*dest, 0.16]), 1.0, 0.0, 10**6),
+                "carry": (np.array([*dest, 0.16]), -1.0, "reach", 0.015),
+                "lower": (np.array([*dest, h + 0.006]), -1.0, "reach", 0.008),
+                "open": (np.array([*dest, h + 0.006]), 1.0, "opened", self.open_width),
+                "retreat": (np.array([*dest, 0.16]), 1.0, "end", None),
             })
         else:
-            plan["hold"] = (np.array([*self.grasp_xy, 0.16]), -1.0, 0.0, 10**6)
+            plan["hold"] = (np.array([*self.grasp_xy, 0.16]), -1.0, "end", None)
         return plan
 
     def _drawer_plan(self, ms: SimplerSceneEnv, goal: tuple) -> dict[str, tuple]:
@@ -465,14 +478,14 @@ class SimplerExpert:
         k = ms.knob_pos(side)
         if how == "open":  # pinch the knob from above, then pull (the target moves with the drawer)
             return {
-                "above": (k + np.array([0.0, 0.0, 0.08]), 1.0, 0.012, 2),
-                "down": (k + np.array([0.0, 0.0, 0.0]), 1.0, 0.006, 2),
-                "close": (k, -1.0, 1.0, 6),
-                "pull": (k + np.array([-0.06, 0.0, 0.0]), -1.0, 0.0, 10**6),
+                "above": (k + np.array([0.0, 0.0, 0.08]), 1.0, "reach", 0.012),
+                "down": (k + np.array([0.0, 0.0, 0.0]), 1.0, "reach", 0.006),
+                "close": (k, -1.0, "closed", KNOB_WIDTH + self.grip_margin),
+                "pull": (k + np.array([-0.06, 0.0, 0.0]), -1.0, "end", None),
             }
         # Close: lower a closed hand in front of the knob, then push the knob home.
         return {
-            "above": (k + np.array([-0.04, 0.0, 0.08]), -1.0, 0.012, 2),
-            "down": (k + np.array([-0.04, 0.0, 0.0]), -1.0, 0.008, 2),
-            "push": (k + np.array([0.2, 0.0, 0.0]), -1.0, 0.0, 10**6),
+            "above": (k + np.array([-0.04, 0.0, 0.08]), -1.0, "reach", 0.012),
+            "down": (k + np.array([-0.04, 0.0, 0.0]), -1.0, "reach", 0.008),
+            "push": (k + np.array([0.2, 0.0, 0.0]), -1.0, "end", None),
         }

@@ -114,6 +114,17 @@ class TabletopEnv(ManipulationEnv):
             obj = self.objects[name]
             self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([pos, quat_wxyz]))
 
+    def grasp_width(self, name: str) -> float:
+        """The finger opening at which the fingers touch the object (cubes and cylinders; robosuite's
+        meshes: their horizontal diameter, capped at 5 cm since a mesh's radius bounds it loosely;
+        a close that never gets there ends on the patience count)."""
+        spec = next(o for o in self.scene if o["name"] == name)
+        if spec["kind"] == "cube":
+            return 2 * spec.get("size", 0.021)
+        if spec["kind"] == "cylinder":
+            return 2 * spec.get("size", (0.02, 0.03))[0]
+        return min(2 * float(self.objects[name].horizontal_radius), 0.05)
+
     def resting_z(self, name: str) -> float:
         """Height of an object's origin when it stands on the table."""
         return TABLE_TOP_Z - float(self.objects[name].bottom_offset[2]) + 0.001
@@ -295,6 +306,9 @@ class TabletopExpert:
     pos_gain = 12.0  # action units per metre of error (OSC scales an action of 1 to 5 cm)
     rot_gain = 3.0
     max_change = 0.2  # per step and dimension of the arm's command (the gripper stays open/closed)
+    open_width = 0.07  # finger opening (m) that counts as open again
+    grip_margin = 0.004  # closed: the opening within this of the object's width
+    grip_patience = 15  # steps a close or open may take (an object of unknown width)
 
     def reset(self, env: gym.Env) -> None:
         self.goal_i, self.phase, self.count = 0, "above", 0
@@ -350,13 +364,14 @@ class TabletopExpert:
         err = target - eef
         self.count += 1
         tol = 0.01 if self.phase in ("down", "place") else 0.02
-        done = False
-        if self.phase in ("close", "open"):
-            done = self.count >= 8
-        elif np.linalg.norm(err) < tol and self.count >= 3:
-            done = True
-        elif self.count > 80:  # stuck: move on; the demo is discarded if the task fails
-            done = True
+        width = float(obs["state"][-2] - obs["state"][-1])  # the two finger joints: the gripper's opening
+        # Every phase ends on what the policy observes (see SimplerExpert), never on a step count.
+        if self.phase == "close":
+            done = width <= rs.grasp_width(goal[1]) + self.grip_margin or self.count > self.grip_patience
+        elif self.phase == "open":
+            done = width >= self.open_width or self.count > self.grip_patience
+        else:  # a stuck waypoint moves on after 80 steps; the demo is discarded if the task fails
+            done = bool(np.linalg.norm(err) < tol) or self.count > 80
         if done:
             self._advance(rs, goal, eef)
         rot_err = (self.target_quat * cur.inv()).as_rotvec()

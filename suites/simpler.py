@@ -35,7 +35,7 @@ class _SimplerSuite(Suite):
     control_hz = 20.0  # ManiSkill's default control rate for the Panda tabletop tasks
     default_max_steps = 80
     observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
-    expert_version = "simpler-ee-delta-2"  # 2: arm commands rate-limited
+    expert_version = "simpler-ee-delta-3"  # 2: arm commands rate-limited; 3: phases end on observed state
     state_dim = 8  # TCP position, orientation (rotation vector from the downward gripper), two fingers
 
     @property
