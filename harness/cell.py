@@ -116,7 +116,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         UnlabeledDataset(parts.unlabeled, spec.instructions, cams, backbone.action_horizon, backbone.obs_window)
         if parts.unlabeled else None
     )
-    lab_sampler = BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 1)
+    lab_sampler = BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 1, shift=cfg.train.augment_shift)
     unl_sampler = (
         BatchSampler(unlabeled, cfg.train.unlabeled_batch_size, seed=cfg.seed * 1000 + 2)
         if unlabeled is not None and method.uses_unlabeled else None

@@ -43,6 +43,7 @@ class TrainConfig:
     lr: float = 5e-4
     schedule: str = "constant"  # after warm-up: "constant" or "cosine" (decays to 0 at the last step)
     warmup_steps: int = 0  # linear learning-rate warm-up
+    augment_shift: int = 0  # labelled images shifted by up to this many pixels (at 64 px) for every method
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     checkpoint_every: int = 250
@@ -383,6 +384,7 @@ def validate(cfg: RunConfig) -> None:
 
     _require(t.schedule in SCHEDULES, f"unknown train.schedule {t.schedule!r}; valid: {', '.join(SCHEDULES)}")
     _require(t.warmup_steps >= 0, f"train.warmup_steps {t.warmup_steps} must be >= 0")
+    _require(t.augment_shift >= 0, f"train.augment_shift {t.augment_shift} must be >= 0")
     _require(t.checkpoint_every >= 1, f"train.checkpoint_every {t.checkpoint_every} must be >= 1")
     _require(t.diagnose_every is None or t.diagnose_every >= 1, f"train.diagnose_every {t.diagnose_every} must be >= 1")
     _require(t.log_every >= 1, f"train.log_every {t.log_every} must be >= 1")

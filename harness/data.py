@@ -148,15 +148,38 @@ class UnlabeledDataset(FrameDataset):
         super().__init__(trajs, instructions, cameras, action_horizon, obs_window)
 
 
-class BatchSampler:
-    """Uniform random frames (with replacement), from a seeded generator whose state checkpoints."""
+def random_shift(images: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
+    """Each image shifted by up to ``pad`` pixels (edge-replicated border, as DrQ's and robomimic's
+    crop randomisers): (..., H, W, 3) uint8 in, the same shape out."""
+    lead, (h, w) = images.shape[:-3], images.shape[-3:-1]
+    flat = images.reshape(-1, h, w, images.shape[-1])
+    padded = np.pad(flat, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    oy, ox = rng.integers(0, 2 * pad + 1, size=(2, len(flat)))
+    rows = (oy[:, None] + np.arange(h))[:, :, None]
+    cols = (ox[:, None] + np.arange(w))[:, None, :]
+    return padded[np.arange(len(flat))[:, None, None], rows, cols].reshape(images.shape)
 
-    def __init__(self, dataset: FrameDataset, batch_size: int, seed: int) -> None:
+
+class BatchSampler:
+    """Uniform random frames (with replacement), from a seeded generator whose state checkpoints.
+
+    ``shift`` > 0 shifts every observed image of a batch by up to that many pixels (at 64 px,
+    scaled with the image size), drawn from the same generator, so resumes stay exact.
+    """
+
+    def __init__(self, dataset: FrameDataset, batch_size: int, seed: int, shift: int = 0) -> None:
         self.dataset, self.batch_size = dataset, batch_size
         self.rng = np.random.default_rng(seed)
+        self.shift = shift
 
     def next(self) -> Batch:
-        return self.dataset.batch(self.rng.integers(0, len(self.dataset), self.batch_size))
+        batch = self.dataset.batch(self.rng.integers(0, len(self.dataset), self.batch_size))
+        if self.shift > 0:
+            pad = max(1, round(self.shift * batch["images"].shape[-2] / 64))
+            for key in ("images", "history"):
+                if key in batch:
+                    batch[key] = torch.from_numpy(random_shift(batch[key].numpy(), pad, self.rng))
+        return batch
 
     def state_dict(self) -> dict:
         return self.rng.bit_generator.state

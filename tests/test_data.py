@@ -146,3 +146,22 @@ def test_demo_cache_layout_and_corrupt_file_regenerated(tmp_path):
     regen, _, _ = demos.build_or_load(suite, tasks, 2, 16, tmp_path, log=logs.append)
     assert any("corrupt" in line for line in logs)
     np.testing.assert_array_equal(regen[0].actions, trajs[0].actions)  # the expert is deterministic
+
+
+def test_random_shift_translates_images_and_resumes_exactly():
+    from harness.data import random_shift
+
+    img = np.zeros((1, 8, 8, 3), np.uint8)
+    img[0, 3, 4] = 255
+    rng = np.random.default_rng(0)
+    out = random_shift(img, 2, rng)
+    ys, xs = np.nonzero(out[0, :, :, 0])
+    assert out.shape == img.shape and len(ys) >= 1 and abs(ys[0] - 3) <= 2 and abs(xs[0] - 4) <= 2  # moved, not lost
+    ds = LabeledDataset(_trajs(), ("do thing 0", "do thing 1", "do thing 2"), ("fixed",))
+    plain, shifted = BatchSampler(ds, 16, seed=3), BatchSampler(ds, 16, seed=3, shift=2)
+    a, b = plain.next(), shifted.next()
+    assert torch.equal(a["state"], b["state"]) and not torch.equal(a["images"], b["images"])  # same frames, moved
+    state = shifted.state_dict()
+    c = shifted.next()["images"]
+    shifted.load_state_dict(state)
+    assert torch.equal(c, shifted.next()["images"])
