@@ -44,7 +44,8 @@ class _Recorder(torch.nn.Module):
     def predict(self, batch, **kw):
         self.batches.append({k: v.clone() for k, v in batch.items()})
         b = batch["state"].shape[0]
-        return Prediction(actions=torch.full((b, self.action_horizon, self.dim), 0.1))
+        # Full force: a weak push on the rewired point mass moves the ball less than a pixel in 6 steps.
+        return Prediction(actions=torch.full((b, self.action_horizon, self.dim), 1.0))
 
 
 def test_evaluation_feeds_the_observation_window_and_predicts_every_step_when_ensembling():
