@@ -18,10 +18,9 @@ import numpy as np
 import torch
 
 from harness import checkpoint, demos
-from harness.config import RunConfig
+from harness.config import RunConfig, cell_tasks
 from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
 from harness.evaluate import EpisodeRecord, evaluate
-from harness.errors import UsageError
 from harness.paths import data_dir, sub
 from harness.pretrain import ensure_pretrained, load_pretrained
 from harness.progress import progress
@@ -57,28 +56,16 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     """Run the cell end to end; the MLflow run ends FINISHED only when everything succeeded."""
     home = data_dir()
     log(f"data directory: {home}")
+    tracker = Tracker(home)  # a store that cannot be opened stops the cell before any expensive work
     set_determinism(cfg.seed, cfg.train.threads)
 
     suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
     variant = cfg.eval.variant
-    suite.check_variant(variant)
-    tasks = suite.tasks()
-    if cfg.data.tasks:
-        by_id = {t.id: t for t in tasks}
-        wanted = [tid.strip() for tid in cfg.data.tasks.split(",")]
-        for tid in wanted:
-            if tid not in by_id:
-                raise UsageError(f"unknown task {tid!r} in data.tasks for suite {suite.name}; valid: {', '.join(by_id)}")
-        tasks = [by_id[tid] for tid in wanted]
+    tasks, eval_tasks = cell_tasks(cfg, suite)
     trajs, expert_rates, demo_path = demos.build_or_load(
         suite, tasks, cfg.data.demos_per_task, cfg.data.image_size, sub("demos"), log=log, workers=cfg.data.workers
     )
-    eval_tasks = tasks
-    if variant == "unseen-task":  # train without the held-out tasks, evaluate on them alone
-        eval_tasks = [t for t in suite.heldout_tasks() if t in tasks]
-        if not eval_tasks or len(eval_tasks) == len(tasks):
-            raise UsageError(f"variant unseen-task needs held-out and training tasks among {', '.join(t.id for t in tasks)}; "
-                             f"held out: {', '.join(t.id for t in suite.heldout_tasks())}")
+    if eval_tasks != tasks:  # variant unseen-task: train without the held-out tasks, evaluate on them alone
         held = {t.id for t in eval_tasks}
         trajs = [tr for tr in trajs if tr.task_id not in held]
         log(f"variant unseen-task: {', '.join(sorted(held))} held out of training and evaluated")
@@ -93,8 +80,6 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     pretrained_key = "none"
     torch.manual_seed(cfg.seed)
     backbone = backbone_cls(spec, cfg.backbone_cfg)
-    if method_cls.needs_pretrained and not cfg.pretrain.use:
-        raise UsageError(f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false")
     if cfg.pretrain.use:
         path, pretrained_key = ensure_pretrained(cfg, suite, spec, lambda: backbone_cls(spec, cfg.backbone_cfg), log)
         load_pretrained(backbone, path)
@@ -122,7 +107,6 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         if unlabeled is not None and method.uses_unlabeled else None
     )
 
-    tracker = Tracker(home)
     chash = cfg.config_hash()
     resume_id = tracker.find_unfinished(chash) if resume else None
     if resume and resume_id is None:
@@ -200,7 +184,7 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
     t = cfg.train
     window: dict[str, list[float]] = defaultdict(list)
     step = 0
-    state = checkpoint.load(ckpt_dir)
+    state = checkpoint.load(ckpt_dir, log)
     if state is not None:
         method.load_state_dict(state["method"])
         lab.load_state_dict(state["lab_sampler"])
@@ -239,7 +223,8 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
                     {
                         "step": step, "method": method.state_dict(), "lab_sampler": lab.state_dict(),
                         "unl_sampler": unl.state_dict() if unl is not None else None,
-                        "torch_rng": torch.get_rng_state(), "window": dict(window),
+                        "torch_rng": torch.get_rng_state(),
+                        "window": {k: [float(x) for x in v] for k, v in window.items()},
                     },
                     ckpt_dir,
                 )

@@ -152,11 +152,11 @@ def cmd_sweep(args) -> int:
 
 def cmd_report(args) -> int:
     from harness.config import parse_set
-    from harness.paths import data_dir, sub
+    from harness.paths import data_dir
     from harness.report import write_report
 
     cells = _selection(args)
-    out = args.out or sub("reports") / args.preset
+    out = args.out or data_dir() / "reports" / args.preset  # created only once there is something to write
     files = write_report(args.preset, cells, args.profile, parse_set(args.set), out, data_dir(), baseline=args.baseline)
     for f in files:
         print(f"wrote {f}")

@@ -361,6 +361,31 @@ def resolve(
     return cfg
 
 
+def selected_tasks(suite, spec: str | None) -> list:
+    """The suite's tasks named by ``data.tasks`` (comma-separated ids, in that order); all when None."""
+    tasks = suite.tasks()
+    if not spec:
+        return tasks
+    by_id = {t.id: t for t in tasks}
+    wanted = [tid.strip() for tid in spec.split(",")]
+    for tid in wanted:
+        if tid not in by_id:
+            raise UsageError(f"unknown task {tid!r} in data.tasks for suite {suite.name}; valid: {', '.join(by_id)}")
+    return [by_id[tid] for tid in wanted]
+
+
+def cell_tasks(cfg: "RunConfig", suite) -> tuple[list, list]:
+    """(training tasks, evaluation tasks) of a cell; checked before anything is built."""
+    tasks = selected_tasks(suite, cfg.data.tasks)
+    if cfg.eval.variant != "unseen-task":
+        return tasks, tasks
+    eval_tasks = [t for t in suite.heldout_tasks() if t in tasks]
+    if not eval_tasks or len(eval_tasks) == len(tasks):
+        raise UsageError(f"variant unseen-task needs held-out and training tasks among {', '.join(t.id for t in tasks)}; "
+                         f"held out: {', '.join(t.id for t in suite.heldout_tasks())}")
+    return tasks, eval_tasks
+
+
 def _require(ok: bool, message: str) -> None:
     if not ok:
         raise UsageError(message)
@@ -369,6 +394,7 @@ def _require(ok: bool, message: str) -> None:
 def validate(cfg: RunConfig) -> None:
     """Range checks; each failure names the bad value and what is allowed."""
     d, t, e = cfg.data, cfg.train, cfg.eval
+    _require(cfg.seed >= 0, f"seed {cfg.seed} must be >= 0")
     if d.shots is None:
         _require(d.label_ratio is not None, "no label regime: set --label-ratio in (0, 1] or --shots >= 1")
         _require(0.0 < d.label_ratio <= 1.0, f"label ratio {d.label_ratio:g} is outside (0, 1]")
@@ -407,3 +433,8 @@ def validate(cfg: RunConfig) -> None:
         check = getattr(plugin_cfg, "validate", None)
         if check is not None:
             check()
+    suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)  # plain data: no simulator is loaded
+    suite.check_variant(e.variant)
+    cell_tasks(cfg, suite)
+    _require(cfg.pretrain.use or not METHODS.get(cfg.method).cls.needs_pretrained,
+             f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false")

@@ -3,7 +3,9 @@
 Layout: ``data/demo_<k>/obs/<key>`` (``image_<camera>`` as TxHxWx3 uint8, ``state`` as Txd),
 ``data/demo_<k>/actions`` (TxA), attributes ``instruction``, ``task_id``, ``seed``,
 ``init_index``, ``success``, ``num_samples``; ``data`` carries the key's inputs and a
-``complete`` flag written last, so a file cut short by a crash is detected as corrupt.
+``complete`` flag written last, so a file cut short by a crash is detected as corrupt. Beside
+each file, ``<key>.sha256`` holds the file's SHA-256, checked on every load: damage inside a
+dataset (which HDF5 would read back silently as other numbers) regenerates the file too.
 """
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from harness.progress import progress
 from harness.specs import Task
 from suites.base import Suite
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: a checksum file beside each cache file
 MAX_ATTEMPTS_PER_DEMO = 5  # failed expert episodes are dropped; give up after this many per kept demo
 
 
@@ -49,7 +51,7 @@ def cache_key(suite: Suite, tasks: list[Task], count: int, image_size: int) -> s
             "format": FORMAT_VERSION,
             "suite": suite.name,
             "suite_cfg": suite.config_key(tasks),
-            "tasks": [[t.id, t.instruction, t.max_episode_steps] for t in tasks],
+            "tasks": [[t.id, t.instruction, t.max_episode_steps, t.params] for t in tasks],  # params: layouts, goals
             "count": count,
             "image_size": image_size,
             "expert": suite.expert_version,
@@ -164,8 +166,32 @@ def generate(suite: Suite, tasks: list[Task], count: int, image_size: int, path:
         data.attrs["expert_success"] = json.dumps(rates)
         data.attrs["total"] = k
         data.attrs["complete"] = True
+    digest = file_digest(tmp)
     os.replace(tmp, path)
+    checksum_path(path).write_text(digest + "\n")
     return rates
+
+
+def checksum_path(path: Path) -> Path:
+    return path.with_suffix(".sha256")
+
+
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify(path: Path) -> None:
+    """Raises :class:`CorruptDemoFile` unless the file's SHA-256 matches the one written with it."""
+    side = checksum_path(path)
+    if not side.exists():
+        raise CorruptDemoFile(f"{path} has no checksum file {side.name}")
+    expected, actual = side.read_text().strip(), file_digest(path)
+    if actual != expected:
+        raise CorruptDemoFile(f"{path} does not match its checksum (sha256 {actual[:12]}, expected {expected[:12]})")
 
 
 def load(path: Path) -> tuple[list[Trajectory], dict[str, float]]:
@@ -211,16 +237,21 @@ def build_or_load(
     key = cache_key(suite, tasks, count, image_size)
     path = cache_dir / suite.name / f"{key}.hdf5"
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.exists():
-        try:
-            trajs, rates = load(path)
-            log(f"demos: cached {path} ({len(trajs)} trajectories)")
-            return trajs, rates, path
-        except CorruptDemoFile as exc:
-            log(f"demos: cached file is corrupt, regenerating: {exc}")
-            path.unlink()
-    log(f"demos: generating {count} per task x {len(tasks)} tasks -> {path}")
-    generate(suite, tasks, count, image_size, path, workers=workers)
+    from filelock import FileLock
+
+    # Cells started together wait for one of them to roll the expert instead of all rolling it.
+    with FileLock(str(path) + ".lock"):
+        if path.exists():
+            try:
+                verify(path)
+                trajs, rates = load(path)
+                log(f"demos: cached {path} ({len(trajs)} trajectories)")
+                return trajs, rates, path
+            except CorruptDemoFile as exc:
+                log(f"demos: cached file is corrupt, regenerating: {exc}")
+                path.unlink()
+        log(f"demos: generating {count} per task x {len(tasks)} tasks -> {path}")
+        generate(suite, tasks, count, image_size, path, workers=workers)
     trajs, rates = load(path)
     return trajs, rates, path
 

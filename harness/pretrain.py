@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -34,7 +35,7 @@ PRETRAIN_SEED = 0
 def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
     blob = json.dumps({
         "backbone": cfg.backbone, "backbone_cfg": asdict(cfg.backbone_cfg), "suite": suite.name,
-        "suite_cfg": suite.config_key(suite.source_tasks()), "source": [t.id for t in suite.source_tasks()],
+        "suite_cfg": suite.config_key(suite.source_tasks()), "source": [[t.id, t.instruction, t.params] for t in suite.source_tasks()],
         "instructions": spec.instructions, "image_size": cfg.data.image_size, "pretrain": asdict(cfg.pretrain),
         "expert": suite.expert_version,
         "observation": suite.observation_version, "seed": PRETRAIN_SEED,
@@ -50,9 +51,21 @@ def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[
         raise UsageError(f"suite {suite.name} defines no source tasks to pretrain on; set pretrain.use=false")
     key = pretrain_key(cfg, suite, spec)
     path = sub("pretrained") / cfg.backbone / suite.name / f"{key}.safetensors"
-    if path.exists():
-        log(f"pretrained: cached {cfg.backbone} on {suite.name} source tasks ({path})")
-        return path, key
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from filelock import FileLock
+
+    # Cells started together wait for one of them to pretrain instead of all pretraining at once.
+    with FileLock(str(path) + ".lock"):
+        if path.exists():
+            log(f"pretrained: cached {cfg.backbone} on {suite.name} source tasks ({path})")
+            return path, key
+        _pretrain(cfg, suite, spec, build, log, key, path)
+    return path, key
+
+
+def _pretrain(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backbone], log: Callable[[str], None],
+              key: str, path: Path) -> None:
+    sources = suite.source_tasks()
     log(f"pretrained: no checkpoint for {cfg.backbone} on {suite.name} yet; pretraining it on "
         f"{len(sources)} source tasks ({cfg.pretrain.steps} steps); later cells reuse it")
     trajs, rates, demo_path = demos.build_or_load(suite, sources, cfg.pretrain.demos_per_task, cfg.data.image_size,
@@ -86,12 +99,10 @@ def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[
                             | {f"expert_success/{k}": v for k, v in rates.items()}, cfg.pretrain.steps)
         from safetensors.torch import save_file
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
         save_file({k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
         tmp.replace(path)
         tracker.log_artifacts([(path, None)])
-    return path, key
 
 
 def load_pretrained(model: Backbone, path: Path) -> None:

@@ -95,7 +95,7 @@ def gather(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker) 
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for key, run in latest.items():
-            path = tracker.client.download_artifacts(run.info.run_id, "episodes.csv", tmp)
+            path = tracker.artifact(run, "episodes.csv", tmp)
             with open(path) as f:
                 episodes = [{"task": r["task"], "init_index": int(r["init_index"]), "seed": int(r["seed"]),
                              "success": float(r["success"] in ("True", "true", "1"))} for r in csv.DictReader(f)]

@@ -11,6 +11,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
+from harness.errors import HarnessError
+
 # Telemetry stays off unless the user turned it on explicitly.
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 
@@ -27,24 +29,50 @@ class Tracker:
     """One experiment in one tracking store; creates, reopens, logs to and ends runs."""
 
     def __init__(self, data_dir: Path, experiment: str = EXPERIMENT) -> None:
+        self.uri = tracking_uri(data_dir)
+        self.data_dir = data_dir
+        if self.uri.startswith("sqlite:///"):
+            # The first use of a store runs its schema migrations; two processes migrating one
+            # file at once break it. A lock beside the store serialises opening it.
+            from filelock import FileLock
+
+            db = Path(self.uri[len("sqlite:///"):])
+            with FileLock(str(db) + ".lock"):
+                self._open(experiment, db)
+        else:
+            self._open(experiment, None)
+        self.run_id: str | None = None
+        self._buffer: list[Any] = []
+
+    def _open(self, experiment: str, db: Path | None) -> None:
+        from mlflow.exceptions import MlflowException
         from mlflow.tracking import MlflowClient
 
         # No mlflow.set_tracking_uri: it writes MLFLOW_TRACKING_URI into os.environ, which would
         # leak this store into every later Tracker of the process (and its subprocesses).
-        self.uri = tracking_uri(data_dir)
-        self.client = MlflowClient(self.uri)
-        exp = self.client.get_experiment_by_name(experiment)
-        if exp is None and self.uri.startswith(("http://", "https://")):
-            # A tracking server (``harness server``) stores artifacts itself, for every worker.
-            self.experiment_id = self.client.create_experiment(experiment)
-        elif exp is None:
-            artifacts = (data_dir / "artifacts").resolve()
-            artifacts.mkdir(parents=True, exist_ok=True)
-            self.experiment_id = self.client.create_experiment(experiment, artifact_location=artifacts.as_uri())
-        else:
+        try:
+            self.client = MlflowClient(self.uri)
+            exp = self.client.get_experiment_by_name(experiment)
+        except Exception as exc:  # a damaged file, a server that is not there
+            where = f"tracking store {db}" if db is not None else f"tracking server {self.uri}"
+            hint = "move it aside or set HARNESS_HOME to another folder" if db is not None else \
+                "start it with `harness server` or unset MLFLOW_TRACKING_URI"
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+            raise HarnessError(f"{where} cannot be opened ({type(exc).__name__}: {first}); {hint}") from exc
+        if exp is not None:
             self.experiment_id = exp.experiment_id
-        self.run_id: str | None = None
-        self._buffer: list[Any] = []
+            return
+        location = None
+        if db is not None:  # a tracking server (``harness server``) stores artifacts itself
+            artifacts = (self.data_dir / "artifacts").resolve()
+            artifacts.mkdir(parents=True, exist_ok=True)
+            location = artifacts.as_uri()
+        try:
+            self.experiment_id = self.client.create_experiment(experiment, artifact_location=location)
+        except MlflowException as exc:  # another process created it first: use theirs
+            if exc.error_code != "RESOURCE_ALREADY_EXISTS":
+                raise
+            self.experiment_id = self.client.get_experiment_by_name(experiment).experiment_id
 
     # -- runs -----------------------------------------------------------------------------------
     def find_unfinished(self, config_hash: str) -> str | None:
@@ -82,7 +110,10 @@ class Tracker:
     def end(self, status: str) -> None:
         if self.run_id is None:
             return
-        self.flush()
+        if status == "FINISHED":
+            self.flush()
+        else:  # metrics past the last checkpoint: a resume logs those steps again
+            self.drop_buffer()
         self.client.set_terminated(self.run_id, status=status)
 
     # -- logging --------------------------------------------------------------------------------
@@ -123,6 +154,25 @@ class Tracker:
                 self.client.log_artifact(self.run_id, str(path), artifact_path)
 
     # -- reading --------------------------------------------------------------------------------
+    def artifact(self, run: Any, name: str, dst: str) -> Path:
+        """Local path of one artifact file of ``run``.
+
+        The store records each run's artifact location as an absolute path; when the data
+        directory was moved or copied that path is gone, and the file is found under this data
+        directory's ``artifacts/`` at the same relative place (so a data directory is relocatable).
+        """
+        from urllib.parse import unquote, urlparse
+
+        uri = run.info.artifact_uri
+        if uri.startswith("file://"):
+            recorded = Path(unquote(urlparse(uri).path))
+            if not recorded.exists() and "artifacts" in recorded.parts:
+                first = recorded.parts.index("artifacts")  # <home>/artifacts/<experiment>/<run>/artifacts
+                moved = self.data_dir.joinpath("artifacts", *recorded.parts[first + 1:])
+                if (moved / name).exists():
+                    return moved / name
+        return Path(self.client.download_artifacts(run.info.run_id, name, dst))
+
     def finished_runs(self, suite: str | None = None) -> list[Any]:
         flt = "attributes.status = 'FINISHED'"
         if suite:

@@ -11,15 +11,27 @@ from typing import Any
 import numpy as np
 
 
-def shuffled_slots(objects: list[dict[str, Any]], shuffle: list[list[str]], rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Each object's slot ``xy``, after the objects of each ``shuffle`` group trade places."""
+def shuffled_slots(objects: list[dict[str, Any]], shuffle: list[list[str]], rng: np.random.Generator,
+                   arrangements: str = "all") -> dict[str, np.ndarray]:
+    """Each object's slot ``xy``, after the objects of each ``shuffle`` group trade places.
+
+    ``arrangements``: "all" draws any permutation of a group; "cyclic" one of its n rotations, so a
+    suite has a fixed set of n layouts (each object in each slot once), as SIMPLER's scenes have
+    a fixed set of object configurations.
+    """
+    if arrangements not in ARRANGEMENTS:
+        raise ValueError(f"unknown arrangements {arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
     slots = {o["name"]: np.array(o["xy"], np.float64) for o in objects}
     for group in shuffle:
-        perm = rng.permutation(len(group))
-        base = [slots[n].copy() for n in group]
-        for n, j in zip(group, perm):
-            slots[n] = base[j]
+        n = len(group)
+        perm = rng.permutation(n) if arrangements == "all" else np.roll(np.arange(n), int(rng.integers(n)))
+        base = [slots[name].copy() for name in group]
+        for name, j in zip(group, perm):
+            slots[name] = base[j]
     return slots
+
+
+ARRANGEMENTS = ("all", "cyclic")
 
 
 def place(name: str, slots: dict[str, np.ndarray], rng: np.random.Generator, jitter: float,

@@ -347,7 +347,7 @@ class ManiSkillTaskEnv(gym.Env):
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Any]:
         p = self.task.params
-        slots = shuffled_slots(p["objects"], p.get("shuffle", []), rng)
+        slots = shuffled_slots(p["objects"], p.get("shuffle", []), rng, p.get("arrangements", "all"))
         jitter = float(p.get("jitter", 0.02))
         layout: dict[str, Any] = {"objects": {}}
         # A distractor goes anywhere clear of what is placed (and, with a cabinet, of its front).

@@ -247,7 +247,7 @@ class RobosuiteTaskEnv(gym.Env):
     def sample_layout(self, rng: np.random.Generator) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Object poses of one initial state: the task's slots (optionally shuffled) plus jitter."""
         params = self.task.params
-        slots = shuffled_slots(params["scene"], params.get("shuffle", []), rng)
+        slots = shuffled_slots(params["scene"], params.get("shuffle", []), rng, params.get("arrangements", "all"))
         scene = [*params["scene"], *(DISTRACTORS if self.variant == "distractor" else [])]
         jitter = float(params.get("jitter", 0.02))
         layout = {}

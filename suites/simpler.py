@@ -24,6 +24,16 @@ class SimplerConfig(SuiteConfig):
     """Settings of the SIMPLER-style suites (one static camera, as SIMPLER's policies see)."""
 
     max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
+    # Layouts of the shuffled scenes (pick, move): "all" permutations of the objects over their
+    # slots, or "cyclic": the n rotations only, a fixed set of configurations as SIMPLER's scenes have.
+    arrangements: str = "all"
+
+    def validate(self) -> None:
+        from harness.errors import UsageError
+        from suites.layout import ARRANGEMENTS
+
+        if self.arrangements not in ARRANGEMENTS:
+            raise UsageError(f"unknown suite.arrangements {self.arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
 
 
 def _obj(name: str, kind: str, colour: str, xy: tuple[float, float]) -> dict[str, Any]:
@@ -37,6 +47,7 @@ class _SimplerSuite(Suite):
     observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
     expert_version = "simpler-ee-delta-3"  # 2: arm commands rate-limited; 3: phases end on observed state
     state_dim = 8  # TCP position, orientation (rotation vector from the downward gripper), two fingers
+    target_only_fields = ("arrangements",)  # source scenes are not shuffled
 
     @property
     def max_steps(self) -> int:
@@ -97,7 +108,7 @@ class SimplerPick(_SimplerSuite):
         names = [o["name"] for o in _PICK_OBJECTS]
         return [
             self._task(f"pick-{o['name'].replace('_', '-')}", f"pick up the {o['colour']} {o['kind']}", _PICK_OBJECTS,
-                       [("lift", o["name"])], shuffle=[names])
+                       [("lift", o["name"])], shuffle=[names], arrangements=self.cfg.arrangements)
             for o in _PICK_OBJECTS
         ]
 
@@ -115,7 +126,8 @@ class SimplerMove(_SimplerSuite):
         pairs = [("red", "blue"), ("blue", "green"), ("green", "red"), ("red", "green"), ("blue", "red")]
         return [
             self._task(f"move-{a}-near-{b}", f"move the {a} cube near the {b} cube", objs,
-                       [("near", f"{a}_cube", f"{b}_cube")], shuffle=[names])
+                       [("near", f"{a}_cube", f"{b}_cube")], shuffle=[names],
+                       arrangements=self.cfg.arrangements)
             for a, b in pairs
         ]
 

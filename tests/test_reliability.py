@@ -1,0 +1,187 @@
+"""Many cells on one store, checkpoints that cannot run code, nothing that fails silently."""
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import REPO, SMOKE, harness_subprocess, run_cli, tracker
+
+sys.path.insert(0, str(REPO / "benchmarks"))
+import concurrent_cells  # noqa: E402
+
+
+def test_four_cells_at_once_on_a_fresh_data_directory_all_finish_and_the_directory_can_move(tmp_path):
+    # Fresh: no store, no demos, no pretrained weights: every cell races to make each of them.
+    result = concurrent_cells.run(4, tmp_path / "fresh")
+    assert result["finished"] == 4 and result["lost"] == 0, result["failed_logs"]
+    assert result["leaderboard_rows"] == 1 and result["seeds_counted"] == 4
+
+    # The data directory moved elsewhere still finds every run's artifacts under its new place.
+    moved = tmp_path / "moved"
+    shutil.move(tmp_path / "fresh", moved)
+    from harness.tracking import Tracker
+
+    t = Tracker(moved)
+    runs = t.finished_runs()
+    assert len(runs) == 4
+    for run in runs:
+        path = t.artifact(run, "episodes.csv", str(tmp_path))
+        assert path.is_file() and moved in path.parents
+
+
+def test_four_cells_at_once_against_a_fresh_server_all_finish(tmp_path, smoke_demo_cache):
+    home = tmp_path / "server-home"
+    home.mkdir()
+    for part in ("demos", "pretrained"):  # the race under test here is the server's store
+        shutil.copytree(smoke_demo_cache / part, home / part)
+    result = concurrent_cells.run(4, home, server=True)
+    assert result["finished"] == 4 and result["lost"] == 0, result["failed_logs"]
+    assert result["seeds_counted"] == 4
+
+
+class _Payload:
+    """Unpickling this runs a shell command: what a crafted checkpoint would carry."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_crafted_checkpoint_fails_to_load_and_runs_nothing(tmp_path):
+    from harness import checkpoint
+
+    marker = tmp_path / "pwned"
+    d = tmp_path / "ckpt"
+    d.mkdir()
+    torch.save({"step": 40, "evil": _Payload(marker)}, d / "last.pt")
+    lines = []
+    with pytest.raises(checkpoint.CheckpointError, match="last.pt"):
+        checkpoint.load(d, lines.append)
+    assert not marker.exists()
+    assert any("skipping" in line and "last.pt" in line for line in lines)
+
+
+def test_a_corrupt_last_checkpoint_falls_back_saying_so_and_two_corrupt_ones_stop(tmp_path):
+    from harness import checkpoint
+
+    d = tmp_path / "ckpt"
+    checkpoint.save({"step": 20, "w": torch.ones(3)}, d)
+    checkpoint.save({"step": 40, "w": torch.ones(3)}, d)
+    assert checkpoint.load(d, lambda s: None)["step"] == 40
+    (d / "last.pt").write_bytes(b"\x00garbage")
+    lines = []
+    assert checkpoint.load(d, lines.append)["step"] == 20
+    assert any("skipping" in s and "last.pt" in s for s in lines) and any("using" in s and "last_bak.pt" in s for s in lines)
+    (d / "last_bak.pt").write_bytes(b"also garbage")
+    with pytest.raises(checkpoint.CheckpointError, match="no usable checkpoint"):
+        checkpoint.load(d, lambda s: None)
+    assert checkpoint.load(tmp_path / "none", lambda s: None) is None  # nothing saved yet: start at step 0
+
+
+def test_resume_with_every_checkpoint_corrupt_stops_with_one_line(home, capsys):
+    args = ["run", *SMOKE, "--set", "train.steps=40", "--set", "eval.episodes_per_task=1"]
+    assert run_cli(*args) == 0
+    t = tracker()
+    run_id = t.client.search_runs([t.experiment_id])[0].info.run_id
+    t.client.update_run(run_id, status="KILLED")  # as if it had been interrupted
+    for p in home.glob("checkpoints/*/*/last*.pt"):
+        p.write_bytes(b"damaged")
+    capsys.readouterr()
+    assert run_cli(*args, "--resume") == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no usable checkpoint" in err[0] and "last.pt" in err[0], err
+    assert t.client.get_run(run_id).info.status != "FINISHED"
+
+
+def _latest_checkpoint_step(home: Path) -> int:
+    steps = []
+    for p in home.glob("checkpoints/*/*/last.pt"):
+        try:
+            steps.append(torch.load(p, weights_only=True)["step"])
+        except Exception:  # being written
+            pass
+    return max(steps, default=0)
+
+
+def test_sigint_then_resume_logs_every_step_once(home):
+    args = ["run", *SMOKE, "--set", "train.steps=200", "--set", "train.checkpoint_every=40",
+            "--set", "eval.episodes_per_task=1"]
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=dict(os.environ),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while _latest_checkpoint_step(home) < 40 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)  # some steps past the checkpoint
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    t = tracker()
+    (run,) = t.client.search_runs([t.experiment_id])
+    assert run.info.status == "KILLED"
+    at_kill = _latest_checkpoint_step(home)
+    logged = [m.step for m in t.client.get_metric_history(run.info.run_id, "train/loss")]
+    assert max(logged, default=0) <= at_kill  # nothing past the last checkpoint was flushed
+
+    assert run_cli(*args, "--resume") == 0
+    steps = [m.step for m in t.client.get_metric_history(run.info.run_id, "train/loss")]
+    assert sorted(steps) == list(range(10, 201, 10))  # every logged step exactly once
+
+
+def test_a_store_that_is_not_a_database_stops_before_any_work(tmp_path, monkeypatch, capsys):
+    home = tmp_path / "home"
+    home.mkdir()
+    (home / "mlflow.db").write_bytes(os.urandom(4096))
+    monkeypatch.setenv("HARNESS_HOME", str(home))
+    capsys.readouterr()
+    assert run_cli("run", *SMOKE) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(home / "mlflow.db") in err[0], err
+    assert not (home / "demos").exists()  # failed before building anything
+    capsys.readouterr()
+    assert run_cli("leaderboard") == 1
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_a_negative_seed_is_one_line_even_with_print_config(empty_home):
+    for extra in ([], ["--print-config"]):
+        r = harness_subprocess("run", *SMOKE, "--seed", "-1", *extra)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and lines[-1] == "error: seed -1 must be >= 0", r.stderr[-1500:]
+        assert not any("Traceback" in line for line in lines)
+
+
+def test_report_on_an_empty_store_leaves_no_folder(empty_home, capsys):
+    assert run_cli("report", "--preset", "headroom") == 2
+    assert not (empty_home / "reports").exists()
+
+
+def test_damage_inside_a_cached_demo_file_is_caught_and_regenerated(tmp_path):
+    from harness import demos
+    from harness.registry import SUITES, load_plugins
+
+    load_plugins()
+    suite = SUITES.get("dmc-point-mass").cls()
+    tasks = suite.tasks()[:1]
+    trajs, _, path = demos.build_or_load(suite, tasks, 1, 16, tmp_path, log=lambda s: None)
+    original = trajs[0].actions.copy()
+    raw = bytearray(path.read_bytes())
+    # Overwrite bytes inside the (uncompressed) actions dataset: HDF5 reads it back without error.
+    with __import__("h5py").File(path, "r") as f:
+        offset = f["data/demo_0/actions"].id.get_offset()
+    raw[offset : offset + 16] = np.full(4, 1e30, np.float32).tobytes()
+    path.write_bytes(bytes(raw))
+    with __import__("h5py").File(path, "r") as f:
+        assert not np.array_equal(f["data/demo_0/actions"][()], original)  # damage HDF5 does not notice
+    lines = []
+    trajs, _, _ = demos.build_or_load(suite, tasks, 1, 16, tmp_path, log=lines.append)
+    assert any("checksum" in s and "regenerating" in s for s in lines), lines
+    assert np.array_equal(trajs[0].actions, original)
