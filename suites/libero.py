@@ -31,6 +31,13 @@ class LiberoConfig(SuiteConfig):
 
     max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
     fast_render: bool = True  # reflections off, offscreen buffer sized to the image, 512 shadow map
+    object_yaw: float = 0.4  # initial yaw of each object (plates excepted) drawn in [-object_yaw, object_yaw] rad
+
+    def validate(self) -> None:
+        from harness.errors import UsageError
+
+        if not 0.0 <= self.object_yaw <= 0.785:
+            raise UsageError(f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)")
 
 
 def _obj(name: str, kind: str, xy: tuple[float, float], colour: str = "white", **extra: Any) -> dict[str, Any]:

@@ -256,7 +256,8 @@ class RobosuiteTaskEnv(gym.Env):
             n = o["name"]
             # A distractor goes anywhere on the table clear of every object placed so far.
             xy = place(n, slots, rng, jitter, ([-0.2, -0.25], [0.22, 0.25]), taken, gap=0.09)
-            yaw = rng.uniform(-0.4, 0.4) if o["kind"] != "plate" else 0.0
+            limit = self.suite.cfg.object_yaw
+            yaw = rng.uniform(-limit, limit) if o["kind"] != "plate" else 0.0
             z = self.rs.resting_z(n)
             quat = Rotation.from_euler("z", yaw).as_quat()  # xyzw
             layout[n] = (np.array([xy[0], xy[1], z]), np.array([quat[3], quat[0], quat[1], quat[2]]))

@@ -165,3 +165,21 @@ def test_random_shift_translates_images_and_resumes_exactly():
     c = shifted.next()["images"]
     shifted.load_state_dict(state)
     assert torch.equal(c, shifted.next()["images"])
+
+
+def test_cyclic_arrangements_are_the_rotations_of_the_slots():
+    from suites.layout import shuffled_slots
+
+    objs = [{"name": n, "xy": (float(i), 0.0)} for i, n in enumerate("abcde")]
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(200):
+        slots = shuffled_slots(objs, [list("abcde")], rng, "cyclic")
+        order = tuple(int(slots[n][0]) for n in "abcde")
+        assert order in {tuple(np.roll(np.arange(5), k)) for k in range(5)}
+        seen.add(order)
+    assert len(seen) == 5  # every rotation, and only those
+    anyperm = {tuple(int(v[0]) for v in shuffled_slots(objs, [list("abcde")], rng).values()) for _ in range(200)}
+    assert len(anyperm) > 5
+    with pytest.raises(ValueError, match="cyclic"):
+        shuffled_slots(objs, [list("abcde")], rng, "sorted")

@@ -98,6 +98,16 @@ def test_object_layout_shuffles_with_the_initial_state():
     assert len(set(where)) > 1
 
 
+def test_object_yaw_bounds_the_initial_yaw():
+    entry = SUITES.get("libero-spatial")
+    env = entry.cls(entry.config_cls(cameras=("agentview",), object_yaw=0.0)).make_env(entry.cls().tasks()[0], 16)
+    try:
+        env.reset(options={"init_index": 3})
+        assert abs(env.unwrapped.rs.yaw("cube_a")) < 1e-3
+    finally:
+        env.close()
+
+
 def test_envs_sharing_a_process_render_their_own_scene():
     """robosuite renders into the current GL context; each env must make its own current first
     (here a dm-control env renders in between, as in a test session or a mixed eval group)."""
