@@ -30,6 +30,9 @@ class TrunkConfig:
     vision_frozen: bool = True  # mobilenet-v2: keep the ImageNet encoder frozen (its projector trains)
     language: str = "learned"  # "learned": word embeddings; "minilm": frozen all-MiniLM-L6-v2 token states
     obs_window: int = 1  # observation frames per step (the current one and obs_window - 1 before it)
+    # False: the proprio token reads zeros, so the policy must locate the robot in its images (a
+    # cloned policy can otherwise key its actions on the end-effector position and ignore the scene).
+    proprio: bool = True
 
     def validate(self) -> None:
         from harness.errors import UsageError
@@ -152,6 +155,7 @@ class Trunk(nn.Module):
             width = self.language(torch.zeros(1, dtype=torch.long))[0].shape[1]
         self.word_pos = nn.Parameter(torch.zeros(1, width, d))
         self.proprio = nn.Linear(spec.obs.state_dim, d)
+        self.use_proprio = cfg.proprio
         layer = nn.TransformerEncoderLayer(d, cfg.n_heads, 4 * d, cfg.dropout, batch_first=True, norm_first=True)
         self.fusion = nn.TransformerEncoder(layer, cfg.fusion_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d)
@@ -184,7 +188,8 @@ class Trunk(nn.Module):
         visual = self.encode_images(self.window_images(batch, imgs)) + self.visual_pos
         embedded, pad = self.language(batch["instruction"])
         words = embedded + self.word_pos[:, : embedded.shape[1]]
-        prop = self.proprio(batch["state"]).unsqueeze(1)
+        state = batch["state"] if self.use_proprio else torch.zeros_like(batch["state"])
+        prop = self.proprio(state).unsqueeze(1)
         tokens = torch.cat([visual, words, prop], 1)
         mask = torch.cat([torch.zeros_like(pad[:, :1]).expand(-1, visual.shape[1]), pad, pad[:, :1] & False], 1)
         fused = self.norm(self.fusion(tokens, src_key_padding_mask=mask))

@@ -81,3 +81,13 @@ def test_instruction_changes_prediction_inputs():
     b = _batch()
     b2 = dict(b, instruction=1 - b["instruction"])
     assert not torch.allclose(m.features(b)["z_q"], m.features(b2)["z_q"])
+
+
+def test_without_proprio_the_state_does_not_reach_the_policy():
+    b = _batch()
+    other = dict(b, state=b["state"] + 3.0)
+    blind = _model(proprio=False).eval()
+    with torch.no_grad():
+        assert torch.equal(blind.loss(b), blind.loss(other))
+        seeing = _model().eval()
+        assert not torch.equal(seeing.loss(b), seeing.loss(other))
