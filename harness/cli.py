@@ -168,7 +168,10 @@ def cmd_server(args) -> int:
 
     from harness.paths import data_dir
 
+    from harness.tracking import prepare_local_store
+
     home = data_dir()
+    prepare_local_store(home)  # migrated under the store's lock before the server opens it
     artifacts = home / "server-artifacts"
     artifacts.mkdir(exist_ok=True)
     cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{home / 'mlflow.db'}",

@@ -25,6 +25,30 @@ def tracking_uri(data_dir: Path) -> str:
     return uri or f"sqlite:///{(data_dir / 'mlflow.db').resolve()}"
 
 
+def prepare_local_store(data_dir: Path) -> None:
+    """Create (migrate) the data directory's sqlite store under its lock, creating no experiment:
+    ``harness server`` calls it before serving, so cells that open the file directly at the same
+    moment never race the server's own migrations."""
+    from filelock import FileLock
+    from mlflow.tracking import MlflowClient
+
+    db = (data_dir / "mlflow.db").resolve()
+    with FileLock(str(db) + ".lock"):
+        try:
+            MlflowClient(f"sqlite:///{db}").search_experiments(max_results=1)
+        except Exception as exc:
+            raise _unopenable(db, None, exc) from exc
+
+
+def _unopenable(db: Path | None, uri: str | None, exc: Exception) -> HarnessError:
+    """One line for a store that cannot be opened: a damaged file, a server that is not there."""
+    where = f"tracking store {db}" if db is not None else f"tracking server {uri}"
+    hint = "move it aside or set HARNESS_HOME to another folder" if db is not None else \
+        "start it with `harness server` or unset MLFLOW_TRACKING_URI"
+    first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+    return HarnessError(f"{where} cannot be opened ({type(exc).__name__}: {first}); {hint}")
+
+
 class Tracker:
     """One experiment in one tracking store; creates, reopens, logs to and ends runs."""
 
@@ -54,11 +78,7 @@ class Tracker:
             self.client = MlflowClient(self.uri)
             exp = self.client.get_experiment_by_name(experiment)
         except Exception as exc:  # a damaged file, a server that is not there
-            where = f"tracking store {db}" if db is not None else f"tracking server {self.uri}"
-            hint = "move it aside or set HARNESS_HOME to another folder" if db is not None else \
-                "start it with `harness server` or unset MLFLOW_TRACKING_URI"
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
-            raise HarnessError(f"{where} cannot be opened ({type(exc).__name__}: {first}); {hint}") from exc
+            raise _unopenable(db, self.uri, exc) from exc
         if exp is not None:
             self.experiment_id = exp.experiment_id
             return
