@@ -98,3 +98,32 @@ def tracker():
     from harness.tracking import Tracker
 
     return Tracker(data_dir())
+
+
+def checkpoint_step(home: Path) -> int:
+    """The step of the newest readable training checkpoint under ``home`` (0: none yet)."""
+    import torch
+
+    steps = []
+    for p in home.glob("checkpoints/*/*/last.pt"):
+        try:
+            steps.append(torch.load(p, weights_only=True)["step"])
+        except Exception:  # being written
+            pass
+    return max(steps, default=0)
+
+
+def interrupt_cell(home: Path, args: list[str], at_step: int, sig: int, after_s: float = 0.0) -> tuple[int, str]:
+    """Start ``harness <args>`` in a subprocess, send ``sig`` once a checkpoint at ``at_step`` or
+    later exists (and ``after_s`` more seconds passed); return its exit code and stderr."""
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=dict(os.environ),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while checkpoint_step(home) < at_step and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(after_s)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    return proc.returncode, err

@@ -1,15 +1,11 @@
 """End-to-end cells on the real dm-control simulator, logged to a real MLflow store."""
 import json
-import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from conftest import REPO, SMOKE, run_cli, tracker
+from conftest import SMOKE, checkpoint_step, interrupt_cell, run_cli, tracker
 
 ARTIFACTS = {"config.json", "protocol.json", "episodes.csv", "policy.safetensors", "videos"}
 
@@ -88,30 +84,12 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     assert all(row.split(",")[4] == "1" for row in rows)
 
 
-def _checkpoint_step(home: Path) -> int:
-    import torch
-
-    steps = []
-    for p in home.glob("checkpoints/*/*/last.pt"):
-        try:
-            steps.append(torch.load(p, weights_only=False)["step"])
-        except Exception:
-            pass
-    return max(steps, default=0)
-
-
 def test_killed_cell_resumes_to_the_same_metrics(home):
     args = ["run", *SMOKE, "--method", "pseudoaction", "--set", "train.steps=240", "--set", "train.checkpoint_every=40",
             "--set", "eval.episodes_per_task=1"]
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=dict(os.environ),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 240
-    while _checkpoint_step(home) < 80 and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    at_kill = _checkpoint_step(home)
-    assert proc.returncode == 130, err[-2000:]
+    code, err = interrupt_cell(home, args, 80, signal.SIGTERM)
+    at_kill = checkpoint_step(home)
+    assert code == 130, err[-2000:]
     assert 80 <= at_kill < 240
     killed = _runs("KILLED")
     assert len(killed) == 1 and not _runs("FINISHED")

@@ -2,16 +2,14 @@
 import os
 import shutil
 import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, SMOKE, harness_subprocess, run_cli, tracker
+from conftest import REPO, SMOKE, checkpoint_step, harness_subprocess, interrupt_cell, run_cli, tracker
 
 sys.path.insert(0, str(REPO / "benchmarks"))
 import concurrent_cells  # noqa: E402
@@ -102,32 +100,15 @@ def test_resume_with_every_checkpoint_corrupt_stops_with_one_line(home, capsys):
     assert t.client.get_run(run_id).info.status != "FINISHED"
 
 
-def _latest_checkpoint_step(home: Path) -> int:
-    steps = []
-    for p in home.glob("checkpoints/*/*/last.pt"):
-        try:
-            steps.append(torch.load(p, weights_only=True)["step"])
-        except Exception:  # being written
-            pass
-    return max(steps, default=0)
-
-
 def test_sigint_then_resume_logs_every_step_once(home):
     args = ["run", *SMOKE, "--set", "train.steps=200", "--set", "train.checkpoint_every=40",
             "--set", "eval.episodes_per_task=1"]
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=dict(os.environ),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 240
-    while _latest_checkpoint_step(home) < 40 and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.3)  # some steps past the checkpoint
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err[-2000:]
+    code, err = interrupt_cell(home, args, 40, signal.SIGINT, after_s=0.3)  # some steps past the checkpoint
+    assert code == 130, err[-2000:]
     t = tracker()
     (run,) = t.client.search_runs([t.experiment_id])
     assert run.info.status == "KILLED"
-    at_kill = _latest_checkpoint_step(home)
+    at_kill = checkpoint_step(home)
     logged = [m.step for m in t.client.get_metric_history(run.info.run_id, "train/loss")]
     assert max(logged, default=0) <= at_kill  # nothing past the last checkpoint was flushed
 
