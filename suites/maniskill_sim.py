@@ -353,9 +353,10 @@ class ManiSkillTaskEnv(gym.Env):
         # A distractor goes anywhere clear of what is placed (and, with a cabinet, of its front).
         taken = [np.array([CABINET_X - 0.2, y]) for y in (-0.1, 0.0, 0.1)] if p.get("cabinet") else []
         region = ([-0.25, -0.3], [-0.05, 0.3]) if p.get("cabinet") else ([-0.15, -0.22], [0.15, 0.22])
+        limit = self.suite.cfg.object_yaw
         for o in self.ms.spec["objects"]:
             xy = place(o["name"], slots, rng, jitter, region, taken, gap=0.08)
-            layout["objects"][o["name"]] = (float(xy[0]), float(xy[1]), float(rng.uniform(-0.3, 0.3)))
+            layout["objects"][o["name"]] = (float(xy[0]), float(xy[1]), float(rng.uniform(-limit, limit)))
         if p.get("cabinet"):
             layout["cabinet_xy"] = (CABINET_X + rng.uniform(-0.015, 0.015), rng.uniform(-0.03, 0.03))
             layout["drawers"] = [float(rng.uniform(*p["start_opening"][side])) for side in DRAWER_Y]

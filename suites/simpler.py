@@ -27,6 +27,7 @@ class SimplerConfig(SuiteConfig):
     # Layouts of the shuffled scenes (pick, move): "all" permutations of the objects over their
     # slots, or "cyclic": the n rotations only, a fixed set of configurations as SIMPLER's scenes have.
     arrangements: str = "all"
+    object_yaw: float = 0.3  # initial yaw of each object drawn in [-object_yaw, object_yaw] rad
 
     def validate(self) -> None:
         from harness.errors import UsageError
@@ -34,6 +35,8 @@ class SimplerConfig(SuiteConfig):
 
         if self.arrangements not in ARRANGEMENTS:
             raise UsageError(f"unknown suite.arrangements {self.arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
+        if not 0.0 <= self.object_yaw <= 0.785:
+            raise UsageError(f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)")
 
 
 def _obj(name: str, kind: str, colour: str, xy: tuple[float, float]) -> dict[str, Any]:
