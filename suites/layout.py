@@ -17,12 +17,13 @@ def shuffled_slots(objects: list[dict[str, Any]], shuffle: list[list[str]], rng:
 
     ``arrangements``: "all" draws any permutation of a group; "cyclic" one of its n rotations, so a
     suite has a fixed set of n layouts (each object in each slot once), as SIMPLER's scenes have
-    a fixed set of object configurations.
+    a fixed set of object configurations; "fixed" keeps every object in its own slot (one layout,
+    varied by jitter only) and draws nothing.
     """
     if arrangements not in ARRANGEMENTS:
         raise ValueError(f"unknown arrangements {arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
     slots = {o["name"]: np.array(o["xy"], np.float64) for o in objects}
-    for group in shuffle:
+    for group in shuffle if arrangements != "fixed" else []:
         n = len(group)
         perm = rng.permutation(n) if arrangements == "all" else np.roll(np.arange(n), int(rng.integers(n)))
         base = [slots[name].copy() for name in group]
@@ -31,7 +32,7 @@ def shuffled_slots(objects: list[dict[str, Any]], shuffle: list[list[str]], rng:
     return slots
 
 
-ARRANGEMENTS = ("all", "cyclic")
+ARRANGEMENTS = ("all", "cyclic", "fixed")
 
 
 def place(name: str, slots: dict[str, np.ndarray], rng: np.random.Generator, jitter: float,

@@ -25,7 +25,8 @@ class SimplerConfig(SuiteConfig):
 
     max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
     # Layouts of the shuffled scenes (pick, move): "all" permutations of the objects over their
-    # slots, or "cyclic": the n rotations only, a fixed set of configurations as SIMPLER's scenes have.
+    # slots, "cyclic": the n rotations only, a fixed set of configurations as SIMPLER's scenes have,
+    # or "fixed": one layout (every object in its own slot, jitter only).
     arrangements: str = "all"
     object_yaw: float = 0.3  # initial yaw of each object drawn in [-object_yaw, object_yaw] rad
 

@@ -181,5 +181,9 @@ def test_cyclic_arrangements_are_the_rotations_of_the_slots():
     assert len(seen) == 5  # every rotation, and only those
     anyperm = {tuple(int(v[0]) for v in shuffled_slots(objs, [list("abcde")], rng).values()) for _ in range(200)}
     assert len(anyperm) > 5
+    state = rng.bit_generator.state
+    fixed = shuffled_slots(objs, [list("abcde")], rng, "fixed")
+    assert [int(fixed[n][0]) for n in "abcde"] == [0, 1, 2, 3, 4]  # every object in its own slot
+    assert rng.bit_generator.state == state  # and nothing drawn
     with pytest.raises(ValueError, match="cyclic"):
         shuffled_slots(objs, [list("abcde")], rng, "sorted")
