@@ -98,6 +98,14 @@ class Backbone(nn.Module, ABC):
         """Per-token visual features (B, N, d) of (B, cameras, H, W, 3) uint8 images, before
         any fusion with language (what a frozen visual encoder h(o) is built from)."""
 
+    def instruction_features(self, instruction: torch.Tensor) -> torch.Tensor:
+        """``z_q`` (K, d) of instruction ids without any image (a method contrasts a frame with
+        every instruction of the suite). Backbones on the shared trunk have it; others may add it."""
+        trunk = getattr(self, "trunk", None)
+        if trunk is None or not hasattr(trunk, "instruction_features"):
+            raise NotImplementedError(f"{type(self).__name__} does not expose instruction features")
+        return trunk.instruction_features(instruction)
+
     @abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
         """Named parameter groups: ``semantic`` (vision / vision-language) and ``action``."""

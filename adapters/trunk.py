@@ -193,16 +193,24 @@ class Trunk(nn.Module):
         tokens = torch.cat([visual, words, prop], 1)
         mask = torch.cat([torch.zeros_like(pad[:, :1]).expand(-1, visual.shape[1]), pad, pad[:, :1] & False], 1)
         fused = self.norm(self.fusion(tokens, src_key_padding_mask=mask))
-        keep = (~pad).unsqueeze(-1).float()
-        z_q = (embedded * keep).sum(1) / keep.sum(1).clamp(min=1)
+        z_q = _mean_words(embedded, pad)
         start = self.n_visual * (self.window - 1)  # the current frame's tokens come last
         vis = fused[:, start : start + self.n_visual]
         attn = torch.softmax((self.pool_key(vis) @ z_q.unsqueeze(-1)).squeeze(-1) / vis.shape[-1] ** 0.5, -1)
         z_o = (attn.unsqueeze(-1) * vis).sum(1)
         return {"tokens": fused, "mask": mask, "z_q": z_q, "z_o": z_o, "visual_tokens": vis}
 
+    def instruction_features(self, instruction: torch.Tensor) -> torch.Tensor:
+        """z_q (K, d) of instruction ids alone (the same embedding ``forward`` returns)."""
+        return _mean_words(*self.language(instruction))
+
     def semantic_parameters(self) -> list[nn.Parameter]:
         return list(self.parameters())
+
+
+def _mean_words(embedded: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    keep = (~pad).unsqueeze(-1).float()
+    return (embedded * keep).sum(1) / keep.sum(1).clamp(min=1)
 
 
 FEATURE_KEYS = ("z_q", "z_o", "visual_tokens")

@@ -1,4 +1,8 @@
-"""Training-step time of each method against `supervised`, same backbone and batches, one run.
+"""Training cost of each method against `supervised`, same backbone and batches, one run.
+
+- step: the method's last-stage step (every stage fraction set to 0), per step;
+- cell: a whole training schedule of ``--steps`` steps with the method's own stage fractions
+  (SemiVLA's supervised warm-up, its stage 2 and 3), which is what a cell's training time follows.
 
 Run: .venv/bin/python benchmarks/bench_methods.py [--steps 30] [--image-size 64]
 """
@@ -26,7 +30,7 @@ def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
     return out
 
 
-def step_time(method_name: str, backbone: str, steps: int, size: int, repeats: int = 3) -> float:
+def make(method_name: str, backbone: str, steps: int, size: int, last_stage: bool):
     torch.manual_seed(0)
     spec = PolicySpec(ObsSpec(("fixed",), size, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
                       tuple(f"instruction {i}" for i in range(8)))
@@ -35,13 +39,21 @@ def step_time(method_name: str, backbone: str, steps: int, size: int, repeats: i
     model.set_action_stats(np.random.default_rng(0).uniform(-1, 1, (500, 2)))
     m_entry = METHODS.get(method_name)
     cfg = m_entry.config_cls()
-    for field in ("warmup_fraction", "bpa_start_fraction"):  # time the full (last-stage) step
-        if hasattr(cfg, field):
+    for field in ("warmup_fraction", "bpa_start_fraction"):  # the full (last-stage) step
+        if last_stage and hasattr(cfg, field):
             setattr(cfg, field, 0.0)
-    method = m_entry.cls(model, cfg, OptimConfig(total_steps=steps))
+    return m_entry.cls(model, cfg, OptimConfig(total_steps=steps))
+
+
+def _batches(size: int) -> tuple[list[dict], list[dict]]:
     g = torch.Generator().manual_seed(0)
-    lab = [batch(32, size, g, True) for _ in range(4)]
-    unl = [batch(32, size, g, False) for _ in range(4)]
+    return [batch(32, size, g, True) for _ in range(4)], [batch(32, size, g, False) for _ in range(4)]
+
+
+def step_time(method_name: str, backbone: str, steps: int, size: int, repeats: int = 3) -> float:
+    """Seconds per last-stage step, best of ``repeats``."""
+    method = make(method_name, backbone, steps, size, last_stage=True)
+    lab, unl = _batches(size)
     method.train_step(lab[0], unl[0], 0)  # warm caches
     best = float("inf")
     for _ in range(repeats):  # best of a few: this machine's timings scatter by 10-20% run to run
@@ -49,6 +61,22 @@ def step_time(method_name: str, backbone: str, steps: int, size: int, repeats: i
         for s in range(1, steps + 1):
             method.train_step(lab[s % 4], unl[s % 4] if method.uses_unlabeled else None, s)
         best = min(best, (time.perf_counter() - t) / steps)
+    return best
+
+
+def cell_time(method_name: str, backbone: str, steps: int, size: int, repeats: int = 3) -> float:
+    """Seconds for a whole ``steps``-step schedule with the method's own stages, best of ``repeats``
+    (a fresh method each time: the stages run from step 0)."""
+    lab, unl = _batches(size)
+    best = float("inf")
+    for _ in range(repeats):
+        method = make(method_name, backbone, steps, size, last_stage=False)
+        method.train_step(lab[0], None, 0)  # warm caches without starting a stage early
+        method = make(method_name, backbone, steps, size, last_stage=False)
+        t = time.perf_counter()
+        for s in range(steps):
+            method.train_step(lab[s % 4], unl[s % 4] if method.uses_unlabeled else None, s)
+        best = min(best, time.perf_counter() - t)
     return best
 
 
@@ -61,9 +89,12 @@ if __name__ == "__main__":
     load_plugins()
     torch.set_num_threads(2)
     base = step_time("supervised", args.backbone, args.steps, args.image_size)
-    print(f"{'supervised':<14} {1000 * base:7.1f} ms/step  1.00x")
+    base_cell = cell_time("supervised", args.backbone, args.steps, args.image_size)
+    print(f"{'method':<14} {'last-stage step':>16} {'step ratio':>10} {'cell ratio':>10}")
+    print(f"{'supervised':<14} {1000 * base:13.1f} ms {1.0:9.2f}x {1.0:9.2f}x")
     for name in METHODS.names():
         if name == "supervised" or not METHODS.get(name).cls.trains:
             continue
         t = step_time(name, args.backbone, args.steps, args.image_size)
-        print(f"{name:<14} {1000 * t:7.1f} ms/step  {t / base:.2f}x")
+        c = cell_time(name, args.backbone, args.steps, args.image_size)
+        print(f"{name:<14} {1000 * t:13.1f} ms {t / base:9.2f}x {c / base_cell:9.2f}x", flush=True)

@@ -33,6 +33,8 @@ class ConstantPolicy:
     """A policy that always returns the same action: the harness's own cost, without a model."""
 
     execute_steps = 1
+    obs_window = 1  # what the evaluation reads of a backbone: one frame, no history, chunks of one
+    temporal_ensemble = None
 
     def __init__(self, dim: int) -> None:
         self.dim = dim

@@ -173,6 +173,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             metrics.update(success_metrics(records))
             tracker.log_metrics(metrics, step=cfg.train.steps)
             write_artifacts(out, cfg, records, method, suite)
+            write_selection_plot(out, diagnose, f"{cfg.method} / {cfg.backbone} / {cfg.suite}, seed {cfg.seed}")
             tracker.log_artifacts([(p, p.name if p.is_dir() else None) for p in sorted(out.iterdir())])
     return CellResult(run_id, records, metrics, chash)
 
@@ -234,8 +235,10 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
 class PseudoDiagnostics:
     """Pseudo-action quality against the hidden actions, on a fixed subset of unlabelled frames.
 
-    Lives in the harness: the method only returns its pseudo-actions; the comparison with the
-    true actions happens here. Errors are in the backbone's normalised [-1, 1] units.
+    Lives in the harness: the method only returns its pseudo-actions (and, where it filters or
+    weights them, its per-frame score); the comparison with the true actions happens here. Errors
+    are in the backbone's normalised [-1, 1] units. ``last`` keeps the latest (score, error) pairs
+    for the run's scatter artifact.
     """
 
     def __init__(self, unlabeled: UnlabeledDataset, hidden: HiddenActions, normalizer, seed: int,
@@ -246,6 +249,7 @@ class PseudoDiagnostics:
         self.batch = unlabeled.batch(self.idx)
         self.truth = torch.from_numpy(hidden.lookup(self.batch["traj_index"], self.batch["t"]))
         self.normalizer = normalizer
+        self.last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # score, error, accepted
 
     def __call__(self, method: Method) -> dict[str, float]:
         with torch.no_grad():
@@ -256,8 +260,56 @@ class PseudoDiagnostics:
         acc = labels.accepted.bool()
         out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean())}
         if acc.any():
-            out["pseudo/action_error_accepted"] = float(err[acc].mean())
+            out["pseudo/error_accepted"] = float(err[acc].mean())
+        if (~acc).any():
+            out["pseudo/error_rejected"] = float(err[~acc].mean())
+        if labels.score is not None:
+            score = labels.score.detach().float().numpy()
+            out.update(selection_metrics(score, err.numpy()))
+            self.last = (score, err.numpy(), acc.numpy())
         return out
+
+
+def selection_metrics(score: np.ndarray, error: np.ndarray) -> dict[str, float]:
+    """How well a per-frame score picks good pseudo-actions: Spearman(score, error) (negative is
+    good) and the AUROC of the score for "error below the median" (0.5: no better than chance).
+    A constant score ranks nothing: both are NaN then, not a made-up 0 or 0.5."""
+    from scipy.stats import rankdata, spearmanr
+
+    if np.ptp(score) == 0 or np.ptp(error) == 0:
+        return {"pseudo/selection_spearman": float("nan"), "pseudo/selection_auroc": float("nan")}
+    good = error < np.median(error)
+    n1, n0 = int(good.sum()), int((~good).sum())
+    ranks = rankdata(score)  # ties share their mean rank: the Mann-Whitney form of the AUROC
+    auroc = (ranks[good].sum() - n1 * (n1 + 1) / 2) / (n1 * n0) if n1 and n0 else float("nan")
+    return {"pseudo/selection_spearman": float(spearmanr(score, error).statistic), "pseudo/selection_auroc": float(auroc)}
+
+
+def write_selection_plot(out: Path, diagnose: PseudoDiagnostics | None, title: str) -> None:
+    """``selection.png`` / ``selection.csv``: the method's score against the true pseudo-action error
+    on the diagnostic frames at the end of training (only for methods that score their frames)."""
+    if diagnose is None or diagnose.last is None:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    score, error, acc = diagnose.last
+    with open(out / "selection.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["score", "error", "accepted"])
+        writer.writerows(zip(score.tolist(), error.tolist(), acc.astype(int).tolist()))
+    fig, ax = plt.subplots(figsize=(4.8, 3.6))
+    ax.scatter(score[acc], error[acc], s=6, label="accepted")
+    ax.scatter(score[~acc], error[~acc], s=6, label="rejected")
+    ax.set_xlabel("method's score (higher: trusted)")
+    ax.set_ylabel("pseudo-action error (normalised L1)")
+    ax.set_title(title, fontsize=8)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "selection.png", dpi=110)
+    plt.close(fig)
 
 
 def success_metrics(records: list[EpisodeRecord]) -> dict[str, float]:

@@ -39,7 +39,7 @@ class TrainConfig:
 
     steps: int = 1500
     batch_size: int = 32
-    unlabeled_batch_size: int = 32
+    unlabeled_batch_size: int = 32  # FixMatch's mu = unlabeled_batch_size / batch_size (1 here; Sohn et al. use 7)
     lr: float = 5e-4
     schedule: str = "constant"  # after warm-up: "constant" or "cosine" (decays to 0 at the last step)
     warmup_steps: int = 0  # linear learning-rate warm-up

@@ -247,20 +247,26 @@ def gap_table(table: Table, runs: list[CellRun]) -> dict[tuple[str, str], float]
     return out
 
 
+# Spearman(score, true pseudo-action error) of the method's per-frame score: negative is good.
+SELECTION_COLUMNS = [("Selection rho", "pseudo/selection_spearman", lambda v: f"{v:+.2f}")]
+
 EXTRA_METRICS = {  # per preset kind: (header, metric, formatter)
     "efficiency": [("Trainable", "trainable_params", lambda v: f"{v / 1e6:.3f}M"),
                    ("Ratio", "trainable_ratio", lambda v: f"{100 * v:.2f}%"),
                    ("Train time", "train_time_s", lambda v: f"{v / 60:.1f} min"),
                    ("Weights", "model_mb", lambda v: f"{v:.2f} MB"),
                    ("Peak RSS", "peak_rss_mb", lambda v: f"{v / 1024:.2f} GB")],
-    "reliability": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}")],
+    "reliability": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"),
+                    *SELECTION_COLUMNS],
     "teacher": [("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
-                ("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}")],
+                ("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"), *SELECTION_COLUMNS],
+    "suite": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"), *SELECTION_COLUMNS],
 }
 
 
 def row_metric(runs: list[CellRun], row: str, metric: str) -> float | None:
     vals = [r.metrics[metric] for r in runs if r.spec.row == row and metric in r.metrics]
+    vals = [v for v in vals if not np.isnan(v)]  # NaN: the metric was undefined in that run
     return float(np.mean(vals)) if vals else None
 
 
@@ -374,7 +380,8 @@ def _fmt(e: Estimate) -> tuple[str, str]:
 
 def _table_lines(table: Table, runs: list[CellRun], kind: str) -> tuple[list[str], list[tuple[str, list]]]:
     """Header and (group, [row label, *(text, ci, rank) | str]) lines shared by every format."""
-    extra = EXTRA_METRICS.get(kind, [])
+    # a column no row has a value for (no method of this table filters its pseudo-actions) is left out
+    extra = [e for e in EXTRA_METRICS.get(kind, []) if any(row_metric(runs, row, e[1]) is not None for _, row in table.rows)]
     header = ["Method", "Labels", *table.columns, *(h for h, _, _ in extra)]
     body = []
     for group, row in table.rows:

@@ -50,6 +50,9 @@ class PseudoLabels:
 
     actions: torch.Tensor  # (B, A) suite units, first step of the chunk
     accepted: torch.Tensor  # (B,) bool
+    # (B,) the per-frame score the method filters or weights by (higher: trusted more); None for a
+    # method that trusts every pseudo-action alike. The harness correlates it with the true error.
+    score: torch.Tensor | None = None
 
 
 def probe_batch(backbone: Backbone) -> dict:

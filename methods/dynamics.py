@@ -43,15 +43,26 @@ class PairEncoder(nn.Module):
         return self.head(h if extra is None else torch.cat([h, extra], -1))
 
 
-class InverseDynamics(nn.Module):
-    """a_t (normalised, horizon 1) from two consecutive observations and their proprio states."""
+IDM_INPUTS = ("frames", "frames+state")
 
-    def __init__(self, cameras: int, state_dim: int, action_dim: int, size: int = 32) -> None:
+
+class InverseDynamics(nn.Module):
+    """a_t (normalised, horizon 1) from two consecutive observations.
+
+    ``inputs="frames"`` (VPT's IDM) sees the two frames only; ``"frames+state"`` also sees the
+    proprio states s_t, s_{t+1}, which on a torque-driven robot whose state has joint velocities
+    nearly determine the action, so that IDM is closer to reading the label than inferring it.
+    """
+
+    def __init__(self, cameras: int, state_dim: int, action_dim: int, size: int = 32, inputs: str = "frames") -> None:
         super().__init__()
-        self.net = PairEncoder(3 * cameras, action_dim, size, extra_dim=2 * state_dim)
+        if inputs not in IDM_INPUTS:
+            raise ValueError(f"unknown IDM inputs {inputs!r}; valid: {', '.join(IDM_INPUTS)}")
+        self.with_state = inputs == "frames+state"
+        self.net = PairEncoder(3 * cameras, action_dim, size, extra_dim=2 * state_dim if self.with_state else 0)
 
     def forward(self, batch: dict) -> torch.Tensor:
-        extra = torch.cat([batch["state"], batch["next_state"]], -1)
+        extra = torch.cat([batch["state"], batch["next_state"]], -1) if self.with_state else None
         return torch.tanh(self.net(batch["images"], batch["next_images"], extra))
 
 

@@ -17,7 +17,7 @@ from methods.views import ViewConfig, strong_view, weak_view, with_images
 class FixMatchConfig(ViewConfig):
     """Confidence threshold and unlabelled weight; view strengths from ViewConfig."""
 
-    threshold: float = 0.7  # on the head's confidence (token heads: mean probability of the chosen bins)
+    threshold: float = 0.95  # on the head's confidence (token heads: mean probability of the chosen bins); Sohn et al.'s 0.95
     lambda_u: float = 1.0
     warmup_fraction: float = 0.2  # labelled-only steps first, so early pseudo-actions are not noise
     # After a smoke cell's few steps no head is 0.7 confident anywhere: the mask would keep nothing
@@ -41,13 +41,13 @@ class FixMatch(Method):
         super().__init__(student, cfg, optim)
         self.warmup_steps = int(cfg.warmup_fraction * optim.total_steps)
 
-    def label(self, weak: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """Pseudo-actions of the current model (no gradient) and the threshold mask."""
+    def label(self, weak: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Pseudo-actions of the current model (no gradient), the threshold mask, the confidence."""
         was_training = self.student.training
         self.student.eval()
         pred = self.student.predict(weak)
         self.student.train(was_training)
-        return pred.actions, confidence_mask(pred.confidence, self.cfg.threshold, pred.actions.shape[0])
+        return pred.actions, confidence_mask(pred.confidence, self.cfg.threshold, pred.actions.shape[0]), pred.confidence
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         self.student.train()
@@ -57,7 +57,7 @@ class FixMatch(Method):
             weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, self.generator))
             strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, self.generator,
                                                         unlabeled.get("next_images")))
-            actions, mask = self.label(weak)
+            actions, mask, _ = self.label(weak)
             loss_u = weighted_mean(self.student.loss(pseudo_batch(strong, actions)), mask)
             loss = loss + self.cfg.lambda_u * loss_u
             out.update(loss_unsup=float(loss_u.detach()), accept_ratio=float(mask.mean()))
@@ -65,5 +65,5 @@ class FixMatch(Method):
         return out
 
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
-        actions, mask = self.label(unlabeled)
-        return PseudoLabels(actions[:, 0], mask.bool())
+        actions, mask, confidence = self.label(unlabeled)
+        return PseudoLabels(actions[:, 0], mask.bool(), confidence)

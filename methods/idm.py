@@ -9,7 +9,8 @@ import torch.nn.functional as F
 
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels
-from methods.dynamics import InverseDynamics
+from harness.errors import UsageError
+from methods.dynamics import IDM_INPUTS, InverseDynamics
 from methods.ssl import pseudo_batch
 
 
@@ -21,6 +22,11 @@ class IDMPseudoConfig:
     lambda_u: float = 1.0
     idm_lr: float = 1e-3
     idm_image_size: int = 32
+    inputs: str = "frames"  # "frames" (VPT) or "frames+state" (also s_t, s_t+1: near the label on dm-control)
+
+    def validate(self) -> None:
+        if self.inputs not in IDM_INPUTS:
+            raise UsageError(f"unknown method.inputs {self.inputs!r}; valid: {', '.join(IDM_INPUTS)}")
 
 
 @METHODS.register("idm-pseudo")
@@ -37,7 +43,8 @@ class IDMPseudo(Method):
     def __init__(self, student, cfg: IDMPseudoConfig, optim) -> None:
         super().__init__(student, cfg, optim)
         spec = student.spec
-        self.idm = InverseDynamics(len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim, cfg.idm_image_size)
+        self.idm = InverseDynamics(len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim, cfg.idm_image_size,
+                                   inputs=cfg.inputs)
         self.idm_opt = torch.optim.AdamW(self.idm.parameters(), lr=cfg.idm_lr, weight_decay=1e-4)
         self.warmup_steps = int(round(cfg.warmup_fraction * optim.total_steps))
 

@@ -38,10 +38,10 @@ class PseudoAction(Method):
         self.warmup_steps = int(round(cfg.warmup_fraction * optim.total_steps))
         self.teacher = None
 
-    def _label(self, unlabeled: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    def _label(self, unlabeled: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         pred = self.teacher.predict(unlabeled)
         conf = pred.confidence if pred.confidence is not None else torch.ones(pred.actions.shape[0])
-        return pred.actions, (conf >= self.cfg.confidence_threshold).float()
+        return pred.actions, (conf >= self.cfg.confidence_threshold).float(), pred.confidence
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         if step >= self.warmup_steps and self.teacher is None:
@@ -51,7 +51,7 @@ class PseudoAction(Method):
         out = {"loss_sup": float(loss_sup.detach())}
         loss = loss_sup
         if self.teacher is not None and unlabeled is not None:
-            actions, keep = self._label(unlabeled)
+            actions, keep, _ = self._label(unlabeled)
             pseudo = dict(unlabeled, actions=actions, action_mask=torch.ones(actions.shape[:2], dtype=torch.bool))
             per_sample = self.student.loss(pseudo)
             loss_u = (per_sample * keep).sum() / keep.sum().clamp(min=1)
@@ -63,8 +63,8 @@ class PseudoAction(Method):
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         if self.teacher is None:
             return None
-        actions, keep = self._label(unlabeled)
-        return PseudoLabels(actions[:, 0], keep.bool())
+        actions, keep, confidence = self._label(unlabeled)
+        return PseudoLabels(actions[:, 0], keep.bool(), confidence)
 
     def extra_state(self) -> dict[str, Any]:
         return {"teacher": None if self.teacher is None else self.teacher.state_dict()}

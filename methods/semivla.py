@@ -5,21 +5,43 @@ Choices the paper leaves open, and why:
 
 - The temporal neighbour for r_act is o_{t+1} (the batch already carries it), not o_{t-1}:
   smoothness is symmetric in time. Actions are compared in the head's normalised [-1, 1] units so
-  ``tau_a`` and ``delta_a`` mean the same on every suite.
+  ``tau_a`` and ``delta_a`` mean the same on every suite. A chunk predicted at t+1 is compared with
+  the one predicted at t shifted by one step (both predict steps t+1 .. t+H-1), and the L1 distance
+  is averaged over those steps, so ``tau_a`` is per step whatever the chunk length H.
+- The action bound is relative to the action range and inclusive: r_act = 0 only for an action
+  outside ``delta_a`` times the range (normalised |a| > delta_a). A saturated action (a clamped
+  head's ±1, a gripper's open/close) lies on the range, not outside it; a strict ``< 1`` rejected
+  93% of a reacher expert's own actions.
 - Token heads (``Prediction.entropy`` present) multiply r_act by (1 - normalised entropy): the
   paper's "entropy of the action-token distribution plus neighbour consistency".
 - h(.) is a frozen snapshot of the student's pre-fusion visual encoder taken when warm-up ends
-  (trained on target images, never updated again), mean-pooled over tokens. F_psi predicts the
-  change h(o_{t+1}) - h(o_t); its error is divided by the batch's mean squared change so
-  r_temp = exp(-err / tau_temp) is scale free. F_psi also trains on labelled frames with their
-  true actions, so r_temp is calibrated on real dynamics rather than only on its own pseudo-labels.
-- L_align: r_vl comes from the student's features on the strong view, so (1 - r_vl) trains the
-  student's grounding; r_temp's term trains F_psi; r_act is a function of the teacher's output, so
-  its term is a logged constant with no gradient (there is nothing differentiable to move).
-- BPA gates: per view, the channel energy profile A = diag(Cov(tokens)) / max diag; the channel
+  (trained on target images, never updated again), mean-pooled over tokens, always of the raw
+  frames (o_t and o_{t+1} in the same view). F_psi predicts the next (h, proprio state) from the
+  current one, the action and z_q: with the frames alone the next image features barely depend on
+  one step's action (their error was the same with the true, a shuffled or a zero action), while
+  the proprio state's change is what the action causes. Its error is the squared error per
+  dimension over the batch's mean squared change of that dimension, averaged within h and within
+  the state and then over the two, so r_temp = exp(-err / tau_temp) is scale free.
+  ``transition_inputs="frames"`` keeps the image features only. F_psi also trains on labelled
+  frames with their true actions; ``reliability/action_sensitivity`` logs its labelled error with
+  shuffled actions over that with the true ones (1: F_psi ignores the action).
+- r_vl contrasts a frame with every instruction of the suite: softmax over instructions k of
+  cos(g(h(o)), z_q^k) / tau_vl, read at the frame's own instruction, with g a linear map of the
+  language-free h(o) into the instruction space. Computed on fused features the instruction leaks
+  into z_o, so L_align raised cos(z_q, z_o) for any frame (mean r_vl 0.35 -> 0.9 within a few
+  hundred steps); a softmax over instructions can only rise by telling the frame's task from the
+  others, and the probabilities of the instructions sum to 1. With one instruction r_vl is 1.
+- L_align: (1 - r_vl) trains g and the student's instruction embeddings (h is frozen); r_temp's
+  term trains F_psi; r_act is a function of the teacher's output, so its term is a logged constant
+  with no gradient (there is nothing differentiable to move).
+- BPA gates: per view (weak: the teacher's tokens, which the pseudo-labelling pass already made;
+  strong: the student's), the channel energy profile A = diag(Cov(tokens)) / max diag; the channel
   gate is 1 - |A_w - A_s| (channels whose energy survives the perturbation), r_ib =
-  exp(-||A_w - A_s|| / tau_ib). A semantic parameter whose first (or last) dimension is the
-  feature width is gated per channel; any other semantic parameter by the gate's mean.
+  exp(-||A_w - A_s|| / tau_ib). Only parameters that live in token channels (linear, attention,
+  layer-norm and embedding weights, and trunk parameters such as position embeddings, whose
+  first or last dimension is the token width) are gated per channel; every other semantic
+  parameter (the vision encoder's convolutions, whose channels are not token channels even when
+  their count matches) by the gate's mean.
 - e_g is the mean self-distillation distance d = d(student(o^s), teacher(o^w)) (the token CE for
   token heads, the head's own loss otherwise), mapped to d / (1 + d) so it lies in [0, 1) like
   omega: raw, a token CE of ~6 nats drove sigmoid(w1 omega - w2 e - w3 v) to ~0 and froze the
@@ -42,6 +64,7 @@ from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
 from methods.views import ViewConfig, cat_batches, cat_observations, next_frame, strong_view, weak_view, with_images
 
 RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")
+TRANSITION_INPUTS = ("frames+state", "frames")
 TEACHER_UPDATES = ("frozen", "ema", "reliability-ema", "bpa")
 
 
@@ -65,6 +88,7 @@ class SemiVLAConfig(ViewConfig):
     tau_a: float = 0.5
     delta_a: float = 1.0
     tau_temp: float = 1.0
+    transition_inputs: str = "frames+state"  # what F_psi predicts: next image features and proprio, or frames only
     ema_decay: float = 0.99  # for ema and reliability-ema
     rho_max: float = 0.05
     rho_rampup_fraction: float = 0.1
@@ -82,6 +106,11 @@ class SemiVLAConfig(ViewConfig):
         bad = [t for t in self.terms() if t not in RELIABILITY_TERMS]
         if bad:
             raise UsageError(f"method.reliability term {bad[0]!r} is unknown; valid terms: {', '.join(RELIABILITY_TERMS)}")
+        if self.transition_inputs not in TRANSITION_INPUTS:
+            raise UsageError(f"method.transition_inputs {self.transition_inputs!r} is unknown; "
+                             f"valid: {', '.join(TRANSITION_INPUTS)}")
+        if self.delta_a <= 0:
+            raise UsageError(f"method.delta_a {self.delta_a:g} must be > 0 (1: the action range)")
         if self.teacher_update not in TEACHER_UPDATES:
             raise UsageError(f"method.teacher_update {self.teacher_update!r} is unknown; valid: {', '.join(TEACHER_UPDATES)}")
         if not 0.0 <= self.warmup_fraction <= self.bpa_start_fraction <= 1.0:
@@ -89,37 +118,57 @@ class SemiVLAConfig(ViewConfig):
 
 
 class TransitionPredictor(nn.Module):
-    """F_psi(h(o_t), a_t, z_q) -> h(o_{t+1}), as a residual on h(o_t)."""
+    """F_psi(x_t, a_t, z_q) -> x_{t+1}, as a residual on x_t, where x = (h(o), proprio state) or h(o)."""
 
-    def __init__(self, d_h: int, d_a: int, d_q: int, hidden: int) -> None:
+    def __init__(self, d_x: int, d_a: int, d_q: int, hidden: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(d_h + d_a + d_q, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(),
-                                 nn.Linear(hidden, d_h))
+        self.net = nn.Sequential(nn.Linear(d_x + d_a + d_q, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(),
+                                 nn.Linear(hidden, d_x))
 
-    def forward(self, h: torch.Tensor, a: torch.Tensor, z_q: torch.Tensor) -> torch.Tensor:
-        return h + self.net(torch.cat([h, a.flatten(1), z_q], -1))
+    def forward(self, x: torch.Tensor, a: torch.Tensor, z_q: torch.Tensor) -> torch.Tensor:
+        return x + self.net(torch.cat([x, a.flatten(1), z_q], -1))
 
 
 # -- reliability terms (pure functions of tensors, unit-tested) ----------------------------------
-def r_vl(z_q: torch.Tensor, z_o: torch.Tensor, tau: float) -> torch.Tensor:
-    return torch.sigmoid(F.cosine_similarity(z_q, z_o, dim=-1) / tau)
+def r_vl(g: torch.Tensor, z_all: torch.Tensor, own: torch.Tensor, tau: float) -> torch.Tensor:
+    """softmax_k(cos(g, z_q^k) / tau) at each frame's own instruction: (B, d) frame embeddings,
+    (K, d) every instruction's embedding, (B,) own instruction ids -> (B,) in [0, 1]."""
+    logits = F.cosine_similarity(g.unsqueeze(1), z_all.unsqueeze(0), dim=-1) / tau
+    return torch.softmax(logits, -1).gather(1, own.long().view(-1, 1)).squeeze(1)
 
 
 def r_act(a_t: torch.Tensor, a_next: torch.Tensor, tau: float, delta: float,
           entropy: torch.Tensor | None = None) -> torch.Tensor:
-    """exp(-||a_t - a_{t+1}||_1 / tau) * 1[||a_t||_inf < delta] (* (1 - entropy) for token heads)."""
-    smooth = torch.exp(-(a_t - a_next).abs().flatten(1).sum(-1) / tau)
-    bounded = (a_t.abs().flatten(1).amax(-1) < delta).float()
+    """exp(-d / tau) * 1[||a_t||_inf <= delta] (* (1 - entropy) for token heads), on normalised
+    (B, H, A) chunks predicted at t and t+1: d is the per-step L1 distance averaged over the H-1
+    steps both chunks predict (the first step when H = 1); the bound is inclusive (a saturated
+    action lies on the range)."""
+    if a_t.dim() == 2:
+        a_t, a_next = a_t.unsqueeze(1), a_next.unsqueeze(1)
+    if a_t.shape[1] > 1:
+        d = (a_t[:, 1:] - a_next[:, :-1]).abs().sum(-1).mean(-1)
+    else:
+        d = (a_t[:, 0] - a_next[:, 0]).abs().sum(-1)
+    smooth = torch.exp(-d / tau)
+    bounded = (a_t.abs().flatten(1).amax(-1) <= delta * (1 + 1e-6)).float()
     out = smooth * bounded
     if entropy is not None:
         out = out * (1 - entropy.clamp(0, 1))
     return out
 
 
-def transition_error(h_next: torch.Tensor, pred: torch.Tensor, h_t: torch.Tensor) -> torch.Tensor:
-    """Per-sample squared error, relative to the batch's mean squared change of h."""
-    scale = (h_next - h_t).pow(2).sum(-1).mean().clamp(min=1e-6)
-    return (h_next - pred).pow(2).sum(-1) / scale
+def transition_error(x_next: torch.Tensor, pred: torch.Tensor, x_t: torch.Tensor,
+                     groups: tuple[int, ...] | None = None) -> torch.Tensor:
+    """Per-sample squared error per dimension over the batch's mean squared change of that
+    dimension, averaged within each group of dimensions (h, state) and then over the groups."""
+    change = (x_next - x_t).pow(2).mean(0)
+    sizes = groups or (x_t.shape[-1],)
+    parts = []
+    for sq, ch in zip((x_next - pred).pow(2).split(sizes, -1), change.split(sizes, -1)):
+        # a dimension that barely moves in this batch must not blow up: floor at 1% of its group's mean
+        scale = ch.clamp(min=1e-2 * float(ch.mean()) + 1e-8)
+        parts.append((sq / scale).mean(-1))
+    return torch.stack(parts, -1).mean(-1)
 
 
 def r_temp(err: torch.Tensor, tau: float) -> torch.Tensor:
@@ -142,10 +191,13 @@ def bottleneck_gate(tokens_w: torch.Tensor, tokens_s: torch.Tensor, tau_ib: floa
     return r_ib, gate
 
 
-def project(delta: torch.Tensor, gate: torch.Tensor | float) -> torch.Tensor:
-    """P(Delta): per-channel gating where a dimension matches the gate's width, else its mean."""
+def project(delta: torch.Tensor, gate: torch.Tensor | float, per_channel: bool = True) -> torch.Tensor:
+    """P(Delta): per-channel gating of a token-channel parameter where a dimension matches the
+    gate's width; the gate's mean for any other parameter (``per_channel=False``)."""
     if not torch.is_tensor(gate):
         return delta * gate
+    if not per_channel:
+        return delta * gate.mean()
     d = gate.shape[0]
     if delta.dim() >= 1 and delta.shape[0] == d:
         return delta * gate.view(d, *[1] * (delta.dim() - 1))
@@ -154,14 +206,32 @@ def project(delta: torch.Tensor, gate: torch.Tensor | float) -> torch.Tensor:
     return delta * gate.mean()
 
 
+def token_channel_params(model: nn.Module, width: int) -> set[str]:
+    """Names of the parameters that live in token channels of ``width``: weights of linear,
+    attention, layer-norm and embedding layers, and a module's own parameters (position
+    embeddings), with the width as first or last dimension. Convolutions and their norms are not."""
+    skip = (nn.Conv1d, nn.Conv2d, nn.Conv3d, nn.BatchNorm1d, nn.BatchNorm2d, nn.GroupNorm)
+    out = set()
+    for mname, mod in model.named_modules():
+        if isinstance(mod, skip):
+            continue
+        for pname, p in mod.named_parameters(recurse=False):
+            if p.dim() >= 1 and width in (p.shape[0], p.shape[-1]):
+                out.add(f"{mname}.{pname}" if mname else pname)
+    return out
+
+
 @torch.no_grad()
 def bpa_update(teacher: dict[str, nn.Parameter], student: dict[str, nn.Parameter], groups: dict[str, list[str]],
-               rho: dict[str, float], gates: dict[str, torch.Tensor | float]) -> None:
-    """xi_g <- xi_g + rho_g * P_g(theta_g - xi_g) for every group g."""
+               rho: dict[str, float], gates: dict[str, torch.Tensor | float],
+               per_channel: set[str] | None = None) -> None:
+    """xi_g <- xi_g + rho_g * P_g(theta_g - xi_g) for every group g (``per_channel``: the names
+    gated per token channel; None: every parameter with a matching dimension)."""
     for g, names in groups.items():
         for name in names:
             xi = teacher[name]
-            xi.add_(rho[g] * project(student[name].detach() - xi, gates[g]))
+            channel = per_channel is None or name in per_channel
+            xi.add_(rho[g] * project(student[name].detach() - xi, gates[g], channel))
 
 
 @METHODS.register("semivla")
@@ -178,7 +248,13 @@ class SemiVLA(Method):
             probe = probe_batch(student)
             d_h = student.image_features(probe["images"]).shape[-1]
             d_q = student.features(probe)["z_q"].shape[-1]
-        self.predictor = TransitionPredictor(d_h, student.action_horizon * spec.action.dim, d_q, cfg.predictor_hidden)
+        d_s = spec.obs.state_dim if cfg.transition_inputs == "frames+state" else 0
+        self.x_groups = (d_h, d_s) if d_s else (d_h,)
+        self.predictor = TransitionPredictor(d_h + d_s, student.action_horizon * spec.action.dim, d_q,
+                                             cfg.predictor_hidden)
+        self.vl_proj = nn.Linear(d_h, d_q)  # g: language-free frame features -> instruction space
+        self.instruction_ids = torch.arange(len(spec.instructions))
+        self.token_params = token_channel_params(student, d_q)
         super().__init__(student, cfg, optim)
         n = optim.total_steps
         self.warmup_steps = int(round(cfg.warmup_fraction * n))
@@ -195,42 +271,53 @@ class SemiVLA(Method):
                        "act": [by_id[id(p)] for p in groups["action"] if p.requires_grad]}
 
     def trainable_parameters(self) -> list[nn.Parameter]:
-        return [*super().trainable_parameters(), *self.predictor.parameters()]
+        return [*super().trainable_parameters(), *self.predictor.parameters(), *self.vl_proj.parameters()]
 
     # -- pieces -----------------------------------------------------------------------------------
     def _h(self, images: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             return self.h_model.image_features(images).mean(1)
 
+    def _x(self, h: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """F_psi's view of a frame: h(o), with the proprio state when configured."""
+        return torch.cat([h, state.float()], -1) if len(self.x_groups) == 2 else h
+
+    def _r_vl(self, model, h: torch.Tensor, instruction: torch.Tensor) -> torch.Tensor:
+        """r_vl of frames (their h) against every instruction, with ``model``'s instruction embeddings."""
+        return r_vl(self.vl_proj(h), model.instruction_features(self.instruction_ids), instruction, self.cfg.tau_vl)
+
     def _start_teacher(self) -> None:
         self.teacher = self.frozen_copy(self.student)  # xi <- theta
         self.h_model = self.frozen_copy(self.student)
 
-    def reliability(self, weak: dict, next_weak: dict | None, with_grad_predictor: bool = False,
+    def reliability(self, weak: dict, next_weak: dict | None, raw: dict, with_grad_predictor: bool = False,
                     h: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, Any]:
-        """The teacher's pseudo-actions on the weak view and every reliability term (``h``: the
-        frozen encoder's h(o_t), h(o_t+1) when the caller has them already)."""
+        """The teacher's pseudo-actions on the weak view and every reliability term; h(o_t) and
+        h(o_t+1) (``h`` when the caller has them already) are of the ``raw`` frames."""
         b = weak["state"].shape[0]
         both = weak if next_weak is None else cat_observations(weak, next_weak)
         pred = self.teacher.predict(both, with_features=True)
         norm = pred.normalized if pred.normalized is not None else self.teacher.normalizer.normalize(pred.actions)
         a_t, a_next = norm[:b], norm[b:] if next_weak is not None else norm[:b]
         feats = {k: v[:b] for k, v in pred.features.items()}
+        h_t, h_next = h if h is not None else (self._h(raw["images"]), self._h(raw["next_images"]))
         terms: dict[str, torch.Tensor] = {}
-        terms["vl"] = r_vl(feats["z_q"], feats["z_o"], self.cfg.tau_vl)
+        with torch.no_grad():
+            terms["vl"] = self._r_vl(self.teacher, h_t, raw["instruction"])
         entropy = pred.entropy[:b] if pred.entropy is not None else None
         terms["act"] = r_act(a_t, a_next, self.cfg.tau_a, self.cfg.delta_a, entropy)
         terms["confidence"] = pred.confidence[:b] if pred.confidence is not None else torch.ones(b)
-        h_t, h_next = h if h is not None else (self._h(weak["images"]), self._h(weak["next_images"]))
+        x_t, x_next = self._x(h_t, raw["state"]), self._x(h_next, raw["next_state"])
         with torch.set_grad_enabled(with_grad_predictor):
-            f = self.predictor(h_t, a_t, feats["z_q"])
-            err = transition_error(h_next, f, h_t)
+            f = self.predictor(x_t, a_t, feats["z_q"])
+            err = transition_error(x_next, f, x_t, self.x_groups)
         terms["temp"] = r_temp(err.detach(), self.cfg.tau_temp)
         r = torch.ones(b)
         for t in self.terms:
             r = r * terms[t]
         mask = (r >= self.cfg.tau_r).float()
-        return {"actions": pred.actions[:b], "terms": terms, "r": r, "mask": mask, "trans_err": err}
+        return {"actions": pred.actions[:b], "terms": terms, "r": r, "mask": mask, "trans_err": err,
+                "tokens": feats["visual_tokens"]}
 
     # -- the step --------------------------------------------------------------------------------
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
@@ -249,11 +336,11 @@ class SemiVLA(Method):
         next_weak = next_frame(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
         next_weak["next_images"] = next_weak["images"]
         strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
-        # h(.) of every frame this step needs, in one pass of the frozen encoder
+        # h(.) of every frame this step needs (raw frames: one view per term), in one frozen-encoder pass
         n_u, n_l = weak["images"].shape[0], labeled["images"].shape[0]
-        h = self._h(torch.cat([weak["images"], weak["next_images"], labeled["images"], labeled["next_images"]]))
+        h = self._h(torch.cat([unlabeled["images"], unlabeled["next_images"], labeled["images"], labeled["next_images"]]))
         h_t, h_next, h_l, h_l_next = h.split([n_u, n_u, n_l, n_l])
-        rel = self.reliability(weak, next_weak, with_grad_predictor=True, h=(h_t, h_next))
+        rel = self.reliability(weak, next_weak, unlabeled, with_grad_predictor=True, h=(h_t, h_next))
         w = (rel["mask"] * rel["r"]).detach()
 
         # One student pass over the labelled frames and the strong view with its pseudo-actions
@@ -273,13 +360,18 @@ class SemiVLA(Method):
         trans_u = weighted_mean(rel["trans_err"], w)
         z_q_l = feats_l["z_q"].detach()
         a_l = self.student.normalizer.normalize(labeled["actions"][:, : self.student.action_horizon])
-        trans_l = transition_error(h_l_next, self.predictor(h_l, a_l, z_q_l), h_l).mean()
+        x_l, x_l_next = self._x(h_l, labeled["state"]), self._x(h_l_next, labeled["next_state"])
+        trans_l = transition_error(x_l_next, self.predictor(x_l, a_l, z_q_l), x_l, self.x_groups).mean()
+        with torch.no_grad():  # does F_psi use the action? its labelled error with the actions shuffled
+            shuffled = a_l[torch.randperm(n_l, generator=self.generator)]
+            trans_shuffled = transition_error(x_l_next, self.predictor(x_l, shuffled, z_q_l), x_l, self.x_groups).mean()
+        out["reliability/action_sensitivity"] = float(trans_shuffled / trans_l.detach().clamp(min=1e-8))
         loss_trans = trans_u + trans_l
         loss = loss + self.cfg.lambda_trans * loss_trans
 
         # L_align = M[(1 - r_vl) + lambda_a (1 - r_act) + lambda_t (1 - r_temp)]
         m = rel["mask"]
-        vl_student = r_vl(feats_s["z_q"], feats_s["z_o"], self.cfg.tau_vl)
+        vl_student = self._r_vl(self.student, h_t, unlabeled["instruction"])
         temp_grad = r_temp(rel["trans_err"], self.cfg.tau_temp)
         align = m * ((1 - vl_student) + self.cfg.lambda_a * (1 - rel["terms"]["act"])
                      + self.cfg.lambda_t * (1 - temp_grad))
@@ -292,10 +384,10 @@ class SemiVLA(Method):
                    **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()})
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
         if stage3:
-            out.update(self._teacher_update(step, rel, weak, feats_s["visual_tokens"].detach(), dist.detach()))
+            out.update(self._teacher_update(step, rel, feats_s["visual_tokens"].detach(), dist.detach()))
         return out
 
-    def _teacher_update(self, step: int, rel: dict, weak: dict, tokens_s: torch.Tensor, dist: torch.Tensor
+    def _teacher_update(self, step: int, rel: dict, tokens_s: torch.Tensor, dist: torch.Tensor
                         ) -> dict[str, float]:
         kind = self.cfg.teacher_update
         if kind == "frozen":
@@ -307,11 +399,10 @@ class SemiVLA(Method):
         if kind == "reliability-ema":
             ema_update(self.teacher, self.student, 1 - (1 - self.cfg.ema_decay) * accepted_r)
             return {"bpa/effective_decay": 1 - (1 - self.cfg.ema_decay) * accepted_r}
-        # Bottleneck-Projected Alignment: channel gates from the student's tokens on both views
-        # (the strong view's come from the distillation pass, before this step's update).
-        with torch.no_grad():
-            tokens_w = self.student.features(weak)["visual_tokens"]
-        r_ib, gate = bottleneck_gate(tokens_w, tokens_s, self.cfg.tau_ib)
+        # Bottleneck-Projected Alignment: channel gates from the weak view's tokens (the teacher's,
+        # from the pass that made the pseudo-actions) against the strong view's (the student's, from
+        # the distillation pass): no extra forward pass for the gate.
+        r_ib, gate = bottleneck_gate(rel["tokens"].detach(), tokens_s, self.cfg.tau_ib)
         terms = rel["terms"]
         omega = {"sem": float((r_ib * terms["vl"]).mean()), "act": float((terms["act"] * terms["temp"]).mean())}
         raw = float(dist.mean())
@@ -328,7 +419,7 @@ class SemiVLA(Method):
             self.delta_mean[g] = delta.clone() if mean is None else m * mean + (1 - m) * delta
             rho[g] = rho_max * float(torch.sigmoid(torch.tensor(self.cfg.w1 * omega[g] - self.cfg.w2 * deviation
                                                                  - self.cfg.w3 * vol[g])))
-        bpa_update(t_params, s_params, self.groups, rho, {"sem": gate, "act": omega["act"]})
+        bpa_update(t_params, s_params, self.groups, rho, {"sem": gate, "act": omega["act"]}, self.token_params)
         for tb, sb in zip(self.teacher.buffers(), self.student.buffers()):
             tb.copy_(sb)
         return {"bpa/rho_sem": rho["sem"], "bpa/rho_act": rho["act"], "bpa/deviation": deviation, "bpa/distance": raw,
@@ -339,13 +430,14 @@ class SemiVLA(Method):
         if self.teacher is None:
             return None
         nxt = next_frame(unlabeled)
-        rel = self.reliability(unlabeled, nxt)
-        return PseudoLabels(rel["actions"][:, 0], rel["mask"].bool())
+        rel = self.reliability(unlabeled, nxt, unlabeled)
+        return PseudoLabels(rel["actions"][:, 0], rel["mask"].bool(), rel["r"])
 
     # -- checkpointing ------------------------------------------------------------------------------
     def extra_state(self) -> dict[str, Any]:
         return {
             "predictor": self.predictor.state_dict(),
+            "vl_proj": self.vl_proj.state_dict(),
             "teacher": None if self.teacher is None else self.teacher.state_dict(),
             "h_model": None if self.h_model is None else self.h_model.state_dict(),
             "delta_mean": dict(self.delta_mean),
@@ -353,6 +445,7 @@ class SemiVLA(Method):
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self.predictor.load_state_dict(state["predictor"])
+        self.vl_proj.load_state_dict(state["vl_proj"])
         if state["teacher"] is not None:
             self._start_teacher()
             self.teacher.load_state_dict(state["teacher"])

@@ -150,8 +150,12 @@ def test_semi_supervised_methods_run_a_smoke_cell(home, method):
         assert 0.0 <= m["pseudo/accept_ratio"] <= 1.0 and m["pseudo/action_error"] >= 0.0
     if method == "semivla":
         for key in ("reliability/vl", "reliability/act", "reliability/temp", "bpa/rho_sem", "bpa/rho_act",
-                    "bpa/deviation"):
+                    "bpa/deviation", "reliability/action_sensitivity"):
             assert key in m, key
+    if method in ("fixmatch", "semivla"):  # they filter by a per-frame score: its selection quality is logged
+        for key in ("pseudo/selection_spearman", "pseudo/selection_auroc"):
+            assert key in m, key
+        assert "selection.png" in {a.path for a in tracker().client.list_artifacts(run.info.run_id)}
 
 
 @pytest.mark.parametrize("backbone", ["openvla-oft", "octo", "pi0", "pi0-fast"])

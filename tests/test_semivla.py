@@ -8,8 +8,8 @@ from torch import nn
 from methods.base import OptimConfig
 from methods.fixmatch import FixMatch, FixMatchConfig
 from methods.meanteacher import MeanTeacher, MeanTeacherConfig
-from methods.semivla import (SemiVLA, SemiVLAConfig, bottleneck_gate, bpa_update, r_act, r_temp, r_vl,
-                             transition_error)
+from methods.semivla import (SemiVLA, SemiVLAConfig, TransitionPredictor, bottleneck_gate, bpa_update, r_act,
+                             r_temp, r_vl, token_channel_params, transition_error)
 from test_backbone import _batch
 from test_methods import _student, _unlabeled
 
@@ -21,15 +21,93 @@ def _unl():
 
 
 def test_reliability_terms_lie_in_unit_interval():
-    z_q, z_o = torch.randn(64, 16), torch.randn(64, 16)
-    for r in (r_vl(z_q, z_o, 0.2), r_vl(z_q, z_q, 0.2)):
-        assert ((r >= 0) & (r <= 1)).all()
-    assert (r_vl(z_q, z_q, 0.2) > r_vl(z_q, -z_q, 0.2)).all()
+    g, z_all, own = torch.randn(64, 16), torch.randn(5, 16), torch.randint(0, 5, (64,))
+    r = r_vl(g, z_all, own, 0.2)
+    assert ((r >= 0) & (r <= 1)).all()
+    # the probabilities of all instructions sum to 1: r_vl cannot be high for every instruction at once
+    every = torch.stack([r_vl(g, z_all, torch.full((64,), k), 0.2) for k in range(5)], 1)
+    assert torch.allclose(every.sum(1), torch.ones(64))
+    assert (r_vl(z_all[own], z_all, own, 0.2) > 0.2).all()  # a frame embedded at its own instruction
+    assert torch.allclose(r_vl(g, z_all[:1], torch.zeros(64), 0.2), torch.ones(64))  # one instruction: nothing to contrast
     a, b = torch.rand(64, 1, 3) * 2 - 1, torch.rand(64, 1, 3) * 2 - 1
     ra = r_act(a, b, 0.5, 1.0, entropy=torch.rand(64))
     assert ((ra >= 0) & (ra <= 1)).all()
     assert torch.allclose(r_act(a, a, 0.5, 1.0), torch.ones(64))  # smooth and in bounds
     assert (r_act(a * 3, a * 3, 0.5, 1.0) == 0).any()  # out of bounds -> 0
+
+
+def test_r_act_keeps_saturated_actions_and_rejects_only_outside_the_range():
+    sat = torch.tensor([[[1.0, -1.0, 0.3]], [[1.0, 1.0, 1.0]]])  # a clamped head's and a gripper's +-1
+    assert torch.allclose(r_act(sat, sat, 0.5, 1.0), torch.ones(2))
+    assert r_act(sat * 1.1, sat * 1.1, 0.5, 1.0).eq(0).all()  # beyond the range
+    assert r_act(sat * 1.1, sat * 1.1, 0.5, 1.2).eq(1).all()  # delta_a is relative to the range
+
+
+def test_r_act_compares_chunks_shifted_by_one_step_with_tau_per_step():
+    g = torch.Generator().manual_seed(0)
+    a = torch.rand(16, 8, 3, generator=g) * 2 - 1
+    continued = torch.cat([a[:, 1:], torch.rand(16, 1, 3, generator=g) * 2 - 1], 1)  # the same plan one step on
+    assert torch.allclose(r_act(a, continued, 0.5, 1.0), torch.ones(16))
+    assert (r_act(a, a, 0.5, 1.0) < 1).all()  # unshifted, a moving plan looks jerky
+    # a constant per-step offset costs the same for any chunk length
+    off = torch.tensor([0.1, 0.0, 0.0])
+    for h in (2, 4, 8):
+        base = torch.zeros(1, h, 3)
+        assert torch.allclose(r_act(base, base + off, 0.5, 1.0), torch.exp(torch.tensor([-0.1 / 0.5])))
+    one = torch.zeros(1, 1, 3)
+    assert torch.allclose(r_act(one, one + off, 0.5, 1.0), torch.exp(torch.tensor([-0.1 / 0.5])))
+
+
+def _transitions(n, g):
+    """Image features that change unpredictably, a proprio state the action moves."""
+    h, s, a = torch.randn(n, 16, generator=g), torch.randn(n, 4, generator=g), torch.rand(n, 2, generator=g) * 2 - 1
+    h_next = h + 0.3 * torch.randn(n, 16, generator=g)
+    s_next = s + torch.cat([0.5 * a, torch.zeros(n, 2)], -1)
+    return torch.cat([h, s], -1), torch.cat([h_next, s_next], -1), a
+
+
+def test_transition_predictor_uses_the_action_on_held_out_transitions():
+    g = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)
+    f = TransitionPredictor(20, 2, 4, 64)
+    opt = torch.optim.Adam(f.parameters(), lr=3e-3)
+    z_q = torch.zeros(256, 4)
+    for _ in range(300):
+        x, x_next, a = _transitions(256, g)
+        loss = transition_error(x_next, f(x, a, z_q), x, (16, 4)).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    x, x_next, a = _transitions(256, g)  # held out
+    with torch.no_grad():
+        true = transition_error(x_next, f(x, a, z_q), x, (16, 4)).mean()
+        shuffled = transition_error(x_next, f(x, a[torch.randperm(256, generator=g)], z_q), x, (16, 4)).mean()
+    assert shuffled > 1.5 * true, (float(true), float(shuffled))
+
+
+def test_transition_error_weighs_groups_alike_and_survives_a_still_dimension():
+    x = torch.zeros(8, 5)
+    x_next = torch.cat([torch.randn(8, 4) * 100, torch.zeros(8, 1)], -1)  # a huge h change, a still state dim
+    err = transition_error(x_next, x_next, x, (4, 1))
+    assert torch.allclose(err, torch.zeros(8))
+    miss = x_next.clone()
+    miss[:, 4] = 1e-3
+    assert torch.isfinite(transition_error(x_next, miss, x, (4, 1))).all()
+
+
+def test_token_channel_gating_skips_convolutions_with_matching_channels():
+    model = nn.Sequential(nn.Conv2d(3, 16, 3), nn.Linear(16, 16), nn.LayerNorm(16))
+    names = token_channel_params(model, 16)
+    assert names == {"1.weight", "1.bias", "2.weight", "2.bias"}
+    s = {n: nn.Parameter(torch.randn_like(p)) for n, p in model.named_parameters()}
+    t = {n: nn.Parameter(p.detach().clone()) for n, p in model.named_parameters()}
+    before = {n: p.detach().clone() for n, p in t.items()}
+    gate = torch.ones(16)
+    gate[:8] = 0
+    bpa_update(t, s, {"sem": list(s)}, {"sem": 1.0}, {"sem": gate}, names)
+    assert torch.equal(t["1.weight"][:8], before["1.weight"][:8])  # a closed token channel
+    conv = t["0.weight"] - before["0.weight"]
+    assert torch.allclose(conv, 0.5 * (s["0.weight"] - before["0.weight"]))  # the conv by the gate's mean
     h, h2 = torch.randn(64, 8), torch.randn(64, 8)
     err = transition_error(h2, h2 + 0.1 * torch.randn(64, 8), h)
     rt = r_temp(err, 1.0)
@@ -107,6 +185,46 @@ def test_semivla_teacher_update_variants(update):
         m.train_step(_batch(), _unl(), step)
     moved = any(not torch.equal(a, b) for a, b in zip(m.teacher.parameters(), m.h_model.parameters()))
     assert moved == (update != "frozen")
+
+
+def _task_images(n, seed):
+    """Frames that show their task: instruction 0 dark, instruction 1 bright."""
+    b = _batch(n, seed)
+    shade = torch.where(b["instruction"] == 1, 200, 30).to(torch.uint8)
+    b["images"] = (b["images"] // 8 + shade.view(-1, 1, 1, 1, 1)).to(torch.uint8)
+    b["next_images"] = b["images"].clone()
+    return b
+
+
+def test_r_vl_tells_the_own_instruction_from_another_with_alignment_on():
+    m = SemiVLA(_student(), SemiVLAConfig(warmup_fraction=0.0, bpa_start_fraction=1.0, lambda_align=5.0, tau_r=0.0),
+                OptimConfig(lr=3e-3, total_steps=60))
+    for step in range(60):
+        unl = _task_images(16, 100 + step)
+        m.train_step(_task_images(16, step), {k: v for k, v in unl.items() if k not in ("actions", "action_mask")}, step)
+    test = _task_images(32, 999)
+    with torch.no_grad():
+        h = m._h(test["images"])
+        own = m._r_vl(m.student, h, test["instruction"])
+        other = m._r_vl(m.student, h, 1 - test["instruction"])
+    assert (own > other).float().mean() > 0.9 and float(own.mean()) > 0.6, (float(own.mean()), float(other.mean()))
+
+
+def test_h_terms_see_the_raw_frames_only():
+    m = _semivla(tau_r=0.0)
+    seen = []
+    original = m._h
+
+    def spy(images):
+        seen.append(images.clone())
+        return original(images)
+
+    m._h = spy
+    unl = _unl()
+    for step in range(4):
+        m.train_step(_batch(), unl, step)
+    raw = torch.cat([unl["images"], unl["next_images"], _batch()["images"], _batch()["next_images"]])
+    assert seen and torch.equal(seen[-1], raw)
 
 
 def test_semivla_policy_has_no_extra_inference_parameters():

@@ -1,0 +1,54 @@
+"""A tiny run of every benchmark, so none of them rots (the figures themselves are not checked:
+speed targets live in the benchmarks' own output, not in timed tests)."""
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+
+def test_bench_methods_times_a_step_and_a_whole_schedule():
+    import bench_methods
+
+    for name in ("supervised", "semivla"):
+        assert bench_methods.step_time(name, "openvla", steps=2, size=32, repeats=1) > 0
+        assert bench_methods.cell_time(name, "openvla", steps=4, size=32, repeats=1) > 0
+
+
+def test_bench_backbones_measures_latency_and_overhead():
+    import bench_backbones
+
+    m, b = bench_backbones.model("openvla")
+    assert bench_backbones.latency(m, b, calls=1) > 0
+    bare, ours = bench_backbones.overhead(m, b, 2, repeats=1)
+    assert bare > 0 and ours > 0
+
+
+def test_bench_eval_renders_and_predicts():
+    import bench_eval
+
+    assert bench_eval.steps_per_second(True, image_size=32, steps=3) > 0
+    assert bench_eval.predictions_per_second(2, calls=1) > 0
+
+
+def test_bench_suites_steps_a_dm_control_suite():
+    import bench_suites
+
+    from harness.registry import SUITES, load_plugins
+
+    load_plugins()
+    suite = SUITES.get("dmc-point-mass").cls()
+    assert bench_suites.bare_steps_per_cpu_s(suite, 3) > 0
+    assert bench_suites.eval_steps_per_cpu_s(suite, 3) > 0
+
+
+@pytest.mark.parametrize("name", ["dmc-point-mass"])
+def test_expert_success_rolls_the_expert(name):
+    import expert_success
+
+    from harness.registry import SUITES, load_plugins
+
+    load_plugins()
+    per_task = expert_success.rates(SUITES.get(name).cls(), 1, workers=0)
+    assert per_task and all(tries >= ok >= 0 for ok, tries, _ in per_task.values())
