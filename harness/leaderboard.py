@@ -17,20 +17,31 @@ from harness.errors import UsageError
 from harness.stats import Estimate, bootstrap_success
 
 FORMATS = ("table", "md", "csv", "html", "latex")
+CSV_COLUMNS = ["method", "peft", "backbone", "suite", "variant", "eval_split", "labels", "profile", "overrides",
+               "config", "seeds", "success_mean", "ci_low", "ci_high", "episodes", "run_ids"]
 
 
 @dataclass
 class Row:
     """One (method, backbone, suite, labels) group aggregated over seeds."""
 
-    method: str
+    method: str  # the display label: the method with what else sets this configuration apart
     backbone: str
-    suite: str
+    suite: str  # the display column: the suite with its variant and split
     labels: str
     seeds: list[int]
     estimate: Estimate
     episodes: int
     run_ids: list[str]
+    # The same, as plain fields (the CSV's columns: a script filters on method == "pseudoaction").
+    name: str = ""
+    peft: str = "full"
+    overrides: str = "-"
+    profile: str = "default"
+    suite_name: str = ""
+    variant: str = "none"
+    eval_split: str = "eval"
+    config: str = ""  # the group hash's first digits where one label covers several configurations
 
 
 def collect(runs: list[Any]) -> list[Row]:
@@ -38,6 +49,7 @@ def collect(runs: list[Any]) -> list[Row]:
     for run in sorted(runs, key=lambda r: r.info.start_time):
         latest[run.data.tags.get("config_hash", run.info.run_id)] = run  # later runs replace earlier ones
     groups: dict[tuple, list[Any]] = {}
+    plain: dict[tuple, dict[str, str]] = {}
     for run in latest.values():
         t = run.data.tags
         method = t.get("method", "?")
@@ -55,13 +67,18 @@ def collect(runs: list[Any]) -> list[Row]:
         labels = "none" if t.get("method") == "zero-shot" else t.get("labels", "?")  # nothing trains on labels
         key = (method, t.get("backbone", "?"), suite, labels, t.get("group_hash", ""))
         groups.setdefault(key, []).append(run)
+        plain[key] = {"name": t.get("method", "?"), "peft": t.get("peft", "full"), "overrides": t.get("overrides", "-"),
+                      "profile": t.get("profile", "default"), "suite_name": t.get("suite", "?"),
+                      "variant": t.get("variant", "none"), "eval_split": t.get("eval_split", "eval")}
     shown: dict[tuple, int] = {}
     for key in groups:
         shown[key[:4]] = shown.get(key[:4], 0) + 1
     rows = []
     for (method, backbone, suite, labels, ghash), group in sorted(groups.items()):
+        fields = plain[(method, backbone, suite, labels, ghash)]
+        config = ""
         if shown[(method, backbone, suite, labels)] > 1:  # same label, other settings: tell them apart
-            method = f"{method} #{ghash[:6]}"
+            method, config = f"{method} #{ghash[:6]}", ghash[:6]
         per_run = []
         for run in group:
             m = run.data.metrics
@@ -74,7 +91,7 @@ def collect(runs: list[Any]) -> list[Row]:
                 sorted(int(r.data.tags.get("seed", -1)) for r in group),
                 bootstrap_success(per_run),
                 sum(n for r in per_run for _, n in r.values()),
-                [r.info.run_id for r in group])
+                [r.info.run_id for r in group], config=config, **fields)
         )
     return rows
 
@@ -102,11 +119,12 @@ def render(rows: list[Row], fmt: str) -> str:
     if fmt == "csv":
         buf = io.StringIO()
         w = csv.writer(buf)
-        w.writerow(["method", "backbone", "suite", "labels", "seeds", "success_mean", "ci_low", "ci_high",
-                    "episodes", "run_ids"])
+        # tidy: one column per setting, the registered names as they are
+        w.writerow(CSV_COLUMNS)
         for r in rows:
-            w.writerow([r.method, r.backbone, r.suite, r.labels, len(r.seeds), f"{r.estimate.mean:.4f}",
-                        f"{r.estimate.low:.4f}", f"{r.estimate.high:.4f}", r.episodes, " ".join(r.run_ids)])
+            w.writerow([r.name, r.peft, r.backbone, r.suite_name, r.variant, r.eval_split, r.labels, r.profile,
+                        r.overrides, r.config, len(r.seeds), f"{r.estimate.mean:.4f}", f"{r.estimate.low:.4f}",
+                        f"{r.estimate.high:.4f}", r.episodes, " ".join(r.run_ids)])
         return buf.getvalue()
     suites, keys, cells, best = matrix(rows)
     header = ["method", "backbone", "labels", *suites]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from harness.errors import HarnessError
@@ -13,11 +14,13 @@ def data_dir() -> Path:
     root = root.expanduser().resolve()
     try:
         root.mkdir(parents=True, exist_ok=True)
-        probe = root / ".write-test"
-        probe.write_text("ok")
-        probe.unlink()
+        # A probe of this process's own (a fixed name raced: two cells starting together removed
+        # each other's probe and one of them reported the directory unwritable).
+        with tempfile.NamedTemporaryFile(dir=root, prefix=".write-test-"):
+            pass
     except OSError as exc:
-        raise HarnessError(f"data directory {root} is not writable ({exc.strerror}); set HARNESS_HOME to a writable folder")
+        raise HarnessError(
+            f"data directory {root} is not writable ({exc.strerror}); set HARNESS_HOME to a writable folder") from None
     return root
 
 

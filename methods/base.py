@@ -73,10 +73,19 @@ class Method(ABC):
 
     def __init__(self, student: Backbone, cfg: Any, optim: OptimConfig) -> None:
         self.student, self.cfg, self.optim_cfg = student, cfg, optim
-        self.optimizer = torch.optim.AdamW(self.trainable_parameters(), lr=optim.lr, weight_decay=optim.weight_decay)
+        self._optimizer: torch.optim.Optimizer | None = None  # built on first use: see ``optimizer``
         # Randomness of the method itself (views, sampling), checkpointed with it.
         self.generator = torch.Generator().manual_seed(optim.seed + 7919)
         self.updates = 0  # optimiser steps taken: the learning-rate schedule's clock
+
+    @property
+    def optimizer(self) -> torch.optim.Optimizer:
+        """AdamW over ``trainable_parameters()``, built on first use, so a subclass may add its own
+        modules anywhere in its ``__init__`` (before or after ``super().__init__()``)."""
+        if self._optimizer is None:
+            self._optimizer = torch.optim.AdamW(self.trainable_parameters(), lr=self.optim_cfg.lr,
+                                                weight_decay=self.optim_cfg.weight_decay)
+        return self._optimizer
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         """What the optimiser updates (subclasses add their own modules, e.g. a predictor)."""

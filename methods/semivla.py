@@ -242,7 +242,7 @@ class SemiVLA(Method):
     uses_unlabeled = True
 
     def __init__(self, student, cfg: SemiVLAConfig, optim) -> None:
-        self.student = student
+        super().__init__(student, cfg, optim)  # the optimiser is built on first use, after the modules below
         spec = student.spec
         with torch.no_grad():
             probe = probe_batch(student)
@@ -255,7 +255,6 @@ class SemiVLA(Method):
         self.vl_proj = nn.Linear(d_h, d_q)  # g: language-free frame features -> instruction space
         self.instruction_ids = torch.arange(len(spec.instructions))
         self.token_params = token_channel_params(student, d_q)
-        super().__init__(student, cfg, optim)
         n = optim.total_steps
         self.warmup_steps = int(round(cfg.warmup_fraction * n))
         self.bpa_start = int(round(cfg.bpa_start_fraction * n))

@@ -32,6 +32,10 @@ class LiberoConfig(SuiteConfig):
     max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
     fast_render: bool = True  # reflections off, offscreen buffer sized to the image, 512 shadow map
     object_yaw: float = 0.4  # initial yaw of each object (plates excepted) drawn in [-object_yaw, object_yaw] rad
+    # Also the end effector's linear velocity over the last control step (3 more state values): a
+    # single frame and pose do not say whether the arm is moving, which a smooth expert's next
+    # command depends on.
+    proprio_velocity: bool = False
 
     def validate(self) -> None:
         from harness.errors import UsageError
@@ -54,7 +58,12 @@ class _LiberoSuite(Suite):
     default_max_steps = 200
     observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
     expert_version = "tabletop-osc-3"  # 2: arm commands rate-limited; 3: phases end on observed state
-    state_dim = 8  # end-effector position, orientation (rotation vector from the downward gripper), two fingers
+
+    @property
+    def state_dim(self) -> int:
+        # end-effector position, orientation (rotation vector from the downward gripper), two fingers
+        # (+ end-effector linear velocity with suite.proprio_velocity)
+        return 8 + (3 if self.cfg.proprio_velocity else 0)
 
     @property
     def max_steps(self) -> int:

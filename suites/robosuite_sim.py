@@ -212,6 +212,8 @@ class RobosuiteTaskEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
         self.raw_obs: dict[str, Any] = {}
         self._t = 0
+        self._velocity = np.zeros(3)  # end-effector linear velocity over the last control step (m/s)
+        self._last_pos = np.zeros(3)
 
     def _fast_render(self) -> None:
         # Reflections double the vertex work of a render (the Panda alone has ~168k faces); the
@@ -241,8 +243,10 @@ class RobosuiteTaskEnv(gym.Env):
         # robosuite renders in OpenGL convention (bottom row first): flip to the usual top-down image.
         images = {c: np.ascontiguousarray(raw[f"{c}_image"][::-1]) for c in self.cameras}
         quat = raw["robot0_eef_quat"]  # xyzw
-        state = np.concatenate([raw["robot0_eef_pos"], gripper_orientation(quat), raw["robot0_gripper_qpos"]]).astype(np.float32)
-        return {"images": images, "state": state}
+        parts = [raw["robot0_eef_pos"], gripper_orientation(quat), raw["robot0_gripper_qpos"]]
+        if self.suite.cfg.proprio_velocity:
+            parts.append(self._velocity)
+        return {"images": images, "state": np.concatenate(parts).astype(np.float32)}
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Object poses of one initial state: the task's slots (optionally shuffled) plus jitter."""
@@ -272,6 +276,7 @@ class RobosuiteTaskEnv(gym.Env):
         self._make_current()
         raw = self.rs.reset()
         self._t = 0
+        self._velocity, self._last_pos = np.zeros(3), np.array(raw["robot0_eef_pos"], np.float64)
         return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
 
     def is_success(self) -> bool:
@@ -282,6 +287,8 @@ class RobosuiteTaskEnv(gym.Env):
         self._make_current()
         raw, _, _, _ = self.rs.step(action)
         self._t += 1
+        pos = np.array(raw["robot0_eef_pos"], np.float64)
+        self._velocity, self._last_pos = (pos - self._last_pos) * self.suite.control_hz, pos
         success = self.is_success()
         truncated = self._t >= self.max_episode_steps and not success
         return self._obs(raw), float(success), success, truncated, {"is_success": success, "instruction": self.instruction}

@@ -63,8 +63,11 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     assert "pseudoaction" in table and "supervised" in table and "dmc-reacher" in table
     assert run_cli("leaderboard", "--format", "csv") == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[0].startswith("method,backbone,suite,labels,seeds,success_mean,ci_low,ci_high")
+    assert lines[0].startswith("method,peft,backbone,suite,variant,eval_split,labels,profile,overrides,config,seeds,"
+                               "success_mean,ci_low,ci_high")
     assert len(lines) == 3
+    methods = {line.split(",")[0] for line in lines[1:]}  # plain registered names, the profile a column
+    assert methods == {"supervised", "pseudoaction"} and all(line.split(",")[7] == "smoke" for line in lines[1:])
     for fmt in ("md", "html", "latex"):
         target = home / f"board.{fmt}"
         assert run_cli("leaderboard", "--format", fmt, "--out", str(target)) == 0
@@ -81,7 +84,7 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     capsys.readouterr()
     assert run_cli("leaderboard", "--format", "csv") == 0
     rows = capsys.readouterr().out.strip().splitlines()[1:]
-    assert all(row.split(",")[4] == "1" for row in rows)
+    assert all(row.split(",")[10] == "1" for row in rows)
 
 
 def test_killed_cell_resumes_to_the_same_metrics(home):

@@ -21,3 +21,19 @@ def test_other_settings_are_other_rows_not_seeds_and_reruns_count_once():
     assert rows["supervised"].seeds == [0, 1] and sorted(rows["supervised"].run_ids) == ["a", "d"]
     assert abs(rows["supervised"].estimate.mean - 0.4) < 1e-9  # (0.2 + 0.6) / 2, not pooled with 0.9
     assert rows["zero-shot"].labels == "none"
+
+
+def test_the_csv_is_tidy_plain_method_names_and_settings_in_their_own_columns():
+    import csv
+    import io
+
+    from harness.leaderboard import CSV_COLUMNS, render
+
+    runs = [_run("a", 0, "g1", "c1", 0.2), _run("f", 0, "g4", "c5", 0.1, profile="smoke"),
+            _run("c", 0, "g2", "c3", 0.9, overrides="backbone.vision=mobilenet-v2")]
+    table = list(csv.DictReader(io.StringIO(render(collect(runs), "csv"))))
+    assert list(table[0]) == CSV_COLUMNS
+    assert {r["method"] for r in table} == {"supervised"}  # a filter on the registered name finds all three
+    assert sorted(r["profile"] for r in table) == ["default", "default", "smoke"]
+    assert sorted(r["overrides"] for r in table) == ["-", "-", "backbone.vision=mobilenet-v2"]
+    assert all(r["suite"] == "s" and r["variant"] == "none" and r["eval_split"] == "eval" for r in table)

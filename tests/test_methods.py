@@ -76,3 +76,26 @@ def test_learning_rate_schedule_warms_up_decays_and_resumes():
     other = Supervised(_student(), Supervised.Config(), OptimConfig(lr=1e-3, total_steps=10, schedule="cosine"))
     other.load_state_dict(method.state_dict())
     assert other.updates == 4
+
+
+def test_a_module_added_after_super_init_is_optimised():
+    from methods.base import Method
+
+    class WithHead(Method):
+        uses_unlabeled = False
+
+        def __init__(self, student, cfg, optim):
+            super().__init__(student, cfg, optim)
+            self.extra = torch.nn.Linear(2, 1)  # after the base class: the optimiser must still see it
+
+        def trainable_parameters(self):
+            return [*super().trainable_parameters(), *self.extra.parameters()]
+
+        def train_step(self, labeled, unlabeled, step):
+            loss = self.student.loss(labeled).mean() + self.extra(torch.ones(1, 2)).pow(2).sum()
+            return {"loss": float(loss), "grad_norm": self.optimize(loss)}
+
+    m = WithHead(_student(), None, OptimConfig(lr=1e-2, total_steps=2))
+    before = m.extra.weight.detach().clone()
+    m.train_step(_batch(), None, 0)
+    assert not torch.equal(before, m.extra.weight)

@@ -166,3 +166,27 @@ def test_damage_inside_a_cached_demo_file_is_caught_and_regenerated(tmp_path):
     trajs, _, _ = demos.build_or_load(suite, tasks, 1, 16, tmp_path, log=lines.append)
     assert any("checksum" in s and "regenerating" in s for s in lines), lines
     assert np.array_equal(trajs[0].actions, original)
+
+
+def test_the_writability_probe_does_not_race_between_processes(tmp_path, monkeypatch):
+    # Many processes checking one data directory at once: each must see it writable.
+    import multiprocessing as mp
+
+    monkeypatch.setenv("HARNESS_HOME", str(tmp_path / "home"))
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(4) as pool:
+        results = pool.map(_probe_many, range(4))
+    assert all(results), results
+    assert not list((tmp_path / "home").glob(".write-test*"))  # no probe left behind
+
+
+def _probe_many(_: int) -> bool:
+    from harness.errors import HarnessError
+    from harness.paths import data_dir
+
+    try:
+        for _ in range(300):
+            data_dir()
+    except HarnessError:
+        return False
+    return True

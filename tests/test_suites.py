@@ -159,3 +159,23 @@ def test_rewired_targets_keep_source_tasks_on_the_pretraining_robot():
         env.close()
     assert moved[True][0] > moved[True][1] and moved[False][1] > moved[False][0]
     assert ActionMap.identity(2).is_identity
+
+
+def test_libero_proprio_velocity_is_the_end_effector_motion_of_the_last_step():
+    from suites.libero import LiberoConfig, LiberoSpatial
+
+    suite = LiberoSpatial(LiberoConfig(proprio_velocity=True))
+    assert suite.obs_spec(32).state_dim == 11
+    env = suite.make_env(suite.tasks()[0], 32)
+    try:
+        obs, _ = env.reset(options={"init_index": 0})
+        assert obs["state"].shape == (11,) and np.all(obs["state"][8:] == 0)  # at rest after a reset
+        before = obs["state"][:3].copy()
+        for _ in range(3):
+            obs, *_ = env.step(np.array([0, 0, 1, 0, 0, 0, -1], np.float32))  # straight up
+        moved = obs["state"][:3] - before
+        assert moved[2] > 0 and obs["state"][10] > 0  # rising, and the velocity says so
+        again, _ = env.reset(options={"init_index": 0})
+        assert np.all(again["state"][8:] == 0)  # no motion carried over from the last episode
+    finally:
+        env.close()

@@ -67,4 +67,4 @@ def test_variant_is_its_own_leaderboard_column(home, capsys):
     capsys.readouterr()
     assert run_cli("leaderboard", "--format", "csv") == 0
     out = capsys.readouterr().out
-    assert "dmc-reacher/lighting" in out
+    assert "dmc-reacher,lighting" in out
