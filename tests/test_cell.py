@@ -7,6 +7,8 @@ import pytest
 
 from conftest import SMOKE, checkpoint_step, interrupt_cell, run_cli, tracker
 
+pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
+
 ARTIFACTS = {"config.json", "protocol.json", "episodes.csv", "policy.safetensors", "videos"}
 
 

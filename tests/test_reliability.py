@@ -14,6 +14,8 @@ from conftest import REPO, SMOKE, checkpoint_step, harness_subprocess, interrupt
 sys.path.insert(0, str(REPO / "benchmarks"))
 import concurrent_cells  # noqa: E402
 
+pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
+
 
 def test_four_cells_at_once_on_a_fresh_data_directory_all_finish_and_the_directory_can_move(tmp_path):
     # Fresh: no store, no demos, no pretrained weights: every cell races to make each of them.

@@ -4,6 +4,8 @@ import pytest
 from harness.registry import SUITES, load_plugins
 from suites.base import init_seed
 
+pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
+
 load_plugins()
 DMC = ["dmc-reacher", "dmc-reacher-hard", "dmc-point-mass", "dmc-cartpole"]
 LIBERO = ["libero-spatial", "libero-object", "libero-goal", "libero-long"]

@@ -13,6 +13,8 @@ import pytest
 from conftest import REPO, run_cli
 from harness.registry import load_plugins
 
+pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
+
 load_plugins()
 SWEEP = ["sweep", "--preset", "many-model", "--suites", "dmc-reacher", "--backbones", "openvla", "--profile", "smoke",
          "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0", "--workers", "1"]

@@ -6,6 +6,8 @@ from conftest import SMOKE, run_cli, tracker
 from harness.registry import SUITES, load_plugins
 from suites.variants import PERTURBATIONS, VARIANTS
 
+pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
+
 load_plugins()
 # One suite per simulator back end: the perturbation code is per simulator, not per suite.
 BACKENDS = ["dmc-reacher", "libero-goal", "simpler-pick"]
