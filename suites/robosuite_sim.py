@@ -372,7 +372,7 @@ class TabletopExpert:
         err = target - eef
         self.count += 1
         tol = 0.01 if self.phase in ("down", "place") else 0.02
-        width = float(obs["state"][-2] - obs["state"][-1])  # the two finger joints: the gripper's opening
+        width = float(obs["state"][6] - obs["state"][7])  # the two finger joints (state[6:8]): the gripper's opening
         # Every phase ends on what the policy observes (see SimplerExpert), never on a step count.
         if self.phase == "close":
             done = width <= rs.grasp_width(goal[1]) + self.grip_margin or self.count > self.grip_patience

@@ -181,3 +181,18 @@ def test_libero_proprio_velocity_is_the_end_effector_motion_of_the_last_step():
         assert np.all(again["state"][8:] == 0)  # no motion carried over from the last episode
     finally:
         env.close()
+
+
+def test_libero_expert_still_succeeds_with_velocity_in_the_state():
+    # The expert reads the finger joints from the state: appending velocity must not move them.
+    from harness.demos import _rollout
+    from suites.libero import LiberoConfig, LiberoSpatial
+
+    suite = LiberoSpatial(LiberoConfig(proprio_velocity=True, object_yaw=0.0))
+    task = suite.tasks()[0]
+    env = suite.make_env(task, 32)
+    try:
+        _, success = _rollout(suite, env, task, 0)
+    finally:
+        env.close()
+    assert success
