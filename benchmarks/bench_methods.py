@@ -68,10 +68,9 @@ def cell_time(method_name: str, backbone: str, steps: int, size: int, repeats: i
     """Seconds for a whole ``steps``-step schedule with the method's own stages, best of ``repeats``
     (a fresh method each time: the stages run from step 0)."""
     lab, unl = _batches(size)
+    make(method_name, backbone, steps, size, last_stage=False).train_step(lab[0], None, 0)  # warm caches
     best = float("inf")
     for _ in range(repeats):
-        method = make(method_name, backbone, steps, size, last_stage=False)
-        method.train_step(lab[0], None, 0)  # warm caches without starting a stage early
         method = make(method_name, backbone, steps, size, last_stage=False)
         t = time.perf_counter()
         for s in range(steps):

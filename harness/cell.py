@@ -264,9 +264,9 @@ class PseudoDiagnostics:
         if (~acc).any():
             out["pseudo/error_rejected"] = float(err[~acc].mean())
         if labels.score is not None:
-            score = labels.score.detach().float().numpy()
-            out.update(selection_metrics(score, err.numpy()))
-            self.last = (score, err.numpy(), acc.numpy())
+            score, error = labels.score.detach().float().numpy(), err.numpy()
+            out.update(selection_metrics(score, error))
+            self.last = (score, error, acc.numpy())
         return out
 
 
