@@ -25,6 +25,10 @@ from harness.specs import ActionSpec, ObsSpec, Task
 from suites.base import Suite, SuiteConfig
 
 
+# The colours robosuite_sim.COLOURS defines (kept here as names so no simulator is imported to validate).
+PLATE_COLOURS = ("white", "red", "green", "blue", "yellow", "black", "purple", "orange", "pink", "cyan", "brown")
+
+
 @dataclass
 class LiberoConfig(SuiteConfig):
     """Settings of the LIBERO-style suites (cameras default to agentview + eye-in-hand)."""
@@ -36,10 +40,18 @@ class LiberoConfig(SuiteConfig):
     # single frame and pose do not say whether the arm is moving, which a smooth expert's next
     # command depends on.
     proprio_velocity: bool = False
+    # How the expert moves (see TabletopExpert): "waypoints" stops above each grasp and release
+    # point and then goes straight down; "funnel" descends while it closes in.
+    expert: str = "waypoints"
+    plate_colour: str = "white"  # a colour of suites.robosuite_sim.COLOURS ("white" on the white table is faint at 64 px)
 
     def validate(self) -> None:
         from harness.errors import UsageError
 
+        if self.expert not in ("funnel", "waypoints"):
+            raise UsageError(f"suite.expert {self.expert!r} is not an expert approach; valid: funnel, waypoints")
+        if self.plate_colour not in PLATE_COLOURS:
+            raise UsageError(f"suite.plate_colour {self.plate_colour!r} is not a colour; valid: {', '.join(PLATE_COLOURS)}")
         if not 0.0 <= self.object_yaw <= 0.785:
             raise UsageError(f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)")
 
@@ -48,8 +60,8 @@ def _obj(name: str, kind: str, xy: tuple[float, float], colour: str = "white", *
     return {"name": name, "kind": kind, "xy": xy, "colour": colour, **extra}
 
 
-def _plate(xy: tuple[float, float]) -> dict[str, Any]:
-    return _obj("plate", "plate", xy, "white")
+def _plate(xy: tuple[float, float], colour: str = "white") -> dict[str, Any]:
+    return _obj("plate", "plate", xy, colour)
 
 
 class _LiberoSuite(Suite):
@@ -57,7 +69,11 @@ class _LiberoSuite(Suite):
     control_hz = 20.0  # OSC_POSE at robosuite's default 20 Hz
     default_max_steps = 200
     observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
-    expert_version = "tabletop-osc-3"  # 2: arm commands rate-limited; 3: phases end on observed state
+
+    @property
+    def expert_version(self) -> str:
+        # 2: arm commands rate-limited; 3: phases end on observed state; funnel-1: the funnel approach
+        return "tabletop-osc-3" if self.cfg.expert == "waypoints" else "tabletop-funnel-1"
 
     @property
     def state_dim(self) -> int:
@@ -87,7 +103,10 @@ class _LiberoSuite(Suite):
     def expert(self, task: Task):
         from suites.robosuite_sim import TabletopExpert
 
-        return TabletopExpert()
+        return TabletopExpert(self.cfg.expert)
+
+    def _plate(self, xy: tuple[float, float]) -> dict[str, Any]:
+        return _plate(xy, self.cfg.plate_colour)
 
     def _task(self, tid: str, instruction: str, scene: list[dict], goals: list[tuple], **params: Any) -> Task:
         return Task(tid, instruction, self.max_steps, {"scene": scene, "goals": goals, **params})
@@ -98,7 +117,7 @@ class _LiberoSuite(Suite):
         yc, pc = _obj("yellow_cube", "cube", (0.0, -0.12), "yellow"), _obj("purple_cube", "cube", (0.0, 0.12), "purple")
         oc = _obj("orange_cube", "cube", (-0.08, 0.0), "orange")
         bcyl = _obj("black_cylinder", "cylinder", (0.05, -0.1), "black", size=(0.02, 0.03))
-        scene = [yc, pc, oc, _plate((0.12, 0.1))]
+        scene = [yc, pc, oc, self._plate((0.12, 0.1))]
         return [
             self._task("source-yellow-plate", "put the yellow cube on the plate", scene, [("on", "yellow_cube", "plate")]),
             self._task("source-purple-plate", "put the purple cube on the plate", scene, [("on", "purple_cube", "plate")]),
@@ -107,7 +126,7 @@ class _LiberoSuite(Suite):
                        [("on", "yellow_cube", "purple_cube")]),
             self._task("source-lift-orange", "pick up the orange cube and hold it up", scene, [("lift", "orange_cube")]),
             self._task("source-lift-cylinder", "pick up the black cylinder and hold it up",
-                       [bcyl, yc, _plate((0.12, 0.1))], [("lift", "black_cylinder")]),
+                       [bcyl, yc, self._plate((0.12, 0.1))], [("lift", "black_cylinder")]),
         ]
 
 
@@ -119,7 +138,7 @@ class LiberoSpatial(_LiberoSuite):
 
     def tasks(self) -> list[Task]:
         def two(a: tuple, b: tuple, plate: tuple) -> list[dict]:
-            return [_obj("cube_a", "cube", a, "red"), _obj("cube_b", "cube", b, "red"), _plate(plate)]
+            return [_obj("cube_a", "cube", a, "red"), _obj("cube_b", "cube", b, "red"), self._plate(plate)]
 
         side = two((0.0, -0.15), (0.0, 0.15), (0.12, 0.0))  # cube_a on the left of the image
         depth = two((0.12, 0.0), (-0.1, 0.0), (0.0, 0.17))  # cube_a in front (nearer the camera)
@@ -157,7 +176,7 @@ class LiberoObject(_LiberoSuite):
             _obj(n, kind, xy, colour, **({"size": (0.02, 0.03)} if kind == "cylinder" else {}))
             for (n, (kind, colour, _)), xy in zip(_OBJECTS.items(), _OBJECT_SLOTS)
         ]
-        scene.append(_plate((0.12, -0.03)))
+        scene.append(self._plate((0.12, -0.03)))
         shuffle = [list(_OBJECTS)]  # which object stands where changes with the initial state
         return [
             self._task(n.replace("_", "-"), f"pick up {phrase} and place it on the plate", scene,
@@ -177,7 +196,7 @@ class LiberoGoal(_LiberoSuite):
     default_max_steps = 160
 
     def tasks(self) -> list[Task]:
-        scene = [*_cubes("red", "green", "blue"), _plate((0.1, 0.1))]
+        scene = [*_cubes("red", "green", "blue"), self._plate((0.1, 0.1))]
         return [
             self._task("red-on-plate", "put the red cube on the plate", scene, [("on", "red_cube", "plate")]),
             self._task("green-on-plate", "put the green cube on the plate", scene, [("on", "green_cube", "plate")]),
@@ -196,7 +215,7 @@ class LiberoLong(_LiberoSuite):
     default_max_steps = 320
 
     def tasks(self) -> list[Task]:
-        scene = [*_cubes("red", "green", "blue"), _plate((0.1, 0.1))]
+        scene = [*_cubes("red", "green", "blue"), self._plate((0.1, 0.1))]
         return [
             self._task("red-plate-green-on-red", "put the red cube on the plate and then stack the green cube on it",
                        scene, [("on", "red_cube", "plate"), ("on", "green_cube", "red_cube")]),

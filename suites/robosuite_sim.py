@@ -41,6 +41,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 
 TABLE_TOP_Z = 0.8
+APPROACHES = ("funnel", "waypoints")  # how TabletopExpert moves between grasp and release
 COLOURS = {
     "red": (0.85, 0.15, 0.12, 1.0),
     "green": (0.15, 0.7, 0.2, 1.0),
@@ -52,6 +53,7 @@ COLOURS = {
     "orange": (0.95, 0.5, 0.1, 1.0),
     "pink": (0.95, 0.55, 0.7, 1.0),
     "cyan": (0.2, 0.8, 0.85, 1.0),
+    "brown": (0.45, 0.28, 0.12, 1.0),
 }
 # Extra objects of the ``distractor`` variant: colours and shapes no task names.
 DISTRACTORS = (
@@ -306,9 +308,18 @@ class RobosuiteTaskEnv(gym.Env):
 class TabletopExpert:
     """Scripted OSC_POSE expert: for each goal in order, grasp the object from above and place or lift it.
 
-    Waypoints: above the object, down to grasp height, close, lift, above the destination, down
-    to release height, open, retreat. Privileged access to object poses; the gripper keeps its
-    initial downward orientation and turns its yaw to the object's (cubes are symmetric every 90 deg).
+    Privileged access to object poses; the gripper keeps its initial downward orientation and turns
+    its yaw to the object's (cubes are symmetric every 90 deg). Two ways to move (``approach``):
+
+    - ``waypoints``: above the object, down to grasp height, close, lift, above the destination,
+      down to release height, open, retreat. Each move starts when the last one arrives, so the
+      command jumps at every switch (hover, then straight down) on a condition a policy must guess
+      from a picture.
+    - ``funnel``: reach, close, transport, open, retreat, where reach and transport descend while they
+      close in (the target height above the grasp or release point grows with the horizontal distance
+      to it, and a transport moves sideways only as far as it has lifted). The command is then a
+      continuous function of where the gripper is, as a teleoperator's diagonal approach is, and the
+      only switches left are the gripper's.
     """
 
     pos_gain = 12.0  # action units per metre of error (OSC scales an action of 1 to 5 cm)
@@ -317,21 +328,40 @@ class TabletopExpert:
     open_width = 0.07  # finger opening (m) that counts as open again
     grip_margin = 0.004  # closed: the opening within this of the object's width
     grip_patience = 15  # steps a close or open may take (an object of unknown width)
+    funnel_slope = 3.0  # funnel: metres of height above the goal point per metre of horizontal distance
+    lift_clear = 0.06  # funnel: height (m) above the grasp at which a transport moves sideways at full speed
+
+    def __init__(self, approach: str = "waypoints") -> None:
+        if approach not in APPROACHES:
+            raise ValueError(f"unknown expert approach {approach!r}; valid: {', '.join(APPROACHES)}")
+        self.approach = approach
 
     def reset(self, env: gym.Env) -> None:
-        self.goal_i, self.phase, self.count = 0, "above", 0
+        self.goal_i, self.phase, self.count = 0, self._order(("on",))[0], 0
         self.arm: np.ndarray | None = None
         self.target_quat: Rotation | None = None
         self.yaw = 0.0
 
-    def _waypoint(self, rs: TabletopEnv, goal: tuple) -> tuple[np.ndarray, float]:
+    def _order(self, goal: tuple) -> list[str]:
+        if self.approach == "funnel":
+            return ["reach", "close"] + (["transport", "open", "retreat"] if goal[0] == "on" else ["lift"])
+        return ["above", "down", "close", "lift"] + (["carry", "place", "open", "retreat"] if goal[0] == "on" else [])
+
+    def _funnel(self, eef: np.ndarray, point: np.ndarray, height: float) -> np.ndarray:
+        """``point`` raised by ``funnel_slope`` times the gripper's horizontal distance to it (at most ``height``)."""
+        d = float(np.linalg.norm(eef[:2] - point[:2]))
+        return np.array([point[0], point[1], point[2] + min(height, self.funnel_slope * d)])
+
+    def _waypoint(self, rs: TabletopEnv, goal: tuple, eef: np.ndarray) -> tuple[np.ndarray, float]:
         obj = goal[1]
         p = rs.pos(obj)
         half = float(rs.objects[obj].top_offset[2])
         grasp_z = p[2] + max(half - 0.025, 0.0)
+        if self.phase == "reach":
+            return self._funnel(eef, np.array([p[0], p[1], grasp_z]), 0.12), -1.0
         if self.phase in ("above", "down", "close"):
             xy = self.grasp_xy if self.phase != "above" else p[:2]
-            z = {"above": p[2] + 0.12, "down": grasp_z, "close": grasp_z}[self.phase]
+            z = {"above": p[2] + 0.12, "down": grasp_z, "close": self.grasp_z if self.approach == "funnel" else grasp_z}[self.phase]
             return np.array([xy[0], xy[1], z]), (-1.0 if self.phase != "close" else 1.0)
         if self.phase == "lift":
             return np.array([self.grasp_xy[0], self.grasp_xy[1], TABLE_TOP_Z + 0.2]), 1.0
@@ -341,6 +371,12 @@ class TabletopExpert:
         carry_z = max(TABLE_TOP_Z + 0.2, dest_top + 0.12)
         # Release with the object's bottom just above the destination's top.
         release_z = dest_top - float(rs.objects[obj].bottom_offset[2]) + 0.012 + (self.ee_minus_obj)
+        if self.phase == "transport":
+            target = self._funnel(eef, np.array([q[0], q[1], release_z]), carry_z - release_z)
+            # Sideways only as far as the object is lifted clear of what stands around it.
+            clear = float(np.clip((eef[2] - self.grasp_z) / self.lift_clear, 0.0, 1.0))
+            target[:2] = eef[:2] + clear * (target[:2] - eef[:2])
+            return target, 1.0
         if self.phase == "carry":
             return np.array([q[0], q[1], carry_z]), 1.0
         if self.phase == "place":
@@ -360,7 +396,7 @@ class TabletopExpert:
         if self.goal_i >= len(rs.goals):
             return np.zeros(7)
         goal = rs.goals[self.goal_i]
-        if self.phase == "above":
+        if self.phase in ("above", "reach"):  # track the object until the grasp
             self.grasp_xy = rs.pos(goal[1])[:2]
             if rs.objects[goal[1]].__class__.__name__ in ("BoxObject",):
                 yaw = rs.yaw(goal[1])
@@ -368,10 +404,11 @@ class TabletopExpert:
             else:
                 self.yaw = 0.0
             self.target_quat = Rotation.from_euler("z", self.yaw) * self.down
-        target, grip = self._waypoint(rs, goal)
+        target, grip = self._waypoint(rs, goal, eef)
         err = target - eef
+        rot_err = (self.target_quat * cur.inv()).as_rotvec()
         self.count += 1
-        tol = 0.01 if self.phase in ("down", "place") else 0.02
+        tol = 0.01 if self.phase in ("down", "place", "reach", "transport") else 0.02
         width = float(obs["state"][6] - obs["state"][7])  # the two finger joints (state[6:8]): the gripper's opening
         # Every phase ends on what the policy observes (see SimplerExpert), never on a step count.
         if self.phase == "close":
@@ -379,16 +416,18 @@ class TabletopExpert:
         elif self.phase == "open":
             done = width >= self.open_width or self.count > self.grip_patience
         else:  # a stuck waypoint moves on after 80 steps; the demo is discarded if the task fails
-            done = bool(np.linalg.norm(err) < tol) or self.count > 80
+            aligned = self.phase != "reach" or float(np.linalg.norm(rot_err)) < 0.05
+            done = bool(np.linalg.norm(err) < tol) and aligned or self.count > 80
         if done:
             self._advance(rs, goal, eef)
-        rot_err = (self.target_quat * cur.inv()).as_rotvec()
         arm = np.concatenate([np.clip(self.pos_gain * err, -1.0, 1.0), np.clip(self.rot_gain * rot_err, -1.0, 1.0)])
         self.arm = rate_limited(self.arm, arm, self.max_change)
         return np.concatenate([self.arm, [grip]])
 
     def _advance(self, rs: TabletopEnv, goal: tuple, eef: np.ndarray) -> None:
-        order = ["above", "down", "close", "lift"] + (["carry", "place", "open", "retreat"] if goal[0] == "on" else [])
+        order = self._order(goal)
+        if self.phase == "reach":
+            self.grasp_xy, self.grasp_z = eef[:2].copy(), float(eef[2])
         if self.phase == "close":
             self.ee_minus_obj = float(eef[2] - rs.pos(goal[1])[2])
         i = order.index(self.phase)
@@ -396,4 +435,4 @@ class TabletopExpert:
         if i + 1 < len(order):
             self.phase = order[i + 1]
         elif goal[0] != "lift":
-            self.goal_i, self.phase = self.goal_i + 1, "above"
+            self.goal_i, self.phase = self.goal_i + 1, order[0]
