@@ -72,8 +72,8 @@ class _LiberoSuite(Suite):
 
     @property
     def expert_version(self) -> str:
-        # 2: arm commands rate-limited; 3: phases end on observed state; funnel-1: the funnel approach
-        return "tabletop-osc-3" if self.cfg.expert == "waypoints" else "tabletop-funnel-1"
+        # 2: arm commands rate-limited; 3: phases end on observed state; funnel-2: the funnel approach, closing only centred on the object
+        return "tabletop-osc-3" if self.cfg.expert == "waypoints" else "tabletop-funnel-2"
 
     @property
     def state_dim(self) -> int:

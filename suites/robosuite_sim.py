@@ -329,6 +329,7 @@ class TabletopExpert:
     grip_margin = 0.004  # closed: the opening within this of the object's width
     grip_patience = 15  # steps a close or open may take (an object of unknown width)
     funnel_slope = 3.0  # funnel: metres of height above the goal point per metre of horizontal distance
+    grasp_xy_tol = 0.004  # funnel: horizontal distance (m) to the grasp point at which the gripper closes
     lift_clear = 0.06  # funnel: height (m) above the grasp at which a transport moves sideways at full speed
 
     def __init__(self, approach: str = "waypoints") -> None:
@@ -416,7 +417,9 @@ class TabletopExpert:
         elif self.phase == "open":
             done = width >= self.open_width or self.count > self.grip_patience
         else:  # a stuck waypoint moves on after 80 steps; the demo is discarded if the task fails
-            aligned = self.phase != "reach" or float(np.linalg.norm(rot_err)) < 0.05
+            # A reach closes only centred on the object (an off-centre grasp drops it on the diagonal lift).
+            aligned = self.phase != "reach" or (float(np.linalg.norm(rot_err)) < 0.05
+                                                and float(np.linalg.norm(err[:2])) < self.grasp_xy_tol)
             done = bool(np.linalg.norm(err) < tol) and aligned or self.count > 80
         if done:
             self._advance(rs, goal, eef)

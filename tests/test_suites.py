@@ -196,3 +196,38 @@ def test_libero_expert_still_succeeds_with_velocity_in_the_state():
     finally:
         env.close()
     assert success
+
+
+def test_libero_funnel_expert_succeeds_in_fewer_steps_than_the_waypoint_expert():
+    # Diagonal approaches (down while sideways) against stop-above-then-down: both succeed on a
+    # stack (the tightest release), the funnel sooner.
+    from harness.demos import _rollout
+    from suites.libero import LiberoConfig, LiberoGoal
+
+    lengths = {}
+    for approach in ("funnel", "waypoints"):
+        suite = LiberoGoal(LiberoConfig(expert=approach, object_yaw=0.0, cameras=("agentview",)))
+        task = suite.task("stack-red-on-green")
+        env = suite.make_env(task, 32)
+        try:
+            traj, success = _rollout(suite, env, task, 0)
+        finally:
+            env.close()
+        assert success, approach
+        lengths[approach] = len(traj["actions"])
+    assert lengths["funnel"] < lengths["waypoints"]
+
+
+def test_funnel_target_rises_with_the_horizontal_distance_up_to_its_height():
+    from suites.robosuite_sim import TabletopExpert
+
+    e = TabletopExpert("funnel")
+    point = np.array([0.1, 0.0, 0.85])
+    above = e._funnel(np.array([0.1, 0.0, 1.0]), point, 0.12)
+    np.testing.assert_allclose(above, point)  # right above: straight down to the point
+    near = e._funnel(np.array([0.1, 0.02, 1.0]), point, 0.12)
+    np.testing.assert_allclose(near, point + [0, 0, e.funnel_slope * 0.02])
+    far = e._funnel(np.array([0.4, 0.0, 1.0]), point, 0.12)
+    np.testing.assert_allclose(far, point + [0, 0, 0.12])  # capped at the carry height
+    with pytest.raises(ValueError, match="valid: funnel, waypoints"):
+        TabletopExpert("teleport")
