@@ -14,7 +14,7 @@ from harness.errors import UsageError
 LIBERO = ("libero-spatial", "libero-object", "libero-goal", "libero-long")
 SIMPLER = ("simpler-pick", "simpler-move", "simpler-drawer")
 DMC = ("dmc-reacher", "dmc-reacher-hard", "dmc-point-mass", "dmc-cartpole")
-BACKBONES_ALL = ("octo", "openvla", "openvla-oft", "pi0-fast", "pi0")
+BACKBONES_ALL = ("octo", "openvla", "openvla-oft", "pi0-fast", "pi0", "gr00t")
 SSL_BASELINES = ("pseudoaction", "meanteacher", "fixmatch", "lam-pseudo", "lara-align", "idm-pseudo")
 ZERO, SUP, SEMI = "zero-shot", "supervised", "semi-supervised"  # the paper's row groups
 

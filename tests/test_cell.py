@@ -163,7 +163,7 @@ def test_semi_supervised_methods_run_a_smoke_cell(home, method):
         assert "selection.png" in {a.path for a in tracker().client.list_artifacts(run.info.run_id)}
 
 
-@pytest.mark.parametrize("backbone", ["openvla-oft", "octo", "pi0", "pi0-fast"])
+@pytest.mark.parametrize("backbone", ["openvla-oft", "octo", "pi0", "pi0-fast", "gr00t"])
 def test_every_backbone_runs_a_supervised_smoke_cell(home, backbone):
     assert run_cli("run", *SMOKE, "--backbone", backbone, "--set", "eval.episodes_per_task=1",
                    "--set", "eval.videos_per_task=0") == 0

@@ -9,7 +9,7 @@ from harness.specs import ActionSpec, ObsSpec, PolicySpec
 load_plugins()
 SPEC = PolicySpec(ObsSpec(("fixed",), 32, 4), ActionSpec(3, (-1.0, -2.0, 0.0), (1.0, 2.0, 5.0)),
                   ("reach the red target", "reach the blue target"))
-HEADS = ["openvla", "openvla-oft", "octo", "pi0", "pi0-fast"]
+HEADS = ["openvla", "openvla-oft", "octo", "pi0", "pi0-fast", "gr00t"]
 
 
 def _model(name):
@@ -84,3 +84,26 @@ def test_dct_tokenizer_round_trip_within_documented_bound():
     back = m.decode_tokens(tokens)
     err = (back - m.normalizer.normalize(acts)).abs().max()
     assert err <= m.roundtrip_bound() + 1e-5, (err, m.roundtrip_bound())
+
+
+def test_gr00t_reads_state_through_its_own_encoder_and_the_trunk_tokens_by_cross_attention():
+    # GR00T's split: the trunk (VLM) sees no proprio; the DiT gets the state as a token of its own
+    # and the VLM tokens only through cross-attention.
+    m = _model("gr00t").eval()
+    b = _batch(m)
+    m.set_action_stats(b["actions"].reshape(-1, 3).numpy())
+    for p in m.parameters():  # adaLN-Zero starts every block as the identity: perturb to see the paths
+        torch.nn.init.normal_(p, std=0.2) if p.dim() > 1 else None
+    x, t = torch.zeros(8, m.action_horizon, 3), torch.full((8,), 0.5)
+    ctx, cond = m._cond(b)
+    moved = dict(b, state=b["state"] + 1.0)
+    _, cond_moved = m._cond(moved)
+    assert torch.equal(cond["tokens"], cond_moved["tokens"])  # the trunk ignores the state
+    assert not torch.allclose(m.velocity(x, t, cond), m.velocity(x, t, cond_moved))  # the state token does not
+    other = dict(cond, tokens=cond["tokens"] + 1.0)
+    assert not torch.allclose(m.velocity(x, t, cond), m.velocity(x, t, other))
+    entry = BACKBONES.get("gr00t")
+    blind = entry.cls(SPEC, entry.config_cls(**{**entry.config_cls.PROFILES["smoke"], "state_encoder": False}))
+    _, c1 = blind._cond(b)
+    _, c2 = blind._cond(moved)
+    assert torch.allclose(blind.velocity(x, t, c1), blind.velocity(x, t, c2))

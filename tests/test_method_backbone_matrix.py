@@ -12,7 +12,7 @@ from test_heads import SPEC, _batch, _model
 load_plugins()
 
 
-@pytest.mark.parametrize("backbone", ["openvla", "openvla-oft", "octo", "pi0", "pi0-fast"])
+@pytest.mark.parametrize("backbone", ["openvla", "openvla-oft", "octo", "pi0", "pi0-fast", "gr00t"])
 @pytest.mark.parametrize("method", [e.name for e in METHODS if e.cls.trains])
 def test_method_trains_on_backbone(method, backbone):
     model = _model(backbone)

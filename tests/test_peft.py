@@ -22,7 +22,7 @@ def _trainable(m):
     return {n for n, p in m.named_parameters() if p.requires_grad}
 
 
-@pytest.mark.parametrize("backbone", ["openvla", "pi0"])
+@pytest.mark.parametrize("backbone", ["openvla", "pi0", "gr00t"])
 def test_trainable_counts_match_each_claim(backbone):
     full, _, _ = _apply("full", backbone)
     assert full.num_trainable() == full.num_parameters()

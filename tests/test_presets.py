@@ -39,7 +39,7 @@ def test_preset_shapes_follow_the_paper():
     assert teacher == {"frozen", "ema", "reliability-ema", "bpa"}
     assert {c.variant for c in expand("robustness", Options())} == {"unseen-task", "lighting", "object", "distractor"}
     many = expand("many-model", Options(suites=("dmc-reacher",), methods=("semivla",)))
-    assert {c.backbone for c in many} == {"octo", "openvla", "openvla-oft", "pi0-fast", "pi0"}
+    assert {c.backbone for c in many} == {"octo", "openvla", "openvla-oft", "pi0-fast", "pi0", "gr00t"}
 
 
 def test_selection_narrows_and_bad_names_are_one_line_errors():
