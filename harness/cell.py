@@ -144,7 +144,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                                parallel_envs=cfg.eval.parallel_envs, workers=cfg.eval.workers, variant=variant,
                                image_size=cfg.data.image_size, max_episode_steps=cfg.eval.max_episode_steps, split="val")
             torch.set_rng_state(rng)
-            return {f"val/{k}": v for k, v in success_metrics(records).items()}
+            return {f"val/{k}": v for k, v in success_metrics(records, suite.chain_length).items()}
 
         t0 = time.time()
         train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log, diagnose,
@@ -170,7 +170,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                 videos_per_task=cfg.eval.videos_per_task, video_dir=out / "videos", split=cfg.eval.split,
             )
             metrics["eval_time_s"] = time.time() - t1
-            metrics.update(success_metrics(records))
+            metrics.update(success_metrics(records, suite.chain_length))
             tracker.log_metrics(metrics, step=cfg.train.steps)
             write_artifacts(out, cfg, records, method, suite)
             write_selection_plot(out, diagnose, f"{cfg.method} / {cfg.backbone} / {cfg.suite}, seed {cfg.seed}")
@@ -312,7 +312,11 @@ def write_selection_plot(out: Path, diagnose: PseudoDiagnostics | None, title: s
     plt.close(fig)
 
 
-def success_metrics(records: list[EpisodeRecord]) -> dict[str, float]:
+def success_metrics(records: list[EpisodeRecord], chain_length: int = 0) -> dict[str, float]:
+    """Success per task and its mean over tasks; for a suite scored by sub-tasks completed
+    (``chain_length`` > 0) also CALVIN's average length with its bootstrap interval, the rate at
+    which the first k sub-tasks succeed (k = 1..n), and per task the episodes that completed
+    exactly k (``completed/<task>/<k>``, what the leaderboard aggregates over seeds)."""
     by_task: dict[str, list[bool]] = defaultdict(list)
     for r in records:
         by_task[r.task].append(r.success)
@@ -322,6 +326,24 @@ def success_metrics(records: list[EpisodeRecord]) -> dict[str, float]:
         out[f"episodes/{task}"] = float(len(s))
     out["success_mean"] = float(np.mean([np.mean(s) for s in by_task.values()]))
     out["episodes_total"] = float(len(records))
+    if chain_length:
+        out.update(chain_metrics(records, chain_length))
+    return out
+
+
+def chain_metrics(records: list[EpisodeRecord], chain_length: int) -> dict[str, float]:
+    """Average number of sub-tasks completed (mean over tasks) and the chain success rates."""
+    from harness.stats import bootstrap_chain_length
+
+    hist: dict[str, np.ndarray] = {}
+    for r in records:
+        hist.setdefault(r.task, np.zeros(chain_length + 1))[min(r.completed, chain_length)] += 1
+    est = bootstrap_chain_length([hist])
+    out = {"avg_len": est.mean, "avg_len_ci_low": est.low, "avg_len_ci_high": est.high}
+    for k in range(1, chain_length + 1):
+        out[f"chain_success/{k}"] = float(np.mean([h[k:].sum() / h.sum() for h in hist.values()]))
+    for task, h in hist.items():
+        out.update({f"completed/{task}/{k}": float(c) for k, c in enumerate(h)})
     return out
 
 
@@ -331,7 +353,7 @@ def write_artifacts(out: Path, cfg: RunConfig, records: list[EpisodeRecord], met
     (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "sources": cfg.provenance}, indent=2, default=str))
     (out / "protocol.json").write_text(json.dumps(suite.protocol(), indent=2))
     with open(out / "episodes.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["task", "init_index", "seed", "steps", "success"])
+        writer = csv.DictWriter(f, fieldnames=["task", "init_index", "seed", "steps", "success", "completed"])
         writer.writeheader()
         for r in records:
             writer.writerow(r.to_dict())

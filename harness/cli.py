@@ -259,6 +259,11 @@ def cmd_run(args) -> int:
     console = Console()
     console.print(table)
     console.print(f"mean success {100 * result.success_mean:.1f}%  mlflow run {result.run_id}")
+    m = result.metrics
+    if "avg_len" in m:  # a suite scored by sub-tasks completed (CALVIN's average length)
+        chain = " ".join(f"{k}:{100 * m[f'chain_success/{k}']:.0f}%" for k in range(1, 100) if f"chain_success/{k}" in m)
+        console.print(f"average length {m['avg_len']:.2f} [{m['avg_len_ci_low']:.2f}, {m['avg_len_ci_high']:.2f}]  "
+                      f"first k sub-tasks done: {chain}")
     return 0
 
 

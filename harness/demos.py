@@ -68,7 +68,7 @@ def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any],
     obs, info = env.reset(options={"init_index": index, "split": "demo"})
     expert.reset(env)
     images: dict[str, list] = {c: [] for c in obs["images"]}
-    states, actions = [], []
+    states, actions, completed = [], [], []
     success = False
     for _ in range(task.max_episode_steps):
         action = np.asarray(expert.act(env, obs), np.float32)
@@ -76,6 +76,7 @@ def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any],
             images[c].append(im)
         states.append(obs["state"])
         actions.append(action)
+        completed.append(info.get("completed", 0))  # sub-tasks done before this step (chains)
         obs, _, terminated, truncated, info = env.step(action)
         success = bool(info["is_success"])
         if terminated or truncated:
@@ -84,6 +85,7 @@ def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any],
         "images": {c: np.stack(v) for c, v in images.items()},
         "state": np.stack(states).astype(np.float32),
         "actions": np.stack(actions).astype(np.float32),
+        "completed": np.asarray(completed, np.int64),
     }, success
 
 
@@ -144,22 +146,23 @@ def generate(suite: Suite, tasks: list[Task], count: int, image_size: int, path:
     with h5py.File(tmp, "w") as f, progress(total=count * len(tasks), desc=f"demos {suite.name}") as bar:
         data = f.create_group("data")
         for task, kept, tries in _rolled(suite, tasks, count, image_size, workers):
-            for index, traj in kept:
-                g = data.create_group(f"demo_{k}")
-                obs = g.create_group("obs")
-                for c, im in traj["images"].items():
-                    obs.create_dataset(f"image_{c}", data=im, compression="gzip", compression_opts=1)
-                obs.create_dataset("state", data=traj["state"])
-                g.create_dataset("actions", data=traj["actions"])
-                g.attrs.update(
-                    instruction=task.instruction,
-                    task_id=task.id,
-                    init_index=index,
-                    seed=init_seed(suite.name, task.id, "demo", index),
-                    success=True,
-                    num_samples=len(traj["actions"]),
-                )
-                k += 1
+            for index, episode in kept:
+                for instruction, traj in suite.segments(task, episode):  # a chain: one per sub-task
+                    g = data.create_group(f"demo_{k}")
+                    obs = g.create_group("obs")
+                    for c, im in traj["images"].items():
+                        obs.create_dataset(f"image_{c}", data=im, compression="gzip", compression_opts=1)
+                    obs.create_dataset("state", data=traj["state"])
+                    g.create_dataset("actions", data=traj["actions"])
+                    g.attrs.update(
+                        instruction=instruction,
+                        task_id=task.id,
+                        init_index=index,
+                        seed=init_seed(suite.name, task.id, "demo", index),
+                        success=True,
+                        num_samples=len(traj["actions"]),
+                    )
+                    k += 1
             bar.update(len(kept))
             rates[task.id] = len(kept) / tries
         data.attrs["env_args"] = json.dumps({"suite": suite.name, "image_size": image_size})

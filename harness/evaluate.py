@@ -29,6 +29,7 @@ class EpisodeRecord:
     seed: int
     steps: int
     success: bool
+    completed: int = 0  # sub-tasks done in order (chains and multi-goal tasks; 0 elsewhere)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -61,7 +62,7 @@ def evaluate(
 
     policy.eval()
     queue = deque((t, i) for t in tasks for i in range(episodes_per_task))
-    instruction_ids = {t.id: spec.instructions.index(t.instruction) for t in tasks}
+    instruction_id = {s: i for i, s in enumerate(spec.instructions)}
     limits = {t.id: max_episode_steps or t.max_episode_steps for t in tasks}
     window = policy.obs_window
     cam = spec.obs.cameras[0]  # videos show the policy's own first camera: no extra render
@@ -74,7 +75,7 @@ def evaluate(
         for slot in slots:
             if queue:
                 task, index = queue.popleft()
-                running[slot] = {"task": task, "index": index, "steps": 0, "executor": executor_for(policy),
+                running[slot] = {"task": task, "index": index, "steps": 0, "completed": 0, "executor": executor_for(policy),
                                  "window": deque(maxlen=max(window - 1, 1)),  # earlier frames only
                                  "frames": [] if index < videos_per_task else None}
                 out[slot] = (task.id, index, split)
@@ -108,7 +109,8 @@ def evaluate(
                     batch = {
                         "images": torch.from_numpy(np.stack([observed(obs, s) for s in need])),
                         "state": torch.from_numpy(obs["state"][need].astype(np.float32)),
-                        "instruction": torch.tensor([instruction_ids[running[s]["task"].id] for s in need]),
+                        "instruction": torch.tensor([instruction_id[running[s]["task"].instruction_at(running[s]["completed"])]
+                                                     for s in need]),
                     }
                     if window > 1:
                         batch["history"] = torch.from_numpy(np.stack([np.stack(running[s]["window"]) for s in need]))
@@ -121,16 +123,21 @@ def evaluate(
                     actions[s] = spec.action.clip(ep["executor"].next_action())
                     if window > 1:
                         ep["window"].append(observed(obs, s))  # this frame is history after the step
-                obs, success, slot_done = vec.step(actions)
+                obs, success, slot_done, completed = vec.step(actions)
                 finished = []
                 for s, ep in running.items():
                     ep["steps"] += 1
+                    if completed[s] != ep["completed"]:
+                        ep["completed"] = int(completed[s])
+                        if ep["task"].subtasks:  # a new instruction: drop the rest of a chunk planned for the last one
+                            ep["executor"] = executor_for(policy)
                     if ep["frames"] is not None:
                         ep["frames"].append(obs["images"][cam][s].copy())
                     if slot_done[s] or ep["steps"] >= limits[ep["task"].id]:
                         task = ep["task"]
                         seed = init_seed(suite.name, task.id, split, ep["index"])
-                        records.append(EpisodeRecord(task.id, ep["index"], seed, ep["steps"], bool(success[s])))
+                        records.append(EpisodeRecord(task.id, ep["index"], seed, ep["steps"], bool(success[s]),
+                                                     ep["completed"]))
                         if ep["frames"] is not None:
                             videos.setdefault(task.id, {})[ep["index"]] = ep["frames"]
                         bar.update(1)

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.errors import UsageError
-from harness.stats import Estimate, bootstrap_success
+from harness.stats import Estimate, bootstrap_chain_length, bootstrap_success
 
 FORMATS = ("table", "md", "csv", "html", "latex")
 CSV_COLUMNS = ["method", "peft", "backbone", "suite", "variant", "eval_split", "labels", "profile", "overrides",
-               "config", "seeds", "success_mean", "ci_low", "ci_high", "episodes", "run_ids"]
+               "config", "seeds", "success_mean", "ci_low", "ci_high", "avg_len", "avg_len_ci_low", "avg_len_ci_high",
+               "episodes", "run_ids"]
 
 
 @dataclass
@@ -42,6 +43,32 @@ class Row:
     variant: str = "none"
     eval_split: str = "eval"
     config: str = ""  # the group hash's first digits where one label covers several configurations
+    # Sub-tasks completed (CALVIN's average length) where the suite is scored so; None elsewhere.
+    length: Estimate | None = None
+    by_length: bool = False  # the suite's own score is the average length (calvin-style), not success
+
+    @property
+    def score(self) -> float:
+        return self.length.mean if self.by_length and self.length is not None else self.estimate.mean
+
+
+def _lengths(metrics: dict[str, float], tasks: list[str]) -> dict[str, list[float]] | None:
+    """task -> episodes that completed exactly k sub-tasks (k = 0..n), from ``completed/<task>/<k>``."""
+    out = {}
+    for t in tasks:
+        prefix = f"completed/{t}/"
+        ks = sorted(int(k[len(prefix):]) for k in metrics if k.startswith(prefix))
+        if not ks:
+            return None
+        out[t] = [metrics[f"{prefix}{k}"] for k in range(ks[-1] + 1)]
+    return out
+
+
+def _scored_by_length(suite: str) -> bool:
+    from harness.registry import SUITES, load_plugins
+
+    load_plugins()
+    return suite in SUITES.names() and SUITES.get(suite).cls.primary_metric == "avg_len"
 
 
 def collect(runs: list[Any]) -> list[Row]:
@@ -86,12 +113,15 @@ def collect(runs: list[Any]) -> list[Row]:
             per_run.append({t: (round(m[f"success/{t}"] * m[f"episodes/{t}"]), int(m[f"episodes/{t}"])) for t in tasks})
         common = set.intersection(*(set(r) for r in per_run))
         per_run = [{t: r[t] for t in common} for r in per_run]
+        lengths = [_lengths(r.data.metrics, sorted(common)) for r in group]
         rows.append(
             Row(method, backbone, suite, labels,
                 sorted(int(r.data.tags.get("seed", -1)) for r in group),
                 bootstrap_success(per_run),
                 sum(n for r in per_run for _, n in r.values()),
-                [r.info.run_id for r in group], config=config, **fields)
+                [r.info.run_id for r in group], config=config, **fields,
+                length=bootstrap_chain_length(lengths) if all(x is not None for x in lengths) else None,
+                by_length=_scored_by_length(fields["suite_name"]))
         )
     return rows
 
@@ -107,7 +137,7 @@ def matrix(rows: list[Row]) -> tuple[list[str], list[tuple[str, str, str]], dict
     cells = {(r.method, r.backbone, r.labels, r.suite): r for r in rows}
     best = {}
     for s in suites:
-        present = [(cells[k + (s,)].estimate.mean, k) for k in keys if k + (s,) in cells]
+        present = [(cells[k + (s,)].score, k) for k in keys if k + (s,) in cells]
         if present:
             best[s] = max(present)[1]
     return suites, keys, cells, best
@@ -124,7 +154,9 @@ def render(rows: list[Row], fmt: str) -> str:
         for r in rows:
             w.writerow([r.name, r.peft, r.backbone, r.suite_name, r.variant, r.eval_split, r.labels, r.profile,
                         r.overrides, r.config, len(r.seeds), f"{r.estimate.mean:.4f}", f"{r.estimate.low:.4f}",
-                        f"{r.estimate.high:.4f}", r.episodes, " ".join(r.run_ids)])
+                        f"{r.estimate.high:.4f}",
+                        *([f"{r.length.mean:.4f}", f"{r.length.low:.4f}", f"{r.length.high:.4f}"] if r.length else ["", "", ""]),
+                        r.episodes, " ".join(r.run_ids)])
         return buf.getvalue()
     suites, keys, cells, best = matrix(rows)
     header = ["method", "backbone", "labels", *suites]
@@ -137,6 +169,9 @@ def render(rows: list[Row], fmt: str) -> str:
                 line.append("-")
             else:
                 text = f"{_cell(r.estimate)} (n={len(r.seeds)})"
+                if r.length is not None:  # CALVIN's average length: alone where it is the suite's score
+                    length = f"len {r.length.mean:.2f} [{r.length.low:.2f}, {r.length.high:.2f}]"
+                    text = f"{length} (n={len(r.seeds)})" if r.by_length else f"{text}; {length}"
                 line.append((text, best.get(s) == k))
         body.append(line)
     return _FORMATTERS[fmt](header, body)

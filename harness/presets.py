@@ -146,7 +146,8 @@ def _cross(opts: Options) -> list[CellSpec]:
     rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {})]
     rows += _peft_rows("supervised", ("lora", "adapter", "qlora", "selective-lora"))
     rows += _peft_rows("semivla", ("lora", "adapter", "qlora", "selective-lora"))
-    return _cells(opts, _suites(opts, LIBERO + SIMPLER + ("dmc-reacher-hard",)), rows)
+    # The paper's cross-benchmark table: LIBERO, SIMPLER and CALVIN (here calvin-style, scored by average length).
+    return _cells(opts, _suites(opts, LIBERO + SIMPLER + ("calvin-style",)), rows)
 
 
 def _many_model(opts: Options) -> list[CellSpec]:
@@ -262,7 +263,7 @@ def _headroom_summary(runs: list) -> dict:
 PRESETS: dict[str, Preset] = {p.name: p for p in [
     Preset("main", "Main results under limited action supervision (OpenVLA backbone, 10% labels)", "suite", _main),
     Preset("cross-benchmark", "Cross-benchmark evaluation (OpenVLA, 10% labels)", "suite", _cross,
-           LIBERO + SIMPLER + ("dmc-reacher-hard",)),
+           LIBERO + SIMPLER + ("calvin-style",)),
     Preset("many-model", "Many-model comparison (10% labelled, 90% unlabelled trajectories)", "suite", _many_model,
            LIBERO + SIMPLER),
     Preset("label-ratio", "Effect of the labelled trajectory ratio (average over suites)", "label_ratio", _label_ratio),

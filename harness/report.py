@@ -98,11 +98,46 @@ def gather(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker) 
             path = tracker.artifact(run, "episodes.csv", tmp)
             with open(path) as f:
                 episodes = [{"task": r["task"], "init_index": int(r["init_index"]), "seed": int(r["seed"]),
-                             "success": float(r["success"] in ("True", "true", "1"))} for r in csv.DictReader(f)]
+                             "success": float(r["success"] in ("True", "true", "1")),
+                             "completed": int(r.get("completed") or 0)} for r in csv.DictReader(f)]
             out.append(CellRun(wanted[key], run.info.run_id, key, dict(run.data.metrics), dict(run.data.params),
                                dict(run.data.tags), episodes))
     missing = [s for k, s in wanted.items() if k not in latest]
     return out, missing
+
+
+def chain_summary(runs: list[CellRun]) -> dict | None:
+    """CALVIN's score for the suites scored by sub-tasks completed: per row and suite the average
+    length over seeds and tasks with its hierarchical bootstrap interval, and the success rate of
+    the first k sub-tasks (None when no run is on such a suite)."""
+    from harness.registry import SUITES
+    from harness.stats import bootstrap_chain_length
+
+    chained = {r.spec.suite: SUITES.get(r.spec.suite).cls.chain_length for r in runs
+               if r.spec.suite in SUITES.names() and SUITES.get(r.spec.suite).cls.chain_length}
+    if not chained:
+        return None
+    n_max = max(chained.values())
+    rows = []
+    for row, suite in dict.fromkeys((r.spec.row, r.spec.suite) for r in runs if r.spec.suite in chained):
+        mine = [r for r in runs if r.spec.row == row and r.spec.suite == suite]
+        n = chained[suite]
+        hists = []
+        for r in mine:
+            hist: dict[str, np.ndarray] = {}
+            for e in r.episodes:
+                hist.setdefault(e["task"], np.zeros(n + 1))[min(e["completed"], n)] += 1
+            hists.append(hist)
+        est = bootstrap_chain_length(hists)
+        rates = [np.mean([h[k:].sum() / h.sum() for hist in hists for h in hist.values()]) for k in range(1, n + 1)]
+        rows.append([row, suite, f"{est.mean:.2f}", f"{est.low:.2f}", f"{est.high:.2f}",
+                     *[f"{100 * x:.1f}" for x in rates], *[""] * (n_max - n), str(len(mine))])
+    header = ["row", "suite", "avg_len", "ci_low", "ci_high", *[f"first_{k}_%" for k in range(1, n_max + 1)], "seeds"]
+    note = ("Average number of sub-tasks completed in order (CALVIN's average length; chains end at the first "
+            "sub-task that runs out of steps), mean over tasks and seeds, 95% hierarchical bootstrap interval; "
+            "first_k_%: episodes whose first k sub-tasks succeeded.")
+    return {"name": "average_length", "title": "Average length (sub-tasks completed)", "header": header,
+            "rows": rows, "note": note}
 
 
 FULL_SUFFIX = " (all labels)"
@@ -414,9 +449,22 @@ def _task_text(v) -> str:
     return "-" if v is None else f"{v[0]}/{v[1]} = {100 * v[0] / v[1]:.0f} [{100 * v[2]:.0f}, {100 * v[3]:.0f}]"
 
 
-def _summary_markdown(summary: dict | None) -> list[str]:
-    if not summary:
-        return []
+def _summaries(summary) -> list[dict]:
+    return [] if not summary else [summary] if isinstance(summary, dict) else [x for x in summary if x]
+
+
+def _summary_markdown(summary) -> list[str]:
+    out = []
+    for one in _summaries(summary):
+        out += _one_summary_markdown(one)
+    return out
+
+
+def _summary_html(summary) -> str:
+    return "".join(_one_summary_html(one) for one in _summaries(summary))
+
+
+def _one_summary_markdown(summary: dict) -> list[str]:
     out = [f"## {summary['title']}", "", "| " + " | ".join(summary["header"]) + " |", "|" + "---|" * len(summary["header"])]
     out += ["| " + " | ".join(v or "-" for v in row) + " |" for row in summary["rows"]]
     out += ["", summary["note"], ""]
@@ -424,9 +472,7 @@ def _summary_markdown(summary: dict | None) -> list[str]:
     return out + [""]
 
 
-def _summary_html(summary: dict | None) -> str:
-    if not summary:
-        return ""
+def _one_summary_html(summary: dict) -> str:
     esc = html.escape
     rows = "".join("<tr>" + "".join(f"<td>{esc(v or '-')}</td>" for v in row) + "</tr>" for row in summary["rows"])
     notes = "".join(f"<li>{esc(k)}: {esc(v)}</li>" for k, v in summary.get("notes", {}).items())
@@ -436,7 +482,7 @@ def _summary_html(summary: dict | None) -> str:
 
 
 def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, missing, per_task_data,
-                    summary: dict | None = None) -> str:
+                    summary: dict | list | None = None) -> str:
     def cell(v):
         if isinstance(v, tuple):
             text, ci, rank = v
@@ -480,7 +526,7 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
 
 
 def render_html(title, caption, header, body, stats, gaps, plots, appendix_html, missing, per_task_data,
-                summary: dict | None = None) -> str:
+                summary: dict | list | None = None) -> str:
     esc = html.escape
 
     def cell(v):
@@ -610,10 +656,10 @@ def write_report(preset_name: str, cells: list[CellSpec], profile: str, extra: d
     caption = (f"{len(runs)} finished runs at the {profile} profile; success rates from per-episode records. "
                f"Columns: {preset.columns}.")
     files = [out / "report.md", out / "report.html", out / "table.tex", out / "cells.csv"]
-    summary = preset.summary(runs) if preset.summary else None
-    files[0].write_text(render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summary))
-    files[1].write_text(render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks, summary))
-    if summary:
+    summaries = _summaries([preset.summary(runs) if preset.summary else None, chain_summary(runs)])
+    files[0].write_text(render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summaries))
+    files[1].write_text(render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks, summaries))
+    for summary in summaries:
         files.append(out / f"{summary['name']}.csv")
         with open(files[-1], "w", newline="") as f:
             w = csv.writer(f)

@@ -34,12 +34,21 @@ class ObsSpec:
 
 @dataclass(frozen=True)
 class Task:
-    """One task of a suite: id, language instruction, episode limit and its own parameters."""
+    """One task of a suite: id, language instruction, episode limit and its own parameters.
+
+    A chain of sub-tasks (CALVIN's protocol) lists their instructions in ``subtasks``: the policy
+    is given ``subtasks[k]`` once k of them are done (the env's ``info["completed"]``), and
+    ``instruction`` is the whole chain's description."""
 
     id: str
     instruction: str
     max_episode_steps: int
     params: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    subtasks: tuple[str, ...] = ()
+
+    def instruction_at(self, completed: int) -> str:
+        """The instruction a policy is given after ``completed`` sub-tasks."""
+        return self.subtasks[min(completed, len(self.subtasks) - 1)] if self.subtasks else self.instruction
 
 
 @dataclass(frozen=True)

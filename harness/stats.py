@@ -54,6 +54,34 @@ def bootstrap_success(
     return Estimate(point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha)))
 
 
+def bootstrap_chain_length(
+    runs: list[dict[str, np.ndarray]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95,
+) -> Estimate:
+    """Average number of sub-tasks completed (CALVIN's "average length"), mean over tasks and
+    seeds, with the same hierarchical bootstrap as :func:`bootstrap_success`.
+
+    ``runs`` holds one ``{task: counts}`` per seed, ``counts[k]`` the episodes that completed
+    exactly k sub-tasks; episodes of a task are resampled as a multinomial draw over k.
+    """
+    if not runs:
+        raise ValueError("no runs to aggregate")
+    tasks = sorted(runs[0])
+    width = max(len(r[t]) for r in runs for t in tasks)
+    counts = np.array([[np.pad(np.asarray(r[t], float), (0, width - len(r[t]))) for t in tasks] for r in runs])
+    n = counts.sum(-1)  # seeds x tasks
+    p = counts / np.maximum(n, 1)[..., None]
+    lengths = np.arange(width, dtype=float)
+    point = float((p @ lengths).mean())
+    rng = np.random.default_rng(seed)
+    stats = np.empty(n_boot)
+    for b in range(n_boot):
+        pick = rng.integers(0, len(runs), size=len(runs))
+        draws = np.array([[rng.multinomial(int(n[s, t]), p[s, t]) for t in range(len(tasks))] for s in pick])
+        stats[b] = (draws @ lengths / np.maximum(n[pick], 1)).mean()
+    alpha = (1 - confidence) / 2
+    return Estimate(point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha)))
+
+
 def iqm(values: np.ndarray) -> float:
     """Interquartile mean: the mean of the middle 50% of the values (scipy's 25% trimmed mean)."""
     from scipy.stats import trim_mean

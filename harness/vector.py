@@ -58,8 +58,8 @@ class EnvGroup(gym.Env):
     """``k`` slots, each an env of the suite that switches task (rebuilding its simulator) on demand.
 
     ``reset`` starts ``self.next_episodes[i]`` in slot ``i`` (None: that slot goes idle); ``step``
-    takes a (k, A) action and steps the busy slots only. Info carries per-slot ``is_success`` and
-    ``busy``.
+    takes a (k, A) action and steps the busy slots only. Info carries per-slot ``is_success``,
+    ``busy`` and ``completed`` (sub-tasks of a chain done so far; 0 elsewhere).
     """
 
     metadata = {"render_modes": []}
@@ -107,12 +107,14 @@ class EnvGroup(gym.Env):
     def step(self, action: np.ndarray):
         success = np.zeros(self.k, bool)
         done = np.zeros(self.k, bool)
+        completed = np.zeros(self.k, np.int64)
         for i in np.flatnonzero(self.busy):
             obs, _, terminated, truncated, info = self.envs[i].step(action[i])
             self._put(i, obs)
             success[i] = bool(info["is_success"])
             done[i] = terminated or truncated
-        info = {"is_success": success, "slot_done": done, "busy": self.busy.copy()}
+            completed[i] = int(info.get("completed", 0))
+        info = {"is_success": success, "slot_done": done, "busy": self.busy.copy(), "completed": completed}
         return self._obs, 0.0, False, False, info
 
     def close(self) -> None:
@@ -164,10 +166,12 @@ class SlotVector:
         self.obs = self._flat(obs)
         return self.obs
 
-    def step(self, actions: np.ndarray) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    def step(self, actions: np.ndarray) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray]:
+        """Observations, success, done and sub-tasks completed, per slot."""
         obs, _, _, _, info = self.vec.step(actions.reshape(self.groups, self.k, -1))
         self.obs = self._flat(obs)
-        return self.obs, np.asarray(info["is_success"]).reshape(self.n), np.asarray(info["slot_done"]).reshape(self.n)
+        flat = lambda key: np.asarray(info[key]).reshape(self.n)  # noqa: E731
+        return self.obs, flat("is_success"), flat("slot_done"), flat("completed")
 
     def close(self) -> None:
         self.vec.close()

@@ -1,2 +1,2 @@
 """Simulator suites. Importing this package registers them without importing any simulator."""
-from suites import dmc, libero, simpler  # noqa: F401
+from suites import calvin, dmc, libero, simpler  # noqa: F401

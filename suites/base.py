@@ -109,6 +109,10 @@ class Suite(ABC):
     # Harness config values this suite's cells start from ("data.demos_per_task": 30, ...), under
     # every profile: a manipulation suite needs more demonstrations and steps than a reacher.
     defaults: dict[str, Any] = {}
+    # Sub-tasks per episode when the suite is scored CALVIN's way (average number completed, 0..n);
+    # 0: success rate only.
+    chain_length: int = 0
+    primary_metric: str = "success"  # what ranks methods on this suite: "success" or "avg_len" (chains)
 
     def config_key(self, tasks: list[Task]) -> dict[str, Any]:
         """The suite's config as it bears on ``tasks`` (a cache key part): fields that change
@@ -137,6 +141,11 @@ class Suite(ABC):
         """Tasks for pretraining backbones, disjoint from :meth:`tasks` (the adaptation targets).
         Empty when the suite defines none."""
         return []
+
+    def segments(self, task: Task, traj: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+        """A demonstration as the (instruction, trajectory) pieces a policy trains on: the whole
+        episode by default; a chain suite cuts it per sub-task."""
+        return [(task.instruction, traj)]
 
     def variants(self) -> tuple[str, ...]:
         """Robustness variants this suite's envs implement (see :mod:`suites.variants`)."""

@@ -213,6 +213,7 @@ class LiberoLong(_LiberoSuite):
     """LIBERO-style long-horizon: two chained sub-goals in one instruction (robosuite Panda)."""
 
     default_max_steps = 320
+    chain_length = 2  # also scored by sub-goals reached in order (average length), beside success
 
     def tasks(self) -> list[Task]:
         scene = [*_cubes("red", "green", "blue"), self._plate((0.1, 0.1))]

@@ -178,6 +178,8 @@ class RobosuiteTaskEnv(gym.Env):
         suite.check_variant(variant)
         self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
         self.instruction = task.instruction
+        self.chain: list[dict] = task.params.get("chain", [])  # sub-tasks with their own instructions
+        self.completed = 0  # goals reached in order (sub-tasks of a chain)
         self.cameras = suite.cameras()
         self.max_episode_steps = task.max_episode_steps
         scene = [dict(o) for o in task.params["scene"]]
@@ -185,7 +187,7 @@ class RobosuiteTaskEnv(gym.Env):
             scene += [dict(o) for o in DISTRACTORS]
         self.rs = TabletopEnv(
             scene=scene,
-            goals=task.params["goals"],
+            goals=[c["goal"] for c in task.params["chain"]] if "chain" in task.params else task.params["goals"],
             controller_configs=_controller_config(),
             initialization_noise=None,
             use_camera_obs=True,
@@ -213,7 +215,7 @@ class RobosuiteTaskEnv(gym.Env):
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
         self.raw_obs: dict[str, Any] = {}
-        self._t = 0
+        self._t = self._sub_t = 0
         self._velocity = np.zeros(3)  # end-effector linear velocity over the last control step (m/s)
         self._last_pos = np.zeros(3)
 
@@ -277,23 +279,47 @@ class RobosuiteTaskEnv(gym.Env):
             self.perturb.apply(variant_rng(s, self.variant))
         self._make_current()
         raw = self.rs.reset()
-        self._t = 0
+        self._t = self._sub_t = self.completed = 0
+        self._set_instruction()
         self._velocity, self._last_pos = np.zeros(3), np.array(raw["robot0_eef_pos"], np.float64)
-        return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
+        return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s,
+                                "completed": self.completed}
+
+    def _set_instruction(self) -> None:
+        if self.chain:  # CALVIN's protocol: the instruction of the sub-task in progress
+            self.instruction = self.chain[min(self.completed, len(self.chain) - 1)]["instruction"]
 
     def is_success(self) -> bool:
+        if self.chain:
+            return self.completed == len(self.chain)
         return bool(self.rs._check_success())
+
+    def _advance_goals(self) -> None:
+        """Goals reached in order so far (``completed``): a chain moves to its next instruction
+        only when the current sub-task holds; a multi-goal task counts its sub-goals the same way."""
+        goals = self.rs.goals
+        while self.completed < len(goals) and self.rs.goal_holds(goals[self.completed]):
+            self.completed += 1
+            self._sub_t = 0
+            if self.chain:
+                self._set_instruction()
+                break  # one sub-task per step: the next one starts from this state
 
     def step(self, action: np.ndarray):
         action = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
         self._make_current()
         raw, _, _, _ = self.rs.step(action)
         self._t += 1
+        self._sub_t += 1
         pos = np.array(raw["robot0_eef_pos"], np.float64)
         self._velocity, self._last_pos = (pos - self._last_pos) * self.suite.control_hz, pos
+        self._advance_goals()
         success = self.is_success()
-        truncated = self._t >= self.max_episode_steps and not success
-        return self._obs(raw), float(success), success, truncated, {"is_success": success, "instruction": self.instruction}
+        # A chain ends at the first sub-task that runs out of its steps (CALVIN); any episode at its limit.
+        out_of_steps = self.chain and self._sub_t >= self.task.params["subtask_steps"]
+        truncated = (self._t >= self.max_episode_steps or bool(out_of_steps)) and not success
+        return self._obs(raw), float(success), success, truncated, {
+            "is_success": success, "instruction": self.instruction, "completed": self.completed}
 
     def render(self) -> np.ndarray:
         return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs else None
@@ -301,6 +327,11 @@ class RobosuiteTaskEnv(gym.Env):
     def close(self) -> None:
         rs = getattr(self, "rs", None)
         if rs is not None:
+            # MuJoCo frees a render context's GL objects (framebuffers, textures) by id in whichever
+            # GL context is current: closing this env while another env's context is current deleted
+            # *that* env's buffers, and it rendered stale or blank frames from then on (every eval
+            # that rebuilt an env for the next task in a process holding other envs).
+            self._make_current()
             rs.close()
             self.rs = None
 

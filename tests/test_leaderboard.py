@@ -37,3 +37,22 @@ def test_the_csv_is_tidy_plain_method_names_and_settings_in_their_own_columns():
     assert sorted(r["profile"] for r in table) == ["default", "default", "smoke"]
     assert sorted(r["overrides"] for r in table) == ["-", "-", "backbone.vision=mobilenet-v2"]
     assert all(r["suite"] == "s" and r["variant"] == "none" and r["eval_split"] == "eval" for r in table)
+
+
+def test_a_chain_suite_is_scored_by_average_length_in_the_matrix_and_csv():
+    import csv
+    import io
+
+    from harness.leaderboard import render
+
+    run = _run("a", 0, "g1", "c1", 0.2)
+    run.data.tags["suite"] = "calvin-style"
+    # 10 episodes: 2 stopped at the first sub-task, 8 at the third (a chain failing at sub-task 3 counts 2)
+    run.data.metrics.update({f"completed/t/{k}": v for k, v in enumerate([2.0, 0.0, 8.0, 0.0, 0.0, 0.0])})
+    (row,) = collect([run])
+    assert abs(row.length.mean - 1.6) < 1e-9 and row.by_length and row.score == row.length.mean
+    assert "len 1.60" in render([row], "table") and "20.0" not in render([row], "table")
+    (line,) = csv.DictReader(io.StringIO(render([row], "csv")))
+    assert line["avg_len"] == "1.6000" and line["success_mean"] == "0.2000"
+    plain = collect([_run("b", 0, "g1", "c1", 0.2)])[0]  # a suite without chains: no length
+    assert plain.length is None and "len" not in render([plain], "table")

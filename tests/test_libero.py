@@ -125,3 +125,116 @@ def test_envs_sharing_a_process_render_their_own_scene():
         b.close()
     for cam in first["images"]:
         np.testing.assert_array_equal(first["images"][cam], again["images"][cam])
+
+
+def test_closing_one_env_leaves_the_others_rendering_their_own_scene():
+    # An eval group rebuilds a slot's env for the next task while its other envs live on: closing
+    # an env freed the GL buffers of whichever env's context was current (stale frames from then on).
+    suite = SUITES.get("libero-spatial").cls(SUITES.get("libero-spatial").config_cls(cameras=("agentview",)))
+    task = suite.task("front")
+    ref_env = suite.make_env(task, 24)
+    try:
+        ref = [ref_env.reset(options={"init_index": 0})[0]["images"]["agentview"]]
+        ref += [ref_env.step(np.array([0.3, 0, -0.3, 0, 0, 0, -1.0]))[0]["images"]["agentview"] for _ in range(3)]
+    finally:
+        ref_env.close()
+    old = suite.make_env(suite.task("left"), 24)
+    old.reset(options={"init_index": 0})
+    env = suite.make_env(task, 24)
+    try:
+        old.close()  # after the new env exists, its context current
+        got = [env.reset(options={"init_index": 0})[0]["images"]["agentview"]]
+        got += [env.step(np.array([0.3, 0, -0.3, 0, 0, 0, -1.0]))[0]["images"]["agentview"] for _ in range(3)]
+    finally:
+        env.close()
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_libero_long_counts_its_subgoals_in_order(long_env):
+    env = long_env
+    env.reset(options={"init_index": 2})
+    rs = env.unwrapped.rs
+    assert env.unwrapped.completed == 0
+    _put(rs, "red_cube", _on_top_of(rs, "red_cube", "plate"))
+    _settle(env)
+    assert env.unwrapped.completed == 1 and not env.unwrapped.is_success()
+    _put(rs, "green_cube", _on_top_of(rs, "green_cube", "red_cube"))
+    _settle(env)
+    assert env.unwrapped.completed == 2 and env.unwrapped.is_success()
+
+
+def test_calvin_chain_gives_the_next_instruction_only_after_the_current_subtask_and_stops_when_one_runs_out():
+    from dataclasses import replace
+
+    suite = SUITES.get("calvin-style").cls(SUITES.get("calvin-style").config_cls(cameras=("agentview",)))
+    chain_task = suite.tasks()[1]  # red on the yellow plate, then red on the pink plate, ...
+    first, second = chain_task.params["chain"][:2]
+    assert first["goal"] == ("on", "red_cube", "yellow_plate") and second["goal"] == ("on", "red_cube", "pink_plate")
+    task = replace(chain_task, params={**chain_task.params, "subtask_steps": 20})
+    env = suite.make_env(task, 16)
+    try:
+        _, info = env.reset(options={"init_index": 0})
+        assert info["completed"] == 0 and env.unwrapped.instruction == first["instruction"]
+        assert task.instruction_at(0) == first["instruction"] and task.instruction_at(9) == task.subtasks[-1]
+        rs = env.unwrapped.rs
+        _put(rs, "green_cube", _on_top_of(rs, "green_cube", "pink_plate"))  # another sub-task's goal: no progress
+        _settle(env, 3)
+        assert env.unwrapped.completed == 0
+        _put(rs, "red_cube", _on_top_of(rs, "red_cube", "yellow_plate"))
+        _, _, _, _, info = env.step(np.array([0, 0, 0.3, 0, 0, 0, -1.0]))
+        for _ in range(10):  # the cube settles on the plate
+            if info["completed"]:
+                break
+            _, _, _, _, info = env.step(np.array([0, 0, 0.3, 0, 0, 0, -1.0]))
+        assert info["completed"] == 1 and info["instruction"] == second["instruction"]
+        truncated = False
+        for step in range(25):  # nothing moves the red cube on: the sub-task runs out of its 20 steps
+            _, _, terminated, truncated, info = env.step(np.zeros(7))
+            if truncated:
+                break
+        assert truncated and not terminated and step + 1 == 20 and info["completed"] == 1
+    finally:
+        env.close()
+
+
+def test_calvin_chains_are_feasible_and_demonstrations_cut_per_subtask():
+    from suites.calvin import CHAIN_LENGTH, feasible, sample_chains
+
+    support = {"red_cube": "table", "green_cube": "red_cube", "blue_cube": "table"}  # green stands on red
+    assert not feasible(support, ("on", "red_cube", "yellow_plate"))  # red is under green
+    assert not feasible(support, ("on", "blue_cube", "red_cube"))  # red is taken
+    assert not feasible(support, ("on", "green_cube", "red_cube"))  # already there
+    assert feasible(support, ("on", "green_cube", "blue_cube"))
+    for chain in sample_chains(6):
+        state = {c: "table" for c in ("red_cube", "green_cube", "blue_cube")}
+        assert len(chain) == CHAIN_LENGTH
+        for sub in chain:
+            assert feasible(state, sub["goal"])
+            state[sub["goal"][1]] = sub["goal"][2]
+    suite = SUITES.get("calvin-style").cls()
+    task = suite.tasks()[0]
+    done = np.array([0, 0, 0, 1, 1, 2, 3, 3, 4, 4])
+    traj = {"images": {"agentview": np.arange(10)[:, None]}, "state": np.arange(10), "actions": np.arange(10),
+            "completed": done}
+    parts = suite.segments(task, traj)
+    assert [p[0] for p in parts] == list(task.subtasks)
+    assert [list(p[1]["actions"]) for p in parts] == [[0, 1, 2], [3, 4], [5], [6, 7], [8, 9]]
+    assert list(parts[1][1]["images"]["agentview"][:, 0]) == [3, 4]
+    assert suite.segments(suite.source_tasks()[0], traj) == [(suite.source_tasks()[0].instruction, traj)]
+
+
+def test_average_length_counts_the_subtasks_before_the_first_failure():
+    from harness.cell import success_metrics
+    from harness.evaluate import EpisodeRecord
+
+    records = [EpisodeRecord("chain-0", 0, 0, 400, False, completed=2),  # failed at sub-task 3: counts 2
+               EpisodeRecord("chain-0", 1, 1, 600, True, completed=5),
+               EpisodeRecord("chain-1", 0, 2, 100, False, completed=0),
+               EpisodeRecord("chain-1", 1, 3, 300, False, completed=1)]
+    m = success_metrics(records, chain_length=5)
+    assert abs(m["avg_len"] - ((2 + 5) / 2 + (0 + 1) / 2) / 2) < 1e-9  # mean over chains of the tasks
+    assert m["avg_len_ci_low"] <= m["avg_len"] <= m["avg_len_ci_high"]
+    assert m["chain_success/1"] == (1.0 + 0.5) / 2 and m["chain_success/3"] == (0.5 + 0.0) / 2
+    assert m["chain_success/5"] == 0.25 and m["completed/chain-0/2"] == 1.0 and m["completed/chain-1/0"] == 1.0
+    assert "avg_len" not in success_metrics(records)

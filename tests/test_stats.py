@@ -80,3 +80,16 @@ def test_single_seed_interval_resamples_episodes_and_takes_any_statistic():
     mean, middle = bootstrap_success(one), bootstrap_success(one, statistic=iqm)
     assert mean.low < mean.mean < mean.high and abs(mean.mean - 0.625) < 1e-9
     assert abs(middle.mean - iqm(np.array([0.6, 0.9, 0.3, 0.7]))) < 1e-9 and middle.low < middle.mean < middle.high
+
+
+def test_chain_length_is_the_mean_number_completed_and_a_two_bin_chain_is_the_success_rate():
+    from harness.stats import bootstrap_chain_length
+
+    # one task, 10 episodes: 2 completed none, 3 completed one, 5 completed all three
+    est = bootstrap_chain_length([{"a": np.array([2, 3, 0, 5])}])
+    assert abs(est.mean - (3 * 1 + 5 * 3) / 10) < 1e-9 and est.low < est.mean < est.high
+    assert bootstrap_chain_length([{"a": np.array([2, 3, 0, 5])}]) == est  # seeded
+    # chains of one sub-task: the average length is the success rate, with the same kind of interval
+    one = bootstrap_chain_length([{"a": np.array([4, 6])}, {"a": np.array([5, 5])}])
+    succ = bootstrap_success([{"a": (6, 10)}, {"a": (5, 10)}])
+    assert abs(one.mean - succ.mean) < 1e-9 and abs(one.low - succ.low) < 0.06 and abs(one.high - succ.high) < 0.06
