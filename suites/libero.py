@@ -132,9 +132,17 @@ class _LiberoSuite(Suite):
 
 @SUITES.register("libero-spatial")
 class LiberoSpatial(_LiberoSuite):
-    """LIBERO-style spatial: pick the red cube named by its place and put it on the plate (robosuite Panda)."""
+    """LIBERO-style spatial: pick the red cube named by its place and put it on the plate (robosuite Panda).
+
+    Its defaults (measured with ``supervised`` at 100% labels on the validation states, seed 0, 20
+    demos per task, 10 episodes per task): the funnel expert (descends while it closes in) instead
+    of stop-above-then-down waypoints, a brown plate (a white one on the white table is faint at
+    64 px), objects not turned, and 6000 cosine steps (3000: 51.7%, 6000: 65.0%).
+    """
 
     default_max_steps = 160
+    defaults = {"train.steps": 6000, "train.schedule": "cosine", "data.demos_per_task": 20,
+                "suite.expert": "funnel", "suite.plate_colour": "brown", "suite.object_yaw": 0.0}
 
     def tasks(self) -> list[Task]:
         def two(a: tuple, b: tuple, plate: tuple) -> list[dict]:

@@ -217,3 +217,27 @@ def test_trunk_options_run_a_smoke_cell_together(home):
     p = run.data.params
     assert (p["backbone.vision"], p["backbone.language"], p["backbone.obs_window"]) == ("mobilenet-v2", "minilm", "2")
     assert 0.0 <= run.data.metrics["success_mean"] <= 1.0
+
+
+def test_a_calvin_style_smoke_cell_logs_the_average_length(home, capsys):
+    # One chain, two demonstrations cut per sub-task, no pretraining (its 12 source tasks would
+    # roll the expert 24 more times): the metrics a chain suite adds, and the episodes' counts.
+    import csv
+
+    assert run_cli("run", *SMOKE, "--suite", "calvin-style", "--set", "data.tasks=chain-0", "--set", "pretrain.use=false",
+                   "--set", "data.demos_per_task=2", "--set", "eval.videos_per_task=0") == 0
+    assert "average length" in capsys.readouterr().out
+    (run,) = _runs("FINISHED")
+    m = run.data.metrics
+    assert 0.0 <= m["avg_len"] <= 5.0 and m["avg_len_ci_low"] <= m["avg_len"] <= m["avg_len_ci_high"]
+    assert [m[f"chain_success/{k}"] for k in range(1, 6)] == sorted((m[f"chain_success/{k}"] for k in range(1, 6)), reverse=True)
+    assert sum(m[f"completed/chain-0/{k}"] for k in range(6)) == m["episodes/chain-0"]
+    path = tracker().artifact(run, "episodes.csv", str(home))
+    with open(path) as f:
+        assert all(0 <= int(r["completed"]) <= 5 for r in csv.DictReader(f))
+    from harness.demos import load
+    from harness.registry import SUITES
+
+    trajs, _ = load(Path(run.data.params["data.demo_file"]))
+    chain = SUITES.get("calvin-style").cls().task("chain-0")
+    assert len(trajs) == 2 * 5 and [t.instruction for t in trajs[:5]] == list(chain.subtasks)  # one per sub-task
