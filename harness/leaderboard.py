@@ -15,6 +15,7 @@ from typing import Any
 
 from harness.errors import UsageError
 from harness.stats import Estimate, bootstrap_chain_length, bootstrap_success
+from harness.tables import latex_escape
 
 FORMATS = ("table", "md", "csv", "html", "latex")
 CSV_COLUMNS = ["method", "peft", "backbone", "suite", "variant", "eval_split", "labels", "profile", "overrides",
@@ -222,7 +223,7 @@ def _html(header, body) -> str:
 
 
 def _latex(header, body) -> str:
-    esc = lambda s: str(s).replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
+    esc = latex_escape
     lines = [r"\begin{tabular}{" + "l" * 3 + "c" * (len(header) - 3) + "}", r"\toprule",
              " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
     for line in body:

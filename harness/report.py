@@ -25,6 +25,7 @@ import numpy as np
 from harness.errors import UsageError
 from harness.presets import SEMI, SUP, ZERO, CellSpec, get_preset
 from harness.stats import Estimate, bootstrap_success, gap_closed, iqm, paired_difference, stratified_bootstrap
+from harness.tables import latex_escape
 
 GROUP_TITLES = {ZERO: "Zero-shot", SUP: "Supervised adaptation with limited action labels",
                 SEMI: "Semi-supervised adaptation with unlabelled trajectories"}
@@ -579,7 +580,7 @@ tr.group td{{background:#f1f1f1;font-style:italic}} .best{{font-weight:bold}} .s
 
 
 def render_latex(caption, header, body) -> str:
-    esc = lambda s: str(s).replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%").replace("&", r"\&")  # noqa: E731
+    esc = latex_escape
     lines = [r"\begin{table}[t]", r"\centering", r"\caption{" + esc(caption) + "}",
              r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}", r"\toprule",
              " & ".join(r"\textbf{" + esc(h) + "}" for h in header) + r" \\", r"\midrule"]

@@ -148,10 +148,10 @@ class Suite(ABC):
         return [(task.instruction, traj)]
 
     def variants(self) -> tuple[str, ...]:
-        """Robustness variants this suite's envs implement (see :mod:`suites.variants`)."""
-        from suites.variants import VARIANTS
-
-        return VARIANTS
+        """Robustness variants this suite supports (see :mod:`suites.variants`): ``unseen-task``
+        needs nothing of the env (the harness holds tasks out); a suite whose envs perturb
+        themselves lists the perturbations it implements as well."""
+        return ("unseen-task",)
 
     def check_variant(self, variant: str | None) -> None:
         if variant is not None and variant not in self.variants():

@@ -8,7 +8,6 @@ Success is the dm_control task's own reward check (finger / mass inside the targ
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -18,6 +17,7 @@ import numpy as np
 from harness.registry import SUITES
 from harness.specs import ActionSpec, ObsSpec, Task
 from suites.base import EMBODIMENTS, ActionMap, Suite, SuiteConfig, episode_seed
+from suites.rendering import ensure_mujoco_gl
 from suites.variants import PERTURBATIONS, MujocoVariant, distractor_xml, variant_rng
 
 _DIRECTIONS = {  # name -> (angle range in degrees, measured counter-clockwise from +x)
@@ -34,15 +34,6 @@ _SOURCE_DIRECTIONS = {  # pretraining tasks, between the target quadrants
     "bottom": (260.0, 280.0),
     "right side": (-10.0, 10.0),
 }
-
-
-def ensure_mujoco_gl() -> None:
-    """Headless MuJoCo rendering: EGL (Mesa llvmpipe) unless the user chose a backend."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    if os.environ["MUJOCO_GL"] == "egl":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-    elif os.environ["MUJOCO_GL"] == "osmesa":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
 @dataclass
@@ -167,6 +158,11 @@ class _DMCSuite(Suite):
     # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
     rewiring: ActionMap | None = None
     target_only_fields = ("embodiment",)
+
+    def variants(self) -> tuple[str, ...]:
+        from suites.variants import VARIANTS
+
+        return VARIANTS  # every perturbation: its env implements them all
 
     @property
     def max_steps(self) -> int:

@@ -70,9 +70,15 @@ class _LiberoSuite(Suite):
     default_max_steps = 200
     observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
 
+    def variants(self) -> tuple[str, ...]:
+        from suites.variants import VARIANTS
+
+        return VARIANTS  # every perturbation: its env implements them all
+
     @property
     def expert_version(self) -> str:
-        # 2: arm commands rate-limited; 3: phases end on observed state; funnel-2: the funnel approach, closing only centred on the object
+        # 2: arm commands rate-limited; 3: phases end on observed state;
+        # funnel-2: the funnel approach, closing only centred on the object
         return "tabletop-osc-3" if self.cfg.expert == "waypoints" else "tabletop-funnel-2"
 
     @property

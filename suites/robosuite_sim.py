@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from suites.base import episode_seed, rate_limited
-from suites.dmc import ensure_mujoco_gl
+from suites.rendering import ensure_mujoco_gl
 from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 

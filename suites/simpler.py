@@ -53,6 +53,11 @@ class _SimplerSuite(Suite):
     state_dim = 8  # TCP position, orientation (rotation vector from the downward gripper), two fingers
     target_only_fields = ("arrangements",)  # source scenes are not shuffled
 
+    def variants(self) -> tuple[str, ...]:
+        from suites.variants import VARIANTS
+
+        return VARIANTS  # every perturbation: its env implements them all
+
     @property
     def max_steps(self) -> int:
         return self.cfg.max_episode_steps or self.default_max_steps

@@ -80,3 +80,28 @@ def test_suite_defaults_sit_between_the_dataclass_and_the_profile():
     assert smoke.train.steps == 40 and smoke.provenance["train.steps"] == "profile:smoke"
     chosen = resolve(overrides={"train.steps": "123"}, flags={"suite.name": "dmc-reacher"})
     assert chosen.train.steps == 123 and chosen.provenance["train.steps"] == "--set"
+
+
+def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretraining_is_off():
+    from harness.registry import SUITES
+    from suites.dmc import ReacherSuite
+
+    @SUITES.register("test-no-sources")
+    class NoSources(ReacherSuite):
+        """A reacher whose author wrote no source tasks (test)."""
+
+        def source_tasks(self):
+            return []
+
+    try:
+        with pytest.raises(UsageError, match="suite test-no-sources defines no source tasks to pretrain on; "
+                                             "set pretrain.use=false"):
+            resolve(flags={"suite.name": "test-no-sources"})
+        cfg = resolve(flags={"suite.name": "test-no-sources"}, overrides=parse_set(["pretrain.use=false"]))
+        assert cfg.suite == "test-no-sources" and not cfg.pretrain.use
+    finally:
+        SUITES._entries.pop("test-no-sources")  # later tests list every registered suite
+    assert NoSources().variants() == ReacherSuite().variants()
+    from suites.base import Suite
+
+    assert Suite.variants(NoSources()) == ("unseen-task",)  # the base claims only what needs no env

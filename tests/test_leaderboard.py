@@ -56,3 +56,10 @@ def test_a_chain_suite_is_scored_by_average_length_in_the_matrix_and_csv():
     assert line["avg_len"] == "1.6000" and line["success_mean"] == "0.2000"
     plain = collect([_run("b", 0, "g1", "c1", 0.2)])[0]  # a suite without chains: no length
     assert plain.length is None and "len" not in render([plain], "table")
+
+
+def test_latex_escapes_every_special_character_once():
+    from harness.tables import latex_escape
+
+    assert latex_escape(r"a_b & 50% \x {y} #1 $ ~^") == (
+        r"a\_b \& 50\% \textbackslash{}x \{y\} \#1 \$ \textasciitilde{}\textasciicircum{}")
