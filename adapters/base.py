@@ -62,6 +62,9 @@ class Backbone(nn.Module, ABC):
     execute_steps: int = 1  # actions of each predicted chunk executed before the next call
     obs_window: int = 1  # frames per observation: batches carry the W-1 earlier ones as ``history``
     temporal_ensemble: float | None = None  # None: execute chunks; m >= 0: ACT's ensemble, weights exp(-m i)
+    # Built on the shared trunk (``self.trunk`` with its fusion layers): the PEFT strategies that
+    # adapt those layers apply. Others support ``full`` and ``linear-probe`` only.
+    on_shared_trunk: bool = False
 
     def __init__(self, spec: PolicySpec, cfg) -> None:
         super().__init__()
@@ -105,6 +108,13 @@ class Backbone(nn.Module, ABC):
         if trunk is None or not hasattr(trunk, "instruction_features"):
             raise NotImplementedError(f"{type(self).__name__} does not expose instruction features")
         return trunk.instruction_features(instruction)
+
+    @classmethod
+    def supported_peft(cls) -> tuple[str, ...]:
+        """The registered PEFT strategies this backbone supports."""
+        from harness.registry import PEFT
+
+        return tuple(e.name for e in PEFT if cls.on_shared_trunk or not getattr(e.cls, "needs_trunk", False))
 
     @abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:

@@ -85,6 +85,7 @@ class ChunkBackbone(Backbone):
     """Shared trunk + readouts for heads that output a continuous action chunk."""
 
     n_readouts = 1
+    on_shared_trunk = True
 
     def __init__(self, spec: PolicySpec, cfg: ChunkConfig) -> None:
         super().__init__(spec, cfg)

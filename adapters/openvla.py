@@ -30,6 +30,7 @@ class TokenConfig(TrunkConfig):
 class TokenBackbone(Backbone):
     """Shared: a causal decoder over action tokens that cross-attends to the fused trunk tokens."""
 
+    on_shared_trunk = True
     vocab: int
     n_tokens: int
 

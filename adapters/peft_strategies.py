@@ -43,6 +43,9 @@ class Strategy:
     """A PEFT strategy: ``apply`` changes the backbone in place (freezing, injecting modules)."""
 
     Config = None
+    # Reaches into the shared trunk's fusion layers: only backbones built on it
+    # (``Backbone.on_shared_trunk``) support the strategy; config validation says so in one line.
+    needs_trunk = False
 
     def __init__(self, cfg=None) -> None:
         self.cfg = cfg if cfg is not None else (self.Config() if self.Config else None)
@@ -107,6 +110,7 @@ class Adapter(Strategy):
     """Adapter: bottleneck adapters after every trunk fusion layer; adapters and action head train."""
 
     Config = AdapterConfig
+    needs_trunk = True
 
     def apply(self, backbone, labeled_batches=None) -> None:
         keep = action_names(backbone)
@@ -150,6 +154,7 @@ class LoRA(Strategy):
     """LoRA (peft) on the trunk's linear layers; LoRA factors and action head train."""
 
     Config = LoRAConfig
+    needs_trunk = True
 
     def apply(self, backbone, labeled_batches=None) -> None:
         _inject_lora(backbone, self.cfg, TRUNK_LINEARS)
@@ -172,6 +177,7 @@ class SelectiveLoRA(Strategy):
     """
 
     Config = SelectiveLoRAConfig
+    needs_trunk = True
 
     def scores(self, backbone: Backbone, labeled_batches: Callable[[], dict]) -> dict[str, float]:
         pattern = re.compile(TRUNK_LINEARS)
@@ -253,6 +259,7 @@ class QLoRA(Strategy):
     """
 
     Config = QLoRAConfig
+    needs_trunk = True
 
     def apply(self, backbone, labeled_batches=None) -> None:
         _quiet_bitsandbytes()

@@ -438,6 +438,9 @@ def validate(cfg: RunConfig) -> None:
     cell_tasks(cfg, suite)
     _require(cfg.pretrain.use or not METHODS.get(cfg.method).cls.needs_pretrained,
              f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false")
+    supported = BACKBONES.get(cfg.backbone).cls.supported_peft()
+    _require(cfg.peft in supported, f"peft {cfg.peft} needs a backbone built on the shared trunk; backbone "
+                                    f"{cfg.backbone} supports: {', '.join(supported)}")
     # Before any demonstration is rolled: a plug-in suite without source tasks cannot pretrain.
     _require(not cfg.pretrain.use or bool(suite.source_tasks()),
              f"suite {cfg.suite} defines no source tasks to pretrain on; set pretrain.use=false")

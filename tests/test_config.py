@@ -105,3 +105,22 @@ def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretrain
     from suites.base import Suite
 
     assert Suite.variants(NoSources()) == ("unseen-task",)  # the base claims only what needs no env
+
+
+def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_one_line():
+    from adapters.base import Backbone
+    from harness.registry import BACKBONES, PEFT
+
+    @BACKBONES.register("test-no-trunk")
+    class NoTrunk(Backbone):
+        """A backbone of its own design (test)."""
+
+    try:
+        assert NoTrunk.supported_peft() == ("full", "linear-probe")
+        assert set(BACKBONES.get("openvla").cls.supported_peft()) == set(PEFT.names())
+        with pytest.raises(UsageError, match="peft lora needs a backbone built on the shared trunk; backbone "
+                                             "test-no-trunk supports: full, linear-probe"):
+            resolve(flags={"backbone.name": "test-no-trunk", "peft.name": "lora"})
+        assert resolve(flags={"backbone.name": "test-no-trunk", "peft.name": "linear-probe"}).peft == "linear-probe"
+    finally:
+        BACKBONES._entries.pop("test-no-trunk")
