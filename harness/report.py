@@ -111,9 +111,10 @@ def chain_summary(runs: list[CellRun]) -> dict | None:
     """CALVIN's score for the suites scored by sub-tasks completed: per row and suite the average
     length over seeds and tasks with its hierarchical bootstrap interval, and the success rate of
     the first k sub-tasks (None when no run is on such a suite)."""
-    from harness.registry import SUITES
+    from harness.registry import SUITES, load_plugins
     from harness.stats import bootstrap_chain_length
 
+    load_plugins()
     chained = {r.spec.suite: SUITES.get(r.spec.suite).cls.chain_length for r in runs
                if r.spec.suite in SUITES.names() and SUITES.get(r.spec.suite).cls.chain_length}
     if not chained:

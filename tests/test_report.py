@@ -119,3 +119,22 @@ def test_paired_difference_and_gap_to_full_labels(empty_home, tmp_path):
     assert "| +25.0 [+1" in line and "] vs openvla + LoRA (64 pairs)" in line
     assert "0.50 (to openvla + LoRA (all labels))" in line  # (50 - 25) / (75 - 25)
     assert "| openvla + LoRA | 4/16 = 25 [" in md  # per task: 8 states x 2 seeds pooled, Wilson interval
+
+
+def test_the_average_length_table_covers_chain_suites_only():
+    from types import SimpleNamespace
+
+    from harness.report import chain_summary
+
+    def run(suite, row, completed):
+        return SimpleNamespace(spec=SimpleNamespace(suite=suite, row=row),
+                               episodes=[{"task": "chain-0", "completed": c} for c in completed])
+
+    runs = [run("calvin-style", "supervised", [0, 2, 5, 5]), run("calvin-style", "supervised", [1, 1, 1, 1]),
+            run("dmc-reacher", "supervised", [0, 0])]
+    summary = chain_summary(runs)
+    (row,) = summary["rows"]
+    assert row[:2] == ["supervised", "calvin-style"] and row[2] == f"{(3.0 + 1.0) / 2:.2f}"
+    assert row[5] == "87.5" and row[6] == "37.5"  # first 1 done: 3/4 and 4/4; first 2: 3/4 and 0/4
+    assert summary["header"][:3] == ["row", "suite", "avg_len"] and row[-1] == "2"
+    assert chain_summary([run("dmc-reacher", "supervised", [0])]) is None
