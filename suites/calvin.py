@@ -79,7 +79,10 @@ class CalvinStyle(_LiberoSuite):
     chain_length = CHAIN_LENGTH  # the harness reports the average number of sub-tasks completed
     primary_metric = "avg_len"
     n_chains = 6
-    defaults = {"suite.expert": "funnel", "suite.object_yaw": 0.0}
+    # libero-spatial's recipe (the same robot, objects and expert); 10 chains per task are 50
+    # sub-task demonstrations each.
+    defaults = {"train.steps": 6000, "train.schedule": "cosine", "data.demos_per_task": 10,
+                "suite.expert": "funnel", "suite.object_yaw": 0.0}
 
     def _chain_task(self, k: int, chain: list[dict]) -> Task:
         instruction = "; then ".join(s["instruction"] for s in chain)
