@@ -11,7 +11,8 @@ import torch.nn.functional as F
 
 from adapters.base import Prediction
 from adapters.trunk import public_features
-from adapters.heads import ChunkBackbone, ChunkConfig, MLPResNet, chunk_loss, spread_confidence, time_embedding
+from adapters.heads import (ChunkBackbone, ChunkConfig, MLPResNet, chunk_loss, flow_times, spread_confidence,
+                            time_embedding)
 from harness.registry import BACKBONES
 from harness.specs import PolicySpec
 
@@ -133,7 +134,7 @@ class OctoBackbone(_SampledBackbone):
     def _loss(self, batch: dict, cond: torch.Tensor) -> torch.Tensor:
         a, mask = self.target(batch)
         b = a.shape[0]
-        k = torch.randint(0, self.cfg.steps, (b,))
+        k = torch.randint(0, self.cfg.steps, (b,), device=a.device)
         noise = torch.randn_like(a)
         ab = self.alpha_bar[k].view(b, 1, 1)
         x = ab.sqrt() * a + (1 - ab).sqrt() * noise
@@ -141,17 +142,18 @@ class OctoBackbone(_SampledBackbone):
         return chunk_loss(F.mse_loss(eps, noise, reduction="none"), mask)
 
     def sample(self, cond: torch.Tensor, g: torch.Generator) -> torch.Tensor:
-        b = cond.shape[0]
-        x = torch.randn(b, self.action_horizon, self.spec.action.dim, generator=g)
+        b, dev = cond.shape[0], cond.device
+        # Noise from the seeded generator on its own device: the same samples on any device.
+        x = torch.randn(b, self.action_horizon, self.spec.action.dim, generator=g, device=g.device).to(dev)
         for k in reversed(range(self.cfg.steps)):
             ab, a_k, beta = self.alpha_bar[k], self.alphas[k], self.betas[k]
-            ab_prev = self.alpha_bar[k - 1] if k > 0 else torch.tensor(1.0)
-            eps = self.denoise(x, torch.full((b,), k / self.cfg.steps), cond)
+            ab_prev = self.alpha_bar[k - 1] if k > 0 else torch.ones((), device=dev)
+            eps = self.denoise(x, torch.full((b,), k / self.cfg.steps, device=dev), cond)
             x0 = ((x - (1 - ab).sqrt() * eps) / ab.sqrt()).clamp(-1, 1)
             mean = (ab_prev.sqrt() * beta / (1 - ab)) * x0 + (a_k.sqrt() * (1 - ab_prev) / (1 - ab)) * x
             if k > 0:
                 var = beta * (1 - ab_prev) / (1 - ab)
-                x = mean + var.sqrt() * torch.randn(x.shape, generator=g)
+                x = mean + var.sqrt() * torch.randn(x.shape, generator=g, device=g.device).to(dev)
             else:
                 x = mean
         return x.clamp(-1, 1)
@@ -177,7 +179,7 @@ class Pi0Backbone(_SampledBackbone):
     def _loss(self, batch: dict, cond: torch.Tensor) -> torch.Tensor:
         a, mask = self.target(batch)
         b = a.shape[0]
-        t = torch.distributions.Beta(1.5, 1.0).sample((b,)) * 0.999 + 0.001
+        t = flow_times(b, a.device)
         noise = torch.randn_like(a)
         tt = t.view(b, 1, 1)
         x_t = tt * noise + (1 - tt) * a
@@ -186,9 +188,10 @@ class Pi0Backbone(_SampledBackbone):
 
     def sample(self, cond: torch.Tensor, g: torch.Generator) -> torch.Tensor:
         b = cond.shape[0]
-        x = torch.randn(b, self.action_horizon, self.spec.action.dim, generator=g)
+        dev = cond.device
+        x = torch.randn(b, self.action_horizon, self.spec.action.dim, generator=g, device=g.device).to(dev)
         dt = 1.0 / self.cfg.steps
         for i in range(self.cfg.steps):  # integrate from t = 1 (noise) to t = 0 (action)
-            t = torch.full((b,), 1.0 - i * dt)
+            t = torch.full((b,), 1.0 - i * dt, device=dev)
             x = x - dt * self.denoise(x, t, cond)
         return x.clamp(-1, 1)

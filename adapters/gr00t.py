@@ -30,7 +30,7 @@ from torch import nn
 
 from adapters.base import Prediction
 from adapters.continuous import SampledConfig
-from adapters.heads import ChunkBackbone, chunk_loss, spread_confidence, time_embedding
+from adapters.heads import ChunkBackbone, chunk_loss, flow_times, spread_confidence, time_embedding
 from adapters.trunk import public_features
 from harness.registry import BACKBONES
 from harness.specs import PolicySpec
@@ -129,7 +129,7 @@ class GR00TBackbone(ChunkBackbone):
     def _loss(self, batch: dict, cond: dict) -> torch.Tensor:
         a, mask = self.target(batch)
         b = a.shape[0]
-        t = torch.distributions.Beta(1.5, 1.0).sample((b,)) * 0.999 + 0.001
+        t = flow_times(b, a.device)
         noise = torch.randn_like(a)
         tt = t.view(b, 1, 1)
         v = self.velocity(tt * noise + (1 - tt) * a, t, cond)
@@ -145,10 +145,11 @@ class GR00TBackbone(ChunkBackbone):
     def sample(self, cond: dict, g: torch.Generator) -> torch.Tensor:
         """Euler integration of the velocity from noise (t = 1) to a chunk (t = 0)."""
         b = cond["tokens"].shape[0]
-        x = torch.randn(b, self.action_horizon, self.spec.action.dim, generator=g)
+        dev = cond["tokens"].device
+        x = torch.randn(b, self.action_horizon, self.spec.action.dim, generator=g, device=g.device).to(dev)
         dt = 1.0 / self.cfg.steps
         for i in range(self.cfg.steps):
-            x = x - dt * self.velocity(x, torch.full((b,), 1.0 - i * dt), cond)
+            x = x - dt * self.velocity(x, torch.full((b,), 1.0 - i * dt, device=dev), cond)
         return x.clamp(-1, 1)
 
     @torch.no_grad()

@@ -34,9 +34,15 @@ class MLPResNet(nn.Module):
 def time_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding of t in [0, 1] (B,) -> (B, dim)."""
     half = dim // 2
-    freqs = torch.exp(-math.log(1000.0) * torch.arange(half, dtype=torch.float32) / half)
+    freqs = torch.exp(-math.log(1000.0) * torch.arange(half, dtype=torch.float32, device=t.device) / half)
     args = t.float().unsqueeze(-1) * 1000.0 * freqs
     return torch.cat([args.sin(), args.cos()], -1)
+
+
+def flow_times(b: int, device: torch.device) -> torch.Tensor:
+    """Flow-matching times t ~ Beta(1.5, 1) scaled into [0.001, 1] (pi0's), (B,) on ``device``."""
+    one = torch.ones((), device=device)
+    return torch.distributions.Beta(1.5 * one, one).sample((b,)) * 0.999 + 0.001
 
 
 class Readout(nn.Module):

@@ -87,7 +87,7 @@ class TokenBackbone(Backbone):
         """Autoregressive decoding: tokens (B, L), their probabilities (B, L, vocab), trunk context."""
         ctx = self.trunk(batch)
         b = batch["state"].shape[0]
-        tokens = torch.zeros(b, 0, dtype=torch.long)
+        tokens = torch.zeros(b, 0, dtype=torch.long, device=batch["state"].device)
         probs = []
         for _ in range(self.n_tokens):
             p = torch.softmax(self._logits(ctx, tokens)[:, -1], -1)

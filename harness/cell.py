@@ -22,6 +22,7 @@ from harness.config import RunConfig, cell_tasks
 from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
 from harness.evaluate import EpisodeRecord, evaluate
 from harness.paths import data_dir, sub
+from harness.device import autocast, model_device, resolve_device, resolve_precision, to_device
 from harness.pretrain import ensure_pretrained, load_pretrained
 from harness.progress import progress
 from harness.provenance import git_commit, package_versions
@@ -96,6 +97,9 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed,
                         cfg.train.schedule, cfg.train.warmup_steps)
     method: Method = method_cls(backbone, cfg.method_cfg, optim)
+    device = resolve_device(cfg.train.device)
+    method.to(device)
+    log(f"device: {device} ({resolve_precision(cfg.train.precision, device)})")
 
     unlabeled = (
         UnlabeledDataset(parts.unlabeled, spec.instructions, cams, backbone.action_horizon, backbone.obs_window)
@@ -197,10 +201,15 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
         log(f"resume: continuing from the checkpoint at step {step}")
     if not method.trains:
         return
+    device = model_device(method.student)
+    precision = resolve_precision(t.precision, device)
     with progress(total=t.steps, desc=f"train {cfg.method}") as bar:
         bar.update(step)
         while step < t.steps:
-            scalars = method.train_step(lab.next(), unl.next() if unl is not None else None, step)
+            labeled = to_device(lab.next(), device)
+            unlabeled = to_device(unl.next(), device) if unl is not None else None
+            with autocast(device, precision):
+                scalars = method.train_step(labeled, unlabeled, step)
             for k, v in scalars.items():
                 window[k].append(v)
             step += 1
@@ -253,18 +262,21 @@ class PseudoDiagnostics:
 
     def __call__(self, method: Method) -> dict[str, float]:
         with torch.no_grad():
-            labels = method.pseudo_actions(self.batch)
+            labels = method.pseudo_actions(to_device(self.batch, model_device(method.student)))
         if labels is None:
             return {}
-        err = (self.normalizer.normalize(labels.actions) - self.normalizer.normalize(self.truth)).abs().mean(-1)
-        acc = labels.accepted.bool()
+        actions = labels.actions.float().cpu()  # compared on the CPU, whatever the method ran on
+        with torch.no_grad():
+            err = (self.normalizer.normalize(actions.to(self.normalizer.q01.device)).cpu()
+                   - self.normalizer.normalize(self.truth.to(self.normalizer.q01.device)).cpu()).abs().mean(-1)
+        acc = labels.accepted.bool().cpu()
         out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean())}
         if acc.any():
             out["pseudo/error_accepted"] = float(err[acc].mean())
         if (~acc).any():
             out["pseudo/error_rejected"] = float(err[~acc].mean())
         if labels.score is not None:
-            score, error = labels.score.detach().float().numpy(), err.numpy()
+            score, error = labels.score.detach().float().cpu().numpy(), err.numpy()
             out.update(selection_metrics(score, error))
             self.last = (score, error, acc.numpy())
         return out
@@ -357,7 +369,7 @@ def write_artifacts(out: Path, cfg: RunConfig, records: list[EpisodeRecord], met
         writer.writeheader()
         for r in records:
             writer.writerow(r.to_dict())
-    weights = {k: v.detach().contiguous().clone() for k, v in method.policy().state_dict().items()}
+    weights = {k: v.detach().cpu().contiguous().clone() for k, v in method.policy().state_dict().items()}
     save_file(weights, str(out / "policy.safetensors"))
 
 

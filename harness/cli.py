@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--variant", help="robustness variant of the evaluation: unseen-task | lighting | object | "
                                        "distractor | camera (the training data stays the source distribution)")
     run.add_argument("--profile", default="default", help="smoke | default | paper")
+    run.add_argument("--device", help="where the policy trains and acts: auto (default: CUDA when available) | cpu | "
+                                      "cuda | cuda:N (train.device)")
     run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config value, e.g. train.steps=200")
     run.add_argument("--resume", action="store_true", help="continue this cell's interrupted run from its last checkpoint")
     run.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
@@ -238,7 +240,7 @@ def cmd_run(args) -> int:
     flags = {
         "method.name": args.method, "backbone.name": args.backbone, "suite.name": args.suite, "peft.name": args.peft,
         "data.label_ratio": args.label_ratio, "data.shots": args.shots, "seed": args.seed,
-        "eval.variant": args.variant,
+        "eval.variant": args.variant, "train.device": args.device,
     }
     cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)
     print_config(cfg)

@@ -50,6 +50,10 @@ class TrainConfig:
     diagnose_every: int | None = None  # pseudo-action diagnostics; None: at every checkpoint
     log_every: int = 25
     threads: int = 2
+    # Where the policy trains and acts (harness/device.py): auto (CUDA when torch sees a GPU, else
+    # the CPU), cpu, cuda, cuda:N; and autocast precision: auto (bf16 on CUDA, fp32 on the CPU), fp32, bf16.
+    device: str = "auto"
+    precision: str = "auto"
     # Closed-loop success on the validation initial states every N steps (None: never), logged as
     # val/success_mean: a learning curve that never looks at the evaluation states.
     val_every: int | None = None
@@ -227,15 +231,28 @@ class RunConfig:
             return f"shots={self.data.shots}"
         return f"ratio={self.data.label_ratio:g}"
 
+    def _result_flat(self) -> dict[str, Any]:
+        """The values that can change a cell's numbers. Device and precision count as what they
+        resolve to on this machine, and not at all when that is the CPU in fp32: a CPU cell keeps
+        the key it had before the harness knew about devices, and a GPU run is another cell."""
+        flat = {k: v for k, v in self.flat().items() if k not in NON_RESULT_KEYS}
+        from harness.device import resolve_device, resolve_precision
+
+        device = resolve_device(self.train.device)
+        precision = resolve_precision(self.train.precision, device)
+        del flat["train.device"], flat["train.precision"]
+        if device.type != "cpu" or precision != "fp32":
+            flat["train.device"], flat["train.precision"] = device.type, precision
+        return flat
+
     def config_hash(self) -> str:
         """Content key of the cell: everything that can change its numbers, nothing else."""
-        flat = {k: v for k, v in self.flat().items() if k not in NON_RESULT_KEYS}
-        blob = json.dumps(flat, sort_keys=True, default=str)
+        blob = json.dumps(self._result_flat(), sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     def group_hash(self) -> str:
         """The cell's key without its seed: runs sharing it are seeds of one configuration."""
-        flat = {k: v for k, v in self.flat().items() if k not in NON_RESULT_KEYS and k != "seed"}
+        flat = {k: v for k, v in self._result_flat().items() if k != "seed"}
         blob = json.dumps(flat, sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -417,6 +434,10 @@ def validate(cfg: RunConfig) -> None:
     _require(t.val_every is None or t.val_every >= 1, f"train.val_every {t.val_every} must be >= 1")
     _require(t.val_episodes_per_task >= 1, f"train.val_episodes_per_task {t.val_episodes_per_task} must be >= 1")
     _require(t.threads >= 1, f"train.threads {t.threads} must be >= 1")
+    from harness.device import check_device, resolve_device, resolve_precision
+
+    check_device(t.device)
+    resolve_precision(t.precision, resolve_device(t.device))
     p = cfg.pretrain
     _require(p.demos_per_task >= 1, f"pretrain.demos_per_task {p.demos_per_task} must be >= 1")
     _require(p.steps >= 1, f"pretrain.steps {p.steps} must be >= 1")

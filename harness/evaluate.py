@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from adapters.base import Backbone
+from harness.device import model_device, to_device
 from harness.execution import executor_for
 from harness.progress import progress
 from harness.specs import PolicySpec, Task
@@ -61,6 +62,7 @@ def evaluate(
     from harness.vector import SlotVector
 
     policy.eval()
+    device = model_device(policy)  # the policy acts where it trained; the simulators stay on the CPU
     queue = deque((t, i) for t in tasks for i in range(episodes_per_task))
     instruction_id = {s: i for i, s in enumerate(spec.instructions)}
     limits = {t.id: max_episode_steps or t.max_episode_steps for t in tasks}
@@ -115,7 +117,7 @@ def evaluate(
                     if window > 1:
                         batch["history"] = torch.from_numpy(np.stack([np.stack(running[s]["window"]) for s in need]))
                     with torch.no_grad():
-                        chunks = policy.predict(batch, with_confidence=False).actions.cpu().numpy()
+                        chunks = policy.predict(to_device(batch, device), with_confidence=False).actions.float().cpu().numpy()
                     for s, chunk in zip(need, chunks):
                         running[s]["executor"].push(chunk)
                 actions = np.zeros((vec.n, spec.action.dim), np.float32)

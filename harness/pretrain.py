@@ -22,6 +22,7 @@ from adapters.base import Backbone
 from harness import demos
 from harness.config import RunConfig
 from harness.data import BatchSampler, LabeledDataset
+from harness.device import autocast, resolve_device, resolve_precision, to_device
 from harness.errors import UsageError
 from harness.paths import data_dir, sub
 from harness.progress import progress
@@ -32,6 +33,13 @@ EXPERIMENT = "vla-harness-pretrain"
 PRETRAIN_SEED = 0
 
 
+def _device_key(cfg: RunConfig) -> dict[str, str]:
+    """Device and precision where they change the numbers (not the CPU in fp32: keys stay as they were)."""
+    device = resolve_device(cfg.train.device)
+    precision = resolve_precision(cfg.train.precision, device)
+    return {} if device.type == "cpu" and precision == "fp32" else {"device": device.type, "precision": precision}
+
+
 def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
     blob = json.dumps({
         "backbone": cfg.backbone, "backbone_cfg": asdict(cfg.backbone_cfg), "suite": suite.name,
@@ -39,6 +47,7 @@ def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
         "instructions": spec.instructions, "image_size": cfg.data.image_size, "pretrain": asdict(cfg.pretrain),
         "expert": suite.expert_version,
         "observation": suite.observation_version, "seed": PRETRAIN_SEED,
+        **_device_key(cfg),
     }, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -73,6 +82,9 @@ def _pretrain(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backb
     torch.manual_seed(PRETRAIN_SEED)
     model = build()
     model.set_action_stats(np.concatenate([tr.actions for tr in trajs]))
+    device = resolve_device(cfg.train.device)
+    precision = resolve_precision(cfg.train.precision, device)
+    model.to(device)
     data = LabeledDataset(trajs, spec.instructions, spec.obs.cameras, model.action_horizon, model.obs_window)
     sampler = BatchSampler(data, cfg.pretrain.batch_size, seed=PRETRAIN_SEED)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.pretrain.lr, weight_decay=cfg.train.weight_decay)
@@ -85,7 +97,8 @@ def _pretrain(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backb
         model.train()
         with progress(total=cfg.pretrain.steps, desc=f"pretrain {cfg.backbone}") as bar:
             for step in range(1, cfg.pretrain.steps + 1):
-                loss = model.loss(sampler.next()).mean()
+                with autocast(device, precision):
+                    loss = model.loss(to_device(sampler.next(), device)).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
@@ -100,7 +113,7 @@ def _pretrain(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backb
         from safetensors.torch import save_file
 
         tmp = path.with_suffix(f".tmp{os.getpid()}")
-        save_file({k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
+        save_file({k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
         tmp.replace(path)
         tracker.log_artifacts([(path, None)])
 

@@ -78,6 +78,16 @@ class Method(ABC):
         self.generator = torch.Generator().manual_seed(optim.seed + 7919)
         self.updates = 0  # optimiser steps taken: the learning-rate schedule's clock
 
+    def to(self, device: torch.device) -> "Method":
+        """The student, its teachers and every module the method added, on ``device`` (before the
+        first step: the optimiser is built on first use, over the moved parameters)."""
+        for name, value in vars(self).items():
+            if isinstance(value, nn.Module):
+                value.to(device)
+            elif isinstance(value, torch.Tensor):  # e.g. index tensors made in __init__
+                setattr(self, name, value.to(device))
+        return self
+
     @property
     def optimizer(self) -> torch.optim.Optimizer:
         """AdamW over ``trainable_parameters()``, built on first use, so a subclass may add its own

@@ -47,7 +47,8 @@ class FixMatch(Method):
         self.student.eval()
         pred = self.student.predict(weak)
         self.student.train(was_training)
-        return pred.actions, confidence_mask(pred.confidence, self.cfg.threshold, pred.actions.shape[0]), pred.confidence
+        return (pred.actions, confidence_mask(pred.confidence, self.cfg.threshold, pred.actions.shape[0], pred.actions.device),
+                pred.confidence)
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         self.student.train()

@@ -305,13 +305,13 @@ class SemiVLA(Method):
             terms["vl"] = self._r_vl(self.teacher, h_t, raw["instruction"])
         entropy = pred.entropy[:b] if pred.entropy is not None else None
         terms["act"] = r_act(a_t, a_next, self.cfg.tau_a, self.cfg.delta_a, entropy)
-        terms["confidence"] = pred.confidence[:b] if pred.confidence is not None else torch.ones(b)
+        terms["confidence"] = pred.confidence[:b] if pred.confidence is not None else torch.ones(b, device=a_t.device)
         x_t, x_next = self._x(h_t, raw["state"]), self._x(h_next, raw["next_state"])
         with torch.set_grad_enabled(with_grad_predictor):
             f = self.predictor(x_t, a_t, feats["z_q"])
             err = transition_error(x_next, f, x_t, self.x_groups)
         terms["temp"] = r_temp(err.detach(), self.cfg.tau_temp)
-        r = torch.ones(b)
+        r = torch.ones(b, device=a_t.device)
         for t in self.terms:
             r = r * terms[t]
         mask = (r >= self.cfg.tau_r).float()
@@ -417,7 +417,7 @@ class SemiVLA(Method):
             m = self.cfg.volatility_momentum
             self.delta_mean[g] = delta.clone() if mean is None else m * mean + (1 - m) * delta
             rho[g] = rho_max * float(torch.sigmoid(torch.tensor(self.cfg.w1 * omega[g] - self.cfg.w2 * deviation
-                                                                 - self.cfg.w3 * vol[g])))
+                                                                 - self.cfg.w3 * vol[g], device="cpu")))
         bpa_update(t_params, s_params, self.groups, rho, {"sem": gate, "act": omega["act"]}, self.token_params)
         for tb, sb in zip(self.teacher.buffers(), self.student.buffers()):
             tb.copy_(sb)
@@ -449,4 +449,5 @@ class SemiVLA(Method):
             self._start_teacher()
             self.teacher.load_state_dict(state["teacher"])
             self.h_model.load_state_dict(state["h_model"])
-        self.delta_mean = dict(state["delta_mean"])
+        device = next(self.student.parameters()).device  # a checkpoint is read onto the CPU
+        self.delta_mean = {k: v.to(device) for k, v in state["delta_mean"].items()}

@@ -27,10 +27,11 @@ def ema_update(teacher: nn.Module, student: nn.Module, decay: float) -> None:
             t.copy_(s)  # normalisation statistics follow the student exactly
 
 
-def confidence_mask(confidence: torch.Tensor | None, threshold: float, n: int) -> torch.Tensor:
-    """1 where the confidence reaches the threshold; all ones when the head has no confidence."""
+def confidence_mask(confidence: torch.Tensor | None, threshold: float, n: int,
+                    device: torch.device | str = "cpu") -> torch.Tensor:
+    """1 where the confidence reaches the threshold; all ones (on ``device``) when the head has no confidence."""
     if confidence is None:
-        return torch.ones(n)
+        return torch.ones(n, device=device)
     return (confidence >= threshold).float()
 
 
@@ -47,10 +48,10 @@ def pseudo_batch(unlabeled: dict, actions: torch.Tensor, horizon: int | None = N
     """
     actions = actions.detach()
     b, k = actions.shape[:2]
-    mask = torch.ones(b, k, dtype=torch.bool)
+    mask = torch.ones(b, k, dtype=torch.bool, device=actions.device)
     if horizon is not None and horizon > k:
         actions = torch.cat([actions, actions[:, -1:].expand(-1, horizon - k, -1)], 1)
-        mask = torch.cat([mask, torch.zeros(b, horizon - k, dtype=torch.bool)], 1)
+        mask = torch.cat([mask, torch.zeros(b, horizon - k, dtype=torch.bool, device=actions.device)], 1)
     out = dict(unlabeled)
     out["actions"], out["action_mask"] = actions, mask
     return out

@@ -41,6 +41,12 @@ def _to_uint8(x: torch.Tensor, shape: tuple) -> torch.Tensor:
     return x.permute(0, 2, 3, 1).reshape(shape)
 
 
+def _draw(fn, *shape: int, g: torch.Generator, to: torch.Tensor) -> torch.Tensor:
+    """``fn(*shape)`` from ``g`` on the generator's own device, moved to ``to``'s: the draws (and
+    so the views) are the same whichever device the model is on."""
+    return fn(*shape, generator=g, device=g.device).to(to.device)
+
+
 def _affine(x: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
     grid = F.affine_grid(theta, list(x.shape), align_corners=False)
     return F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
@@ -53,8 +59,8 @@ def weak_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator) -> torc
     x, shape = _to_float(images)
     n, _, h, w = x.shape
     shift = cfg.weak_shift * h / 64.0
-    t = (torch.rand(n, 2, generator=g) * 2 - 1) * (2 * shift / h)
-    theta = torch.zeros(n, 2, 3)
+    t = (_draw(torch.rand, n, 2, g=g, to=x) * 2 - 1) * (2 * shift / h)
+    theta = torch.zeros(n, 2, 3, device=x.device)
     theta[:, 0, 0] = theta[:, 1, 1] = 1.0
     theta[:, :, 2] = t
     return _to_uint8(_affine(x, theta), shape)
@@ -64,15 +70,15 @@ def strong_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator, next_
                 ) -> torch.Tensor:
     """Temporal jitter, then crop + viewpoint affine, colour jitter and camera noise."""
     if next_images is not None and cfg.temporal_jitter > 0:
-        pick = torch.rand(images.shape[0], generator=g) < cfg.temporal_jitter
+        pick = _draw(torch.rand, images.shape[0], g=g, to=images) < cfg.temporal_jitter
         images = torch.where(pick.view(-1, *[1] * (images.dim() - 1)), next_images, images)
     x, shape = _to_float(images)
     n = x.shape[0]
-    scale = torch.sqrt(cfg.strong_crop + (1 - cfg.strong_crop) * torch.rand(n, generator=g))
-    angle = (torch.rand(n, generator=g) * 2 - 1) * math.radians(cfg.strong_rotate_deg)
-    move = (torch.rand(n, 2, generator=g) * 2 - 1) * (1 - scale).unsqueeze(1) + (
-        torch.rand(n, 2, generator=g) * 2 - 1) * cfg.strong_translate * 2
-    theta = torch.zeros(n, 2, 3)
+    scale = torch.sqrt(cfg.strong_crop + (1 - cfg.strong_crop) * _draw(torch.rand, n, g=g, to=x))
+    angle = (_draw(torch.rand, n, g=g, to=x) * 2 - 1) * math.radians(cfg.strong_rotate_deg)
+    move = (_draw(torch.rand, n, 2, g=g, to=x) * 2 - 1) * (1 - scale).unsqueeze(1) + (
+        _draw(torch.rand, n, 2, g=g, to=x) * 2 - 1) * cfg.strong_translate * 2
+    theta = torch.zeros(n, 2, 3, device=x.device)
     theta[:, 0, 0] = scale * torch.cos(angle)
     theta[:, 0, 1] = -scale * torch.sin(angle)
     theta[:, 1, 0] = scale * torch.sin(angle)
@@ -81,7 +87,7 @@ def strong_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator, next_
     x = _affine(x, theta)
 
     def factor(strength: float) -> torch.Tensor:
-        return (1 + (torch.rand(n, 1, 1, 1, generator=g) * 2 - 1) * strength)
+        return (1 + (_draw(torch.rand, n, 1, 1, 1, g=g, to=x) * 2 - 1) * strength)
 
     if cfg.strong_brightness:
         x = x * factor(cfg.strong_brightness)
@@ -92,7 +98,7 @@ def strong_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator, next_
         grey = x.mean(dim=1, keepdim=True)
         x = (x - grey) * factor(cfg.strong_saturation) + grey
     if cfg.strong_noise:
-        x = x + torch.randn(x.shape, generator=g) * cfg.strong_noise
+        x = x + _draw(torch.randn, *x.shape, g=g, to=x) * cfg.strong_noise
     return _to_uint8(x, shape)
 
 

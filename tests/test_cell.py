@@ -241,3 +241,13 @@ def test_a_calvin_style_smoke_cell_logs_the_average_length(home, capsys):
     trajs, _ = load(Path(run.data.params["data.demo_file"]))
     chain = SUITES.get("calvin-style").cls().task("chain-0")
     assert len(trajs) == 2 * 5 and [t.instruction for t in trajs[:5]] == list(chain.subtasks)  # one per sub-task
+
+
+def test_an_explicit_cpu_device_is_the_default_run(home):
+    args = ["run", *SMOKE, "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0"]
+    assert run_cli(*args) == 0
+    assert run_cli(*args, "--device", "cpu") == 0
+    a, b = sorted(_runs("FINISHED"), key=lambda r: r.info.start_time)
+    assert a.data.tags["config_hash"] == b.data.tags["config_hash"]
+    assert _final_metrics(a.info.run_id) == _final_metrics(b.info.run_id)
+    assert b.data.params["train.device"] == "cpu"
