@@ -29,7 +29,7 @@ def check_device(name: str) -> None:
         if not torch.cuda.is_available():
             build = "a CPU build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}"
             raise UsageError(f"train.device {name}: torch {torch.__version__} ({build}) sees no CUDA device; "
-                             f"use --device cpu, or install a CUDA build (scripts/setup.sh --cuda)")
+                             f"use --device cpu, or install the CUDA build of torch (bash scripts/setup.sh --cuda)")
         index = int(name.split(":")[1]) if ":" in name else 0
         if index >= torch.cuda.device_count():
             raise UsageError(f"train.device {name}: only {torch.cuda.device_count()} CUDA device(s) visible")
