@@ -53,7 +53,7 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
         assert len(videos) == 8 and all(v.file_size > 0 for v in videos)
         local = Path(t.client.download_artifacts(r.info.run_id, "episodes.csv"))
         lines = local.read_text().strip().splitlines()
-        assert lines[0] == "task,init_index,seed,steps,success" and len(lines) == 17
+        assert lines[0] == "task,init_index,seed,steps,success,completed" and len(lines) == 17
     pa = next(r for r in runs if r.data.tags["method"] == "pseudoaction")
     assert 0.0 <= pa.data.metrics["pseudo/action_error"] <= 2.0
     assert pa.data.metrics["pseudo/accept_ratio"] == 1.0  # no threshold by default
