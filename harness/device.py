@@ -78,8 +78,10 @@ def to_device(batch: dict[str, Any], device) -> dict[str, Any]:
 
 
 def model_device(module):
-    """The device of a module's first parameter (the CPU for one without parameters)."""
+    """The device of a module's first parameter (the CPU for one without parameters, or for a
+    policy that is not a torch module, such as a benchmark's constant policy)."""
     import torch
 
-    p = next(module.parameters(), None)
+    params = getattr(module, "parameters", None)
+    p = next(params(), None) if callable(params) else None
     return p.device if p is not None else torch.device("cpu")
