@@ -98,13 +98,24 @@ class _SampledBackbone(ChunkBackbone):
     @torch.no_grad()
     def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
                 with_features: bool = False, with_confidence: bool = True) -> Prediction:
-        g = generator if generator is not None else torch.Generator().manual_seed(self.cfg.sample_seed)
-        ctx, cond = self._cond(batch)
-        k = max(1, self.cfg.confidence_samples) if with_confidence else 1
-        b = cond.shape[0]
-        samples = self.sample(cond.repeat(k, 1), g).view(k, b, self.action_horizon, -1)
-        conf = spread_confidence(samples, self.cfg.confidence_scale) if k > 1 else None
-        return self._prediction(samples[0], ctx, with_features, conf)
+        return sampled_prediction(self, batch, generator, with_features, with_confidence)
+
+
+def sampled_prediction(model, batch: dict, generator: torch.Generator | None, with_features: bool,
+                       with_confidence: bool) -> Prediction:
+    """A generative chunk head's prediction: the first of K seeded samples, with the spread of the
+    K as its confidence. ``model._cond`` gives (context, condition), the condition a tensor or a
+    dict of tensors with the batch first; ``model.sample(condition, generator)`` draws chunks."""
+    g = generator if generator is not None else torch.Generator().manual_seed(model.cfg.sample_seed)
+    ctx, cond = model._cond(batch)
+    k = max(1, model.cfg.confidence_samples) if with_confidence else 1
+    parts = cond if isinstance(cond, dict) else {"cond": cond}
+    b = next(iter(parts.values())).shape[0]
+    repeated = {key: v.repeat(k, *([1] * (v.dim() - 1))) for key, v in parts.items()}
+    samples = model.sample(repeated if isinstance(cond, dict) else repeated["cond"], g)
+    samples = samples.view(k, b, model.action_horizon, -1)
+    conf = spread_confidence(samples, model.cfg.confidence_scale) if k > 1 else None
+    return model._prediction(samples[0], ctx, with_features, conf)
 
 
 @dataclass

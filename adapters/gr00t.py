@@ -29,8 +29,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from adapters.base import Prediction
-from adapters.continuous import SampledConfig
-from adapters.heads import ChunkBackbone, chunk_loss, flow_times, spread_confidence, time_embedding
+from adapters.continuous import SampledConfig, sampled_prediction
+from adapters.heads import ChunkBackbone, chunk_loss, flow_times, time_embedding
 from adapters.trunk import public_features
 from harness.registry import BACKBONES
 from harness.specs import PolicySpec
@@ -155,11 +155,4 @@ class GR00TBackbone(ChunkBackbone):
     @torch.no_grad()
     def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
                 with_features: bool = False, with_confidence: bool = True) -> Prediction:
-        g = generator if generator is not None else torch.Generator().manual_seed(self.cfg.sample_seed)
-        ctx, cond = self._cond(batch)
-        k = max(1, self.cfg.confidence_samples) if with_confidence else 1
-        b = cond["tokens"].shape[0]
-        repeated = {key: v.repeat(k, *([1] * (v.dim() - 1))) for key, v in cond.items()}
-        samples = self.sample(repeated, g).view(k, b, self.action_horizon, -1)
-        conf = spread_confidence(samples, self.cfg.confidence_scale) if k > 1 else None
-        return self._prediction(samples[0], ctx, with_features, conf)
+        return sampled_prediction(self, batch, generator, with_features, with_confidence)

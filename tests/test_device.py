@@ -10,7 +10,7 @@ import torch
 
 from harness.registry import METHODS, load_plugins
 from methods.base import OptimConfig
-from test_heads import HEADS, _batch, _model
+from test_heads import HEADS, _method, _model
 
 load_plugins()
 
@@ -18,16 +18,7 @@ load_plugins()
 @pytest.mark.parametrize("backbone", HEADS)
 def test_every_method_step_pseudo_labels_and_prediction_follow_the_model_device(backbone):
     for method in [e.name for e in METHODS if e.cls.trains]:
-        model = _model(backbone)
-        b = _batch(model)
-        model.set_action_stats(b["actions"].reshape(-1, 3).numpy())
-        entry = METHODS.get(method)
-        cfg = entry.config_cls()
-        for field in ("warmup_fraction", "bpa_start_fraction", "rampup_fraction"):
-            if hasattr(cfg, field):
-                setattr(cfg, field, 0.0)  # the last stage: every part of the method runs
-        m = entry.cls(model, cfg, OptimConfig(total_steps=4))
-        unl = {k: v for k, v in b.items() if k not in ("actions", "action_mask")}
+        model, m, b, unl = _method(backbone, method, lambda f: 0.0, 4)  # the last stage: every part runs
         m.train_step(b, unl if m.uses_unlabeled else None, 0)  # teachers and optimiser exist
         with torch.device("meta"):
             m.train_step(b, unl if m.uses_unlabeled else None, 1)

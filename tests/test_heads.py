@@ -19,6 +19,24 @@ def _model(name):
     return entry.cls(SPEC, cfg)
 
 
+def _method(backbone, method, stage_fraction, total_steps):
+    """A tiny backbone, its batch fitted into the action statistics, and ``method`` on it with every
+    stage fraction set by ``stage_fraction(field)``; the unlabelled view of the batch too."""
+    from harness.registry import METHODS
+    from methods.base import OptimConfig
+
+    model = _model(backbone)
+    b = _batch(model)
+    model.set_action_stats(b["actions"].reshape(-1, 3).numpy())
+    entry = METHODS.get(method)
+    cfg = entry.config_cls()
+    for field in ("warmup_fraction", "bpa_start_fraction", "rampup_fraction"):
+        if hasattr(cfg, field):
+            setattr(cfg, field, stage_fraction(field))
+    unl = {k: v for k, v in b.items() if k not in ("actions", "action_mask")}
+    return model, entry.cls(model, cfg, OptimConfig(total_steps=total_steps)), b, unl
+
+
 def _batch(model, n=8):
     g = torch.Generator().manual_seed(0)
     h = model.action_horizon
