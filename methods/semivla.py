@@ -25,12 +25,15 @@ Choices the paper leaves open, and why:
   ``transition_inputs="frames"`` keeps the image features only. F_psi also trains on labelled
   frames with their true actions; ``reliability/action_sensitivity`` logs its labelled error with
   shuffled actions over that with the true ones (1: F_psi ignores the action).
-- r_vl contrasts a frame with every instruction of the suite: softmax over instructions k of
-  cos(g(h(o)), z_q^k) / tau_vl, read at the frame's own instruction, with g a linear map of the
+- r_vl contrasts a frame with every instruction of the suite: the paper's sigma(sim / tau_vl), with
+  sim the margin cos(g(h(o)), z_q) - mean_{k != q} cos(g(h(o)), z_q^k), g a linear map of the
   language-free h(o) into the instruction space. Computed on fused features the instruction leaks
   into z_o, so L_align raised cos(z_q, z_o) for any frame (mean r_vl 0.35 -> 0.9 within a few
-  hundred steps); a softmax over instructions can only rise by telling the frame's task from the
-  others, and the probabilities of the instructions sum to 1. With one instruction r_vl is 1.
+  hundred steps); a margin can only rise by telling the frame's task from the others (the margins
+  of all instructions sum to 0). A softmax over instructions (an earlier version) sat at 1/K for an
+  uninformative frame, so the product r fell below tau_r for every frame of an 8-task suite (no
+  frame accepted at the smoke profile); the margin's sigmoid is 1/2 there whatever K. With one
+  instruction r_vl is 1.
 - L_align: (1 - r_vl) trains g and the student's instruction embeddings (h is frozen); r_temp's
   term trains F_psi; r_act is a function of the teacher's output, so its term is a logged constant
   with no gradient (there is nothing differentiable to move).
@@ -61,7 +64,7 @@ from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
-from methods.views import ViewConfig, cat_batches, cat_observations, next_frame, strong_view, weak_view, with_images
+from methods.views import ViewConfig, cat_batches, next_frame, strong_view, weak_view, with_images
 
 RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")
 TRANSITION_INPUTS = ("frames+state", "frames")
@@ -131,10 +134,17 @@ class TransitionPredictor(nn.Module):
 
 # -- reliability terms (pure functions of tensors, unit-tested) ----------------------------------
 def r_vl(g: torch.Tensor, z_all: torch.Tensor, own: torch.Tensor, tau: float) -> torch.Tensor:
-    """softmax_k(cos(g, z_q^k) / tau) at each frame's own instruction: (B, d) frame embeddings,
-    (K, d) every instruction's embedding, (B,) own instruction ids -> (B,) in [0, 1]."""
-    logits = F.cosine_similarity(g.unsqueeze(1), z_all.unsqueeze(0), dim=-1) / tau
-    return torch.softmax(logits, -1).gather(1, own.long().view(-1, 1)).squeeze(1)
+    """sigma(m / tau) with m = cos(g, z_q^own) - mean_{k != own} cos(g, z_q^k): (B, d) frame
+    embeddings, (K, d) every instruction's embedding, (B,) own instruction ids -> (B,) in (0, 1);
+    1/2 when the frame supports its instruction no more than the others, whatever K. The margins of
+    all K instructions sum to 0, so r_vl cannot exceed 1/2 for every instruction at once. With one
+    instruction there is nothing to contrast: 1."""
+    if z_all.shape[0] == 1:
+        return torch.ones(g.shape[0], device=g.device)
+    cos = F.cosine_similarity(g.unsqueeze(1), z_all.unsqueeze(0), dim=-1)
+    mine = cos.gather(1, own.long().view(-1, 1)).squeeze(1)
+    others = (cos.sum(1) - mine) / (z_all.shape[0] - 1)
+    return torch.sigmoid((mine - others) / tau)
 
 
 def r_act(a_t: torch.Tensor, a_next: torch.Tensor, tau: float, delta: float,
@@ -285,6 +295,9 @@ class SemiVLA(Method):
         """r_vl of frames (their h) against every instruction, with ``model``'s instruction embeddings."""
         return r_vl(self.vl_proj(h), model.instruction_features(self.instruction_ids), instruction, self.cfg.tau_vl)
 
+    def _normalized(self, pred) -> torch.Tensor:
+        return pred.normalized if pred.normalized is not None else self.teacher.normalizer.normalize(pred.actions)
+
     def _start_teacher(self) -> None:
         self.teacher = self.frozen_copy(self.student)  # xi <- theta
         self.h_model = self.frozen_copy(self.student)
@@ -294,18 +307,21 @@ class SemiVLA(Method):
         """The teacher's pseudo-actions on the weak view and every reliability term; h(o_t) and
         h(o_t+1) (``h`` when the caller has them already) are of the ``raw`` frames."""
         b = weak["state"].shape[0]
-        both = weak if next_weak is None else cat_observations(weak, next_weak)
-        pred = self.teacher.predict(both, with_features=True)
-        norm = pred.normalized if pred.normalized is not None else self.teacher.normalizer.normalize(pred.actions)
-        a_t, a_next = norm[:b], norm[b:] if next_weak is not None else norm[:b]
-        feats = {k: v[:b] for k, v in pred.features.items()}
+        # o_t and o_t+1 in two calls of the same shape: a sampling head draws the same seeded noise
+        # for both, so r_act's neighbour comparison sees the policy's change, not two noise draws.
+        confidence = "confidence" in self.terms
+        pred = self.teacher.predict(weak, with_features=True, with_confidence=confidence)
+        a_t = self._normalized(pred)
+        a_next = a_t if next_weak is None else self._normalized(
+            self.teacher.predict(next_weak, with_confidence=confidence))
+        feats = pred.features
         h_t, h_next = h if h is not None else (self._h(raw["images"]), self._h(raw["next_images"]))
         terms: dict[str, torch.Tensor] = {}
         with torch.no_grad():
             terms["vl"] = self._r_vl(self.teacher, h_t, raw["instruction"])
-        entropy = pred.entropy[:b] if pred.entropy is not None else None
+        entropy = pred.entropy
         terms["act"] = r_act(a_t, a_next, self.cfg.tau_a, self.cfg.delta_a, entropy)
-        terms["confidence"] = pred.confidence[:b] if pred.confidence is not None else torch.ones(b, device=a_t.device)
+        terms["confidence"] = pred.confidence if pred.confidence is not None else torch.ones(b, device=a_t.device)
         x_t, x_next = self._x(h_t, raw["state"]), self._x(h_next, raw["next_state"])
         with torch.set_grad_enabled(with_grad_predictor):
             f = self.predictor(x_t, a_t, feats["z_q"])
@@ -315,7 +331,7 @@ class SemiVLA(Method):
         for t in self.terms:
             r = r * terms[t]
         mask = (r >= self.cfg.tau_r).float()
-        return {"actions": pred.actions[:b], "terms": terms, "r": r, "mask": mask, "trans_err": err,
+        return {"actions": pred.actions, "terms": terms, "r": r, "mask": mask, "trans_err": err,
                 "tokens": feats["visual_tokens"]}
 
     # -- the step --------------------------------------------------------------------------------

@@ -24,10 +24,14 @@ def test_reliability_terms_lie_in_unit_interval():
     g, z_all, own = torch.randn(64, 16), torch.randn(5, 16), torch.randint(0, 5, (64,))
     r = r_vl(g, z_all, own, 0.2)
     assert ((r >= 0) & (r <= 1)).all()
-    # the probabilities of all instructions sum to 1: r_vl cannot be high for every instruction at once
+    # the margins of all instructions sum to 0: r_vl cannot exceed 1/2 for every instruction at once
     every = torch.stack([r_vl(g, z_all, torch.full((64,), k), 0.2) for k in range(5)], 1)
-    assert torch.allclose(every.sum(1), torch.ones(64))
-    assert (r_vl(z_all[own], z_all, own, 0.2) > 0.2).all()  # a frame embedded at its own instruction
+    assert torch.allclose(torch.logit(every).sum(1), torch.zeros(64), atol=1e-4)
+    assert (r_vl(z_all[own], z_all, own, 0.2) > 0.5).all()  # a frame embedded at its own instruction
+    # a frame alike to every instruction sits at 1/2 whatever the number of instructions
+    for k in (2, 8, 32):
+        z = torch.randn(1, 16).repeat(k, 1)
+        assert torch.allclose(r_vl(z[:1].repeat(4, 1), z, torch.zeros(4), 0.2), torch.full((4,), 0.5))
     assert torch.allclose(r_vl(g, z_all[:1], torch.zeros(64), 0.2), torch.ones(64))  # one instruction: nothing to contrast
     a, b = torch.rand(64, 1, 3) * 2 - 1, torch.rand(64, 1, 3) * 2 - 1
     ra = r_act(a, b, 0.5, 1.0, entropy=torch.rand(64))
