@@ -37,19 +37,22 @@ Choices the paper leaves open, and why:
 - L_align: (1 - r_vl) trains g and the student's instruction embeddings (h is frozen); r_temp's
   term trains F_psi; r_act is a function of the teacher's output, so its term is a logged constant
   with no gradient (there is nothing differentiable to move).
-- BPA gates: per view (weak: the teacher's tokens, which the pseudo-labelling pass already made;
-  strong: the student's), the channel energy profile A = diag(Cov(tokens)) / max diag; the channel
+- BPA gates: per view, over the accepted frames (weak: the teacher's tokens, which the
+  pseudo-labelling pass already made; strong: the student's, from the distillation pass), the channel energy profile A = diag(Cov(tokens)) / max diag; the channel
   gate is 1 - |A_w - A_s| (channels whose energy survives the perturbation), r_ib =
   exp(-||A_w - A_s|| / tau_ib). Only parameters that live in token channels (linear, attention,
   layer-norm and embedding weights, and trunk parameters such as position embeddings, whose
   first or last dimension is the token width) are gated per channel; every other semantic
   parameter (the vision encoder's convolutions, whose channels are not token channels even when
   their count matches) by the gate's mean.
-- e_g is the mean self-distillation distance d = d(student(o^s), teacher(o^w)) (the token CE for
+- e_g is the mean self-distillation distance d = d(student(o^s), teacher(o^w)) over the accepted frames (the token CE for
   token heads, the head's own loss otherwise), mapped to d / (1 + d) so it lies in [0, 1) like
   omega: raw, a token CE of ~6 nats drove sigmoid(w1 omega - w2 e - w3 v) to ~0 and froze the
   teacher (rho ~ 2e-4 in a default libero-spatial cell), while an L1 of ~0.2 barely moved it.
   Shared by both groups: it is a property of the predictions, not of a parameter group.
+- Cost: the student's distillation pass sees the accepted frames only (a rejected frame weighs
+  M r = 0 in L_sd: the same loss and gradient), and BPA skips a step that accepted nothing (there
+  is no feedback to align the teacher with).
 """
 from __future__ import annotations
 
@@ -64,7 +67,7 @@ from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
-from methods.views import ViewConfig, cat_batches, next_frame, strong_view, weak_view, with_images
+from methods.views import ViewConfig, cat_batches, next_frame, strong_view, take, weak_view, with_images
 
 RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")
 TRANSITION_INPUTS = ("frames+state", "frames")
@@ -244,6 +247,20 @@ def bpa_update(teacher: dict[str, nn.Parameter], student: dict[str, nn.Parameter
             xi.add_(rho[g] * project(student[name].detach() - xi, gates[g], channel))
 
 
+def distill_pass(student, labeled: dict, pseudo: dict, w: torch.Tensor) -> tuple:
+    """One student pass over the labelled frames and the pseudo-labelled frames of weight w > 0:
+    (keep, L_sup, d of the kept frames, L_sd = sum(w d) / |B_u|, labelled features, kept features).
+    A frame of weight 0 adds nothing to L_sd, so leaving it out gives the same loss and gradient."""
+    n_l, n_u = labeled["images"].shape[0], pseudo["images"].shape[0]
+    keep = w > 0
+    batch = cat_batches(labeled, take(pseudo, keep)) if bool(keep.any()) else labeled
+    per_sample, feats = student.loss_and_features(batch)
+    dist = per_sample[n_l:]
+    loss_sd = (dist * w[keep]).sum() / max(n_u, 1)
+    return (keep, per_sample[:n_l].mean(), dist, loss_sd,
+            {k: v[:n_l] for k, v in feats.items()}, {k: v[n_l:] for k, v in feats.items()})
+
+
 @METHODS.register("semivla")
 class SemiVLA(Method):
     """SemiVLA: reliability-weighted self-distillation with a teacher updated by Bottleneck-Projected Alignment."""
@@ -358,15 +375,12 @@ class SemiVLA(Method):
         rel = self.reliability(weak, next_weak, unlabeled, with_grad_predictor=True, h=(h_t, h_next))
         w = (rel["mask"] * rel["r"]).detach()
 
-        # One student pass over the labelled frames and the strong view with its pseudo-actions
-        # (the same arithmetic as two passes; on a CPU, half the per-call overhead).
-        per_sample, feats = self.student.loss_and_features(cat_batches(labeled, pseudo_batch(strong, rel["actions"])))
-        loss_sup, dist = per_sample[:n_l].mean(), per_sample[n_l:]
-        feats_l = {k: v[:n_l] for k, v in feats.items()}
-        feats_s = {k: v[n_l:] for k, v in feats.items()}
+        # One student pass over the labelled frames and the accepted frames of the strong view with
+        # their pseudo-actions (a rejected frame weighs M r = 0: the same L_sd at a fraction of the cost).
+        keep, loss_sup, dist, loss_sd, feats_l, feats_s = distill_pass(
+            self.student, labeled, pseudo_batch(strong, rel["actions"]), w)
         out["loss_sup"] = float(loss_sup.detach())
         loss = loss_sup
-        loss_sd = weighted_mean(dist, w)
         ramp = sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
         if self.cfg.self_distill:
             loss = loss + self.cfg.lambda_sd * ramp * loss_sd
@@ -399,10 +413,10 @@ class SemiVLA(Method):
                    **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()})
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
         if stage3:
-            out.update(self._teacher_update(step, rel, feats_s["visual_tokens"].detach(), dist.detach()))
+            out.update(self._teacher_update(step, rel, keep, feats_s["visual_tokens"].detach(), dist.detach()))
         return out
 
-    def _teacher_update(self, step: int, rel: dict, tokens_s: torch.Tensor, dist: torch.Tensor
+    def _teacher_update(self, step: int, rel: dict, keep: torch.Tensor, tokens_s: torch.Tensor, dist: torch.Tensor
                         ) -> dict[str, float]:
         kind = self.cfg.teacher_update
         if kind == "frozen":
@@ -416,10 +430,13 @@ class SemiVLA(Method):
             return {"bpa/effective_decay": 1 - (1 - self.cfg.ema_decay) * accepted_r}
         # Bottleneck-Projected Alignment: channel gates from the weak view's tokens (the teacher's,
         # from the pass that made the pseudo-actions) against the strong view's (the student's, from
-        # the distillation pass): no extra forward pass for the gate.
-        r_ib, gate = bottleneck_gate(rel["tokens"].detach(), tokens_s, self.cfg.tau_ib)
+        # the distillation pass) of the accepted frames, the feedback the student learnt from: no
+        # extra forward pass. With no frame accepted there is no feedback to align: no update.
+        if not bool(keep.any()):
+            return {"bpa/skipped": 1.0}
+        r_ib, gate = bottleneck_gate(rel["tokens"][keep].detach(), tokens_s, self.cfg.tau_ib)
         terms = rel["terms"]
-        omega = {"sem": float((r_ib * terms["vl"]).mean()), "act": float((terms["act"] * terms["temp"]).mean())}
+        omega = {"sem": float((r_ib * terms["vl"][keep]).mean()), "act": float((terms["act"] * terms["temp"]).mean())}
         raw = float(dist.mean())
         deviation = raw / (1.0 + raw)  # bounded in [0, 1) like omega: a token head's CE and an L1 weigh alike
         s_params = dict(self.student.named_parameters())
@@ -437,7 +454,7 @@ class SemiVLA(Method):
         bpa_update(t_params, s_params, self.groups, rho, {"sem": gate, "act": omega["act"]}, self.token_params)
         for tb, sb in zip(self.teacher.buffers(), self.student.buffers()):
             tb.copy_(sb)
-        return {"bpa/rho_sem": rho["sem"], "bpa/rho_act": rho["act"], "bpa/deviation": deviation, "bpa/distance": raw,
+        return {"bpa/skipped": 0.0, "bpa/rho_sem": rho["sem"], "bpa/rho_act": rho["act"], "bpa/deviation": deviation, "bpa/distance": raw,
                 "bpa/omega_sem": omega["sem"], "bpa/omega_act": omega["act"], "bpa/r_ib": float(r_ib.mean()),
                 "bpa/volatility_sem": vol["sem"], "bpa/volatility_act": vol["act"], "bpa/gate_mean": float(gate.mean())}
 

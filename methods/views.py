@@ -128,6 +128,12 @@ def cat_observations(a: dict, b: dict) -> dict:
     return {k: torch.cat([a[k], b[k]]) for k in OBS_KEYS if k in a}
 
 
+def take(batch: dict, keep: torch.Tensor) -> dict:
+    """The rows of a batch where ``keep`` (B,) is True, every tensor with the batch first."""
+    return {k: v[keep] if torch.is_tensor(v) and v.dim() >= 1 and v.shape[0] == keep.shape[0] else v
+            for k, v in batch.items()}
+
+
 def cat_batches(a: dict, b: dict) -> dict:
     """Two labelled (or pseudo-labelled) batches as one: observations, actions and their mask."""
     out = cat_observations(a, b)

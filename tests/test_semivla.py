@@ -8,7 +8,9 @@ from torch import nn
 from methods.base import OptimConfig
 from methods.fixmatch import FixMatch, FixMatchConfig
 from methods.meanteacher import MeanTeacher, MeanTeacherConfig
-from methods.semivla import (SemiVLA, SemiVLAConfig, TransitionPredictor, bottleneck_gate, bpa_update, r_act,
+from methods.ssl import pseudo_batch, weighted_mean
+from methods.views import cat_batches
+from methods.semivla import (SemiVLA, SemiVLAConfig, TransitionPredictor, bottleneck_gate, bpa_update, distill_pass, r_act,
                              r_temp, r_vl, token_channel_params, transition_error)
 from test_backbone import _batch
 from test_methods import _student, _unlabeled
@@ -273,3 +275,38 @@ def test_meanteacher_unlabelled_loss_has_gradient_and_teacher_is_ema():
     m.train_step(_batch(), u, 0)
     for t_before, t_after, s in zip(t0, m.teacher.parameters(), m.student.parameters()):
         assert torch.allclose(t_after, 0.5 * t_before + 0.5 * s.detach(), atol=1e-6)
+
+
+def test_distill_pass_on_accepted_frames_equals_the_full_weighted_loss_and_gradient():
+    student = _student()
+    lab, unl = _batch(), _unl()
+    pseudo = pseudo_batch(unl, _batch(seed=9)["actions"])
+    w = torch.tensor([0.0, 0.7, 0.0, 0.2, 1.0, 0.0, 0.0, 0.4])
+
+    def grads(loss):
+        student.zero_grad()
+        loss.backward()
+        return [p.grad.clone() for p in student.parameters() if p.grad is not None]
+
+    keep, loss_sup, dist, loss_sd, _, kept_feats = distill_pass(student, lab, pseudo, w)
+    assert keep.tolist() == [False, True, False, True, True, False, False, True] and dist.shape == (4,)
+    assert kept_feats["visual_tokens"].shape[0] == 4
+    fast = grads(loss_sup + loss_sd)
+    per_sample, _ = student.loss_and_features(cat_batches(lab, pseudo))
+    full_sd = weighted_mean(per_sample[8:], w)
+    assert torch.allclose(loss_sd, full_sd, atol=1e-6) and torch.allclose(loss_sup, per_sample[:8].mean(), atol=1e-6)
+    slow = grads(per_sample[:8].mean() + full_sd)
+    assert len(fast) == len(slow) and all(torch.allclose(a, b, atol=1e-5) for a, b in zip(fast, slow))
+    # nothing accepted: the labelled frames alone, and L_sd = 0
+    keep, _, dist, loss_sd, _, _ = distill_pass(student, lab, pseudo, torch.zeros(8))
+    assert not keep.any() and dist.numel() == 0 and float(loss_sd.detach()) == 0.0
+
+
+def test_bpa_leaves_the_teacher_alone_on_a_step_that_accepted_nothing():
+    m = _semivla(tau_r=1.01)  # r <= 1 < tau_r: nothing is ever accepted
+    for step in range(10):
+        before = None if m.teacher is None else copy.deepcopy(m.teacher.state_dict())
+        out = m.train_step(_batch(), _unl(), step)
+        if out["stage"] == 3.0:
+            assert out["bpa/skipped"] == 1.0
+            assert all(torch.equal(v, before[k]) for k, v in m.teacher.state_dict().items())
