@@ -6,6 +6,7 @@ indices into ``spec.instructions``, ``history`` (B, W-1, cameras, H, W, 3) the e
 of the observation window when ``obs_window`` > 1, and for labelled batches ``actions`` (B, horizon, A) in the
 suite's units with ``action_mask`` (B, horizon).
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -85,8 +86,15 @@ class Backbone(nn.Module, ABC):
         return self.loss(batch), self.features(batch)
 
     @abstractmethod
-    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False, with_confidence: bool = True) -> Prediction:
+    def predict(
+        self,
+        batch: dict,
+        *,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+        with_features: bool = False,
+        with_confidence: bool = True,
+    ) -> Prediction:
         """Actions for the observations in ``batch`` (no ``actions`` key needed); with
         ``with_features`` the prediction also carries the trunk's ``features``. Heads whose
         confidence costs extra work (K samples) skip it when ``with_confidence`` is False."""

@@ -1,5 +1,6 @@
 """Continuous-chunk backbones on the shared trunk: OpenVLA-OFT (L1 regression), Octo (DDPM
 diffusion) and pi0 (flow matching). Head facts follow the published code (see ANCHORS.md)."""
+
 from __future__ import annotations
 
 import math
@@ -10,14 +11,27 @@ import torch
 import torch.nn.functional as F
 
 from adapters.base import Prediction
+from adapters.heads import (
+    ChunkBackbone,
+    ChunkConfig,
+    MLPResNet,
+    chunk_loss,
+    flow_times,
+    spread_confidence,
+    time_embedding,
+)
 from adapters.trunk import public_features
-from adapters.heads import (ChunkBackbone, ChunkConfig, MLPResNet, chunk_loss, flow_times, spread_confidence,
-                            time_embedding)
 from harness.registry import BACKBONES
 from harness.specs import PolicySpec
 
-_SMOKE = {"d_model": 32, "n_heads": 2, "fusion_layers": 1, "vision_channels": (16, 16, 32, 32), "head_width": 64,
-          "head_blocks": 1}
+_SMOKE = {
+    "d_model": 32,
+    "n_heads": 2,
+    "fusion_layers": 1,
+    "vision_channels": (16, 16, 32, 32),
+    "head_width": 64,
+    "head_blocks": 1,
+}
 
 
 @dataclass
@@ -25,7 +39,10 @@ class OFTConfig(ChunkConfig):
     """Chunk length 8 as in OFT's LIBERO setup; executed open loop."""
 
     chunk: int = 8
-    PROFILES: ClassVar[dict] = {"smoke": {**_SMOKE, "chunk": 4}, "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4}}
+    PROFILES: ClassVar[dict] = {
+        "smoke": {**_SMOKE, "chunk": 4},
+        "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4},
+    }
 
 
 @BACKBONES.register("openvla-oft")
@@ -53,8 +70,15 @@ class OFTBackbone(ChunkBackbone):
         return chunk_loss(F.l1_loss(pred, target, reduction="none"), mask), public_features(ctx)
 
     @torch.no_grad()
-    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False, with_confidence: bool = True) -> Prediction:
+    def predict(
+        self,
+        batch: dict,
+        *,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+        with_features: bool = False,
+        with_confidence: bool = True,
+    ) -> Prediction:
         ctx, norm = self._chunk(batch)
         return self._prediction(norm, ctx, with_features)
 
@@ -96,13 +120,21 @@ class _SampledBackbone(ChunkBackbone):
         return self._loss(batch, self._cond(batch)[1])
 
     @torch.no_grad()
-    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False, with_confidence: bool = True) -> Prediction:
+    def predict(
+        self,
+        batch: dict,
+        *,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+        with_features: bool = False,
+        with_confidence: bool = True,
+    ) -> Prediction:
         return sampled_prediction(self, batch, generator, with_features, with_confidence)
 
 
-def sampled_prediction(model, batch: dict, generator: torch.Generator | None, with_features: bool,
-                       with_confidence: bool) -> Prediction:
+def sampled_prediction(
+    model, batch: dict, generator: torch.Generator | None, with_features: bool, with_confidence: bool
+) -> Prediction:
     """A generative chunk head's prediction: the first of K seeded samples, with the spread of the
     K as its confidence. ``model._cond`` gives (context, condition), the condition a tensor or a
     dict of tensors with the batch first; ``model.sample(condition, generator)`` draws chunks."""
@@ -122,7 +154,10 @@ def sampled_prediction(model, batch: dict, generator: torch.Generator | None, wi
 class OctoConfig(SampledConfig):
     """Octo's diffusion head: cosine schedule, 20 steps, action horizon 4."""
 
-    PROFILES: ClassVar[dict] = {"smoke": {**_SMOKE, "steps": 5}, "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4}}
+    PROFILES: ClassVar[dict] = {
+        "smoke": {**_SMOKE, "steps": 5},
+        "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4},
+    }
 
 
 @BACKBONES.register("octo")
@@ -177,8 +212,10 @@ class Pi0Config(SampledConfig):
     chunk: int = 10
     execute: int = 5
     steps: int = 10
-    PROFILES: ClassVar[dict] = {"smoke": {**_SMOKE, "chunk": 4, "execute": 2, "steps": 4},
-                                "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4}}
+    PROFILES: ClassVar[dict] = {
+        "smoke": {**_SMOKE, "chunk": 4, "execute": 2, "steps": 4},
+        "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4},
+    }
 
 
 @BACKBONES.register("pi0")

@@ -19,6 +19,7 @@ matching on action chunks. Against the other generative heads of the harness:
 Defaults follow GR00T N1's published configuration where it fits this scale: chunk 16, 4 Euler
 denoising steps, t ~ Beta(1.5, 1) (as pi0's), replanning every 8 steps.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -35,8 +36,16 @@ from adapters.trunk import public_features
 from harness.registry import BACKBONES
 from harness.specs import PolicySpec
 
-_SMOKE = {"d_model": 32, "n_heads": 2, "fusion_layers": 1, "vision_channels": (16, 16, 32, 32), "dit_layers": 1,
-          "chunk": 4, "execute": 2, "steps": 2}
+_SMOKE = {
+    "d_model": 32,
+    "n_heads": 2,
+    "fusion_layers": 1,
+    "vision_channels": (16, 16, 32, 32),
+    "dit_layers": 1,
+    "chunk": 4,
+    "execute": 2,
+    "steps": 2,
+}
 
 
 @dataclass
@@ -49,8 +58,10 @@ class GR00TConfig(SampledConfig):
     dit_layers: int = 2
     proprio: bool = False  # the trunk's proprio token reads zeros: the state enters through the DiT's own encoder
     state_encoder: bool = True  # a state token in the DiT's sequence (False: the action module sees no state)
-    PROFILES: ClassVar[dict] = {"smoke": dict(_SMOKE), "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4,
-                                                                 "dit_layers": 4}}
+    PROFILES: ClassVar[dict] = {
+        "smoke": dict(_SMOKE),
+        "paper": {"d_model": 256, "n_heads": 8, "fusion_layers": 4, "dit_layers": 4},
+    }
 
     def validate(self) -> None:
         from harness.errors import UsageError
@@ -103,8 +114,9 @@ class GR00TBackbone(ChunkBackbone):
         self.time_mlp = nn.Sequential(nn.Linear(self.time_dim, d), nn.SiLU(), nn.Linear(d, d))
         self.action_in = nn.Linear(a, d)
         self.action_pos = nn.Parameter(torch.randn(1, cfg.chunk, d) * 0.02)
-        self.state_in = (nn.Sequential(nn.Linear(spec.obs.state_dim, d), nn.SiLU(), nn.Linear(d, d))
-                         if cfg.state_encoder else None)
+        self.state_in = (
+            nn.Sequential(nn.Linear(spec.obs.state_dim, d), nn.SiLU(), nn.Linear(d, d)) if cfg.state_encoder else None
+        )
         self.blocks = nn.ModuleList(DiTBlock(d, cfg.n_heads, cfg.dropout) for _ in range(cfg.dit_layers))
         self.out_norm = nn.LayerNorm(d, elementwise_affine=False)
         self.out_ada = nn.Sequential(nn.SiLU(), nn.Linear(d, 2 * d))
@@ -119,7 +131,7 @@ class GR00TBackbone(ChunkBackbone):
         for block in self.blocks:
             seq = block(seq, c, cond["tokens"], cond["mask"])
         shift, scale = self.out_ada(c).unsqueeze(1).chunk(2, -1)
-        seq = self.out_norm(seq[:, -x.shape[1]:]) * (1 + scale) + shift
+        seq = self.out_norm(seq[:, -x.shape[1] :]) * (1 + scale) + shift
         return self.action_out(seq)
 
     def _cond(self, batch: dict) -> tuple[dict, dict]:
@@ -153,6 +165,13 @@ class GR00TBackbone(ChunkBackbone):
         return x.clamp(-1, 1)
 
     @torch.no_grad()
-    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False, with_confidence: bool = True) -> Prediction:
+    def predict(
+        self,
+        batch: dict,
+        *,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+        with_features: bool = False,
+        with_confidence: bool = True,
+    ) -> Prediction:
         return sampled_prediction(self, batch, generator, with_features, with_confidence)

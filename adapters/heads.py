@@ -1,4 +1,5 @@
 """Building blocks of the continuous action heads: readout queries, MLP-ResNet, time embeddings."""
+
 from __future__ import annotations
 
 import math
@@ -118,13 +119,18 @@ class ChunkBackbone(Backbone):
 
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
         trunk = {id(p) for p in self.trunk.parameters()}
-        return {"semantic": list(self.trunk.parameters()),
-                "action": [p for p in self.parameters() if id(p) not in trunk]}
+        return {
+            "semantic": list(self.trunk.parameters()),
+            "action": [p for p in self.parameters() if id(p) not in trunk],
+        }
 
-    def _prediction(self, norm: torch.Tensor, ctx: dict, with_features: bool,
-                    confidence: torch.Tensor | None = None) -> Prediction:
+    def _prediction(
+        self, norm: torch.Tensor, ctx: dict, with_features: bool, confidence: torch.Tensor | None = None
+    ) -> Prediction:
         return Prediction(
-            actions=self.normalizer.unnormalize(norm), confidence=confidence, normalized=norm,
+            actions=self.normalizer.unnormalize(norm),
+            confidence=confidence,
+            normalized=norm,
             features=public_features(ctx) if with_features else None,
         )
 

@@ -1,5 +1,6 @@
 """Token backbones: OpenVLA-style (256-bin tokens per dimension) and pi0-FAST-style (DCT tokens of
 an action chunk), both decoded autoregressively with cross-entropy on the action tokens."""
+
 from __future__ import annotations
 
 import math
@@ -71,8 +72,12 @@ class TokenBackbone(Backbone):
     def _loss(self, ctx: dict, batch: dict) -> torch.Tensor:
         tokens = self.encode_actions(batch["actions"][:, : self.action_horizon])
         logits = self._logits(ctx, tokens[:, :-1])
-        ce = F.cross_entropy(logits.reshape(-1, self.vocab), tokens.reshape(-1), reduction="none",
-                             label_smoothing=self.cfg.label_smoothing)
+        ce = F.cross_entropy(
+            logits.reshape(-1, self.vocab),
+            tokens.reshape(-1),
+            reduction="none",
+            label_smoothing=self.cfg.label_smoothing,
+        )
         return ce.view(tokens.shape).mean(-1)
 
     def loss(self, batch: dict) -> torch.Tensor:
@@ -96,8 +101,15 @@ class TokenBackbone(Backbone):
             probs.append(p)
         return tokens, torch.stack(probs, 1), ctx
 
-    def predict(self, batch: dict, *, sample: bool = False, generator: torch.Generator | None = None,
-                with_features: bool = False, with_confidence: bool = True) -> Prediction:
+    def predict(
+        self,
+        batch: dict,
+        *,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+        with_features: bool = False,
+        with_confidence: bool = True,
+    ) -> Prediction:
         tokens, probs, ctx = self.decode(batch, sample=sample, generator=generator)
         norm = self.decode_tokens(tokens)
         chosen = probs.gather(-1, tokens.unsqueeze(-1)).squeeze(-1)

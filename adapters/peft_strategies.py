@@ -5,11 +5,12 @@ logs that count and ratio with every run. LoRA comes from the ``peft`` library (
 so the backbone keeps its own interface); adapters are written here because peft has no
 bottleneck adapter for plain ``nn.TransformerEncoderLayer``.
 """
+
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 from torch import nn
@@ -28,8 +29,12 @@ def freeze_all_but(model: nn.Module, keep: Callable[[str], bool]) -> None:
     pretrained encoder stays frozen under every strategy, ``full`` included)."""
     from adapters.encoders import FROZEN_ATTR
 
-    frozen = {f"{m}.{n}" if m else n for m, mod in model.named_modules() if getattr(mod, FROZEN_ATTR, False)
-              for n, _ in mod.named_parameters()}
+    frozen = {
+        f"{m}.{n}" if m else n
+        for m, mod in model.named_modules()
+        if getattr(mod, FROZEN_ATTR, False)
+        for n, _ in mod.named_parameters()
+    }
     for name, p in model.named_parameters():
         p.requires_grad_(keep(name) and name not in frozen)
 
@@ -144,8 +149,9 @@ def _inject_lora(backbone: Backbone, cfg: LoRAConfig, target: str) -> None:
     from peft import inject_adapter_in_model
 
     keep = action_names(backbone)
-    inject_adapter_in_model(PeftLoraConfig(r=cfg.rank, lora_alpha=cfg.alpha, lora_dropout=cfg.dropout,
-                                           target_modules=target), backbone)
+    inject_adapter_in_model(
+        PeftLoraConfig(r=cfg.rank, lora_alpha=cfg.alpha, lora_dropout=cfg.dropout, target_modules=target), backbone
+    )
     freeze_all_but(backbone, lambda n: "lora_" in n or n in keep)
 
 
@@ -185,8 +191,11 @@ class SelectiveLoRA(Strategy):
         backbone.zero_grad(set_to_none=True)
         for _ in range(self.cfg.scoring_batches):
             backbone.loss(labeled_batches()).mean().backward()
-        out = {n: float(m.weight.grad.norm() / m.weight.numel() ** 0.5) for n, m in modules.items()
-               if m.weight.grad is not None}
+        out = {
+            n: float(m.weight.grad.norm() / m.weight.numel() ** 0.5)
+            for n, m in modules.items()
+            if m.weight.grad is not None
+        }
         backbone.zero_grad(set_to_none=True)
         return out
 
@@ -212,10 +221,21 @@ class QLoRAConfig(LoRAConfig):
 def _quantize_linear(mod: nn.Linear, cfg: QLoRAConfig) -> nn.Module:
     import bitsandbytes as bnb
 
-    q = bnb.nn.Linear4bit(mod.in_features, mod.out_features, bias=mod.bias is not None, compute_dtype=torch.float32,
-                          compress_statistics=cfg.double_quant, quant_type=cfg.quant_type)
-    q.weight = bnb.nn.Params4bit(mod.weight.data.clone(), requires_grad=False, quant_type=cfg.quant_type,
-                                 compress_statistics=cfg.double_quant, blocksize=cfg.block_size).to("cpu")
+    q = bnb.nn.Linear4bit(
+        mod.in_features,
+        mod.out_features,
+        bias=mod.bias is not None,
+        compute_dtype=torch.float32,
+        compress_statistics=cfg.double_quant,
+        quant_type=cfg.quant_type,
+    )
+    q.weight = bnb.nn.Params4bit(
+        mod.weight.data.clone(),
+        requires_grad=False,
+        quant_type=cfg.quant_type,
+        compress_statistics=cfg.double_quant,
+        blocksize=cfg.block_size,
+    ).to("cpu")
     if mod.bias is not None:
         q.bias = nn.Parameter(mod.bias.data.clone(), requires_grad=False)
     # On CPUs with AVX512-BF16, bitsandbytes repacks the weight in place into a bf16 layout at the
@@ -231,8 +251,8 @@ def _check_frozen_quantized(module, state_dict, prefix, *args) -> None:
     here (it is re-quantised from the same pretrained weights); its quantisation-state entries,
     which bitsandbytes cannot load back, are checked for equality and then dropped."""
     current = module.state_dict()
-    for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix):] in current]:
-        name = key[len(prefix):]
+    for key in [k for k in state_dict if k.startswith(prefix) and k[len(prefix) :] in current]:
+        name = key[len(prefix) :]
         if name.startswith("weight") and not torch.equal(state_dict[key], current[name]):
             raise ValueError(f"checkpoint entry {key} differs from this model's frozen 4-bit base")
         if name.startswith("weight."):

@@ -1,4 +1,5 @@
 """The shared vision-language trunk: image encoder, instruction encoder, proprio, fusion."""
+
 from __future__ import annotations
 
 import re

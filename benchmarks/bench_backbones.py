@@ -5,6 +5,7 @@ Ratios are measured in one run on this machine.
 Run: .venv/bin/python benchmarks/bench_backbones.py [--steps 20] [--device cpu|cuda|cuda:N] [--only NAME,...]
 On a CUDA device it also reports the peak GPU memory of each training loop.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,8 +20,9 @@ from harness.specs import ActionSpec, ObsSpec, PolicySpec
 from methods.base import OptimConfig
 from methods.supervised import Supervised
 
-SPEC = PolicySpec(ObsSpec(("fixed",), 64, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
-                  tuple(f"instruction {i}" for i in range(8)))
+SPEC = PolicySpec(
+    ObsSpec(("fixed",), 64, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)), tuple(f"instruction {i}" for i in range(8))
+)
 
 
 def model(name: str, peft: str = "full", device: str = "cpu", **trunk):
@@ -38,10 +40,14 @@ def model(name: str, peft: str = "full", device: str = "cpu", **trunk):
 def batch(m, n: int = 32) -> dict:
     g = torch.Generator().manual_seed(0)
     images = torch.randint(0, 255, (n, 1, 64, 64, 3), dtype=torch.uint8, generator=g)
-    return {"images": images, "next_images": images, "state": torch.randn(n, 6, generator=g),
-            "instruction": torch.randint(0, 8, (n,), generator=g),
-            "actions": torch.rand(n, m.action_horizon, 2, generator=g) * 2 - 1,
-            "action_mask": torch.ones(n, m.action_horizon, dtype=torch.bool)}
+    return {
+        "images": images,
+        "next_images": images,
+        "state": torch.randn(n, 6, generator=g),
+        "instruction": torch.randint(0, 8, (n,), generator=g),
+        "actions": torch.rand(n, m.action_horizon, 2, generator=g) * 2 - 1,
+        "action_mask": torch.ones(n, m.action_horizon, dtype=torch.bool),
+    }
 
 
 def _sync() -> None:
@@ -109,14 +115,20 @@ if __name__ == "__main__":
     device = resolve_device(args.device)
     cuda = device.type == "cuda"
     print(f"device: {device}" + (f" ({torch.cuda.get_device_name(device)})" if cuda else ""))
-    print(f"{'backbone':<12} {'peft / trunk':<22} {'trainable':>10} {'model MB':>9} {'samples/s':>10} "
-          f"{'latency ms':>11} {'harness/bare':>13}" + (f" {'peak GPU MB':>12}" if cuda else ""))
+    print(
+        f"{'backbone':<12} {'peft / trunk':<22} {'trainable':>10} {'model MB':>9} {'samples/s':>10} "
+        f"{'latency ms':>11} {'harness/bare':>13}" + (f" {'peak GPU MB':>12}" if cuda else "")
+    )
     names = args.only.split(",") if args.only else BACKBONES.names()
-    rows = [(name, peft, {}) for name in names for peft in PEFT.names()
-            if peft in BACKBONES.get(name).cls.supported_peft()]
+    rows = [
+        (name, peft, {}) for name in names for peft in PEFT.names() if peft in BACKBONES.get(name).cls.supported_peft()
+    ]
     if not args.only:
-        rows += [("openvla", "full", {"vision": "mobilenet-v2"}), ("openvla", "full", {"language": "minilm"}),
-                 ("octo", "full", {"obs_window": 2})]
+        rows += [
+            ("openvla", "full", {"vision": "mobilenet-v2"}),
+            ("openvla", "full", {"language": "minilm"}),
+            ("octo", "full", {"obs_window": 2}),
+        ]
     for name, peft, trunk in rows:
         m, b = model(name, peft, str(device), **trunk)
         if cuda:
@@ -131,5 +143,8 @@ if __name__ == "__main__":
             bare, ratio = bare_loop(m, b, args.steps), "-"
         label = peft + "".join(f" {k}={v}" for k, v in trunk.items())
         peak = f" {torch.cuda.max_memory_allocated(device) / 2**20:>12.1f}" if cuda else ""
-        print(f"{name:<12} {label:<22} {m.num_trainable():>10} {m.model_bytes() / 2**20:>9.2f} {32 / bare:>10.1f} "
-              f"{1000 * lat:>11.1f} {ratio:>13}{peak}", flush=True)
+        print(
+            f"{name:<12} {label:<22} {m.num_trainable():>10} {m.model_bytes() / 2**20:>9.2f} {32 / bare:>10.1f} "
+            f"{1000 * lat:>11.1f} {ratio:>13}{peak}",
+            flush=True,
+        )

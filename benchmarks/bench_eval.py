@@ -5,6 +5,7 @@
 
 Run: .venv/bin/python benchmarks/bench_eval.py
 """
+
 from __future__ import annotations
 
 import time
@@ -32,8 +33,11 @@ def predictions_per_second(batch: int, calls: int = 30) -> float:
     suite = ReacherSuite()
     spec = PolicySpec(suite.obs_spec(64), suite.action_spec(), tuple(t.instruction for t in suite.tasks()))
     model = OpenVLABackbone(spec, OpenVLAConfig()).eval()
-    b = {"images": torch.zeros(batch, 1, 64, 64, 3, dtype=torch.uint8), "state": torch.zeros(batch, 6),
-         "instruction": torch.zeros(batch, dtype=torch.long)}
+    b = {
+        "images": torch.zeros(batch, 1, 64, 64, 3, dtype=torch.uint8),
+        "state": torch.zeros(batch, 6),
+        "instruction": torch.zeros(batch, dtype=torch.long),
+    }
     t = time.process_time()
     for _ in range(calls):
         model.predict(b)

@@ -7,6 +7,7 @@
 Run: .venv/bin/python benchmarks/bench_methods.py [--steps 30] [--image-size 64] [--device cpu|cuda|cuda:N]
 (on a CUDA device the peak GPU memory of each method's last-stage steps is reported too)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,13 @@ from methods.base import OptimConfig
 def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
     images = torch.randint(0, 255, (n, 1, size, size, 3), dtype=torch.uint8, generator=g)
     state = torch.randn(n, 6, generator=g)
-    out = {"images": images, "next_images": torch.roll(images, 1, 0), "state": state, "next_state": torch.roll(state, 1, 0),
-           "instruction": torch.randint(0, 8, (n,), generator=g)}
+    out = {
+        "images": images,
+        "next_images": torch.roll(images, 1, 0),
+        "state": state,
+        "next_state": torch.roll(state, 1, 0),
+        "instruction": torch.randint(0, 8, (n,), generator=g),
+    }
     if labeled:
         out["actions"] = torch.rand(n, 1, 2, generator=g) * 2 - 1
         out["action_mask"] = torch.ones(n, 1, dtype=torch.bool)
@@ -42,8 +48,11 @@ def _sync() -> None:
 
 def make(method_name: str, backbone: str, steps: int, size: int, last_stage: bool):
     torch.manual_seed(0)
-    spec = PolicySpec(ObsSpec(("fixed",), size, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
-                      tuple(f"instruction {i}" for i in range(8)))
+    spec = PolicySpec(
+        ObsSpec(("fixed",), size, 6),
+        ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
+        tuple(f"instruction {i}" for i in range(8)),
+    )
     entry = BACKBONES.get(backbone)
     model = entry.cls(spec, entry.config_cls())
     model.set_action_stats(np.random.default_rng(0).uniform(-1, 1, (500, 2)))
@@ -57,8 +66,10 @@ def make(method_name: str, backbone: str, steps: int, size: int, last_stage: boo
 
 def _batches(size: int) -> tuple[list[dict], list[dict]]:
     g = torch.Generator().manual_seed(0)
-    return ([to_device(batch(32, size, g, True), DEVICE) for _ in range(4)],
-            [to_device(batch(32, size, g, False), DEVICE) for _ in range(4)])
+    return (
+        [to_device(batch(32, size, g, True), DEVICE) for _ in range(4)],
+        [to_device(batch(32, size, g, False), DEVICE) for _ in range(4)],
+    )
 
 
 def step_time(method_name: str, backbone: str, steps: int, size: int, repeats: int = 3) -> float:

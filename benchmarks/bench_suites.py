@@ -10,6 +10,7 @@
 CPU-seconds include the render threads of the process (lavapipe, llvmpipe), so the figures are
 fair on a loaded machine. Run: .venv/bin/python benchmarks/bench_suites.py [suite ...]
 """
+
 from __future__ import annotations
 
 import sys
@@ -39,7 +40,7 @@ class ConstantPolicy:
     def __init__(self, dim: int) -> None:
         self.dim = dim
 
-    def eval(self) -> "ConstantPolicy":
+    def eval(self) -> ConstantPolicy:
         return self
 
     def predict(self, batch, with_confidence: bool = False):
@@ -77,8 +78,17 @@ def default_config(suite):
 def eval_steps_per_cpu_s(suite, steps: int) -> float:
     spec = PolicySpec(suite.obs_spec(IMAGE), suite.action_spec(), suite.all_instructions())
     t = time.process_time()
-    records = evaluate(ConstantPolicy(spec.action.dim), suite, suite.tasks()[:1], spec, episodes_per_task=1,
-                       parallel_envs=1, workers=0, image_size=IMAGE, max_episode_steps=steps)
+    records = evaluate(
+        ConstantPolicy(spec.action.dim),
+        suite,
+        suite.tasks()[:1],
+        spec,
+        episodes_per_task=1,
+        parallel_envs=1,
+        workers=0,
+        image_size=IMAGE,
+        max_episode_steps=steps,
+    )
     cpu = time.process_time() - t
     return sum(r.steps for r in records) / cpu
 
@@ -114,13 +124,17 @@ def main(names: list[str]) -> None:
             ev = max(ev, eval_steps_per_cpu_s(suite, n))
             bare = max(bare, bare_steps_per_cpu_s(suite, n, construction=True))
         render = f"{fast / slow:6.2f}x" if slow == slow else "   n/a"
-        print(f"{name:16s} {fast:9.1f} {slow:9.1f} {render:>7s} | {bare:7.1f} {ev:7.1f} {100 * (bare / ev - 1):+7.1f}%",
-              flush=True)
+        print(
+            f"{name:16s} {fast:9.1f} {slow:9.1f} {render:>7s} | {bare:7.1f} {ev:7.1f} {100 * (bare / ev - 1):+7.1f}%",
+            flush=True,
+        )
         if _family(name) == "libero":
             hard, soft = reset_seconds(suite, True), reset_seconds(suite, False)
             print(f"{'':16s} reset: hard_reset {hard:.2f} s, harness (hard_reset=False) {soft:.2f} s wall")
-    print("render: steps per CPU-second, harness settings / simulator defaults, same image size "
-          f"({IMAGE} px); overhead: bare env.step / harness evaluation - 1, constant policy")
+    print(
+        "render: steps per CPU-second, harness settings / simulator defaults, same image size "
+        f"({IMAGE} px); overhead: bare env.step / harness evaluation - 1, constant policy"
+    )
 
 
 if __name__ == "__main__":

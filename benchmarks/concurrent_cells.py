@@ -7,6 +7,7 @@ store, the experiment, the demo cache and the pretrained checkpoint.
 
 Run: .venv/bin/python benchmarks/concurrent_cells.py --cells 8 [--server] [--home DIR]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,16 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 # Small cells: the point is the start-up race, not the training.
-CELL = ["--profile", "smoke", "--set", "train.steps=4", "--set", "eval.episodes_per_task=1",
-        "--set", "data.tasks=upper-right-close"]
+CELL = [
+    "--profile",
+    "smoke",
+    "--set",
+    "train.steps=4",
+    "--set",
+    "eval.episodes_per_task=1",
+    "--set",
+    "data.tasks=upper-right-close",
+]
 
 
 def _free_port() -> int:
@@ -34,8 +43,13 @@ def _free_port() -> int:
 
 def _start_server(env: dict[str, str], log: Path, timeout: float = 120.0) -> tuple[subprocess.Popen, str]:
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "server", "--port", str(port)], cwd=REPO, env=env,
-                            stdout=open(log, "w"), stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", "server", "--port", str(port)],
+        cwd=REPO,
+        env=env,
+        stdout=open(log, "w"),
+        stderr=subprocess.STDOUT,
+    )
     uri, deadline = f"http://127.0.0.1:{port}", time.time() + timeout
     while time.time() < deadline:
         if proc.poll() is not None:
@@ -61,9 +75,16 @@ def run(cells: int, home: Path, server: bool = False, timeout: float = 900.0) ->
         env["MLFLOW_TRACKING_URI"] = uri
     try:
         t0 = time.time()
-        procs = [subprocess.Popen([sys.executable, "-m", "harness.cli", "run", *CELL, "--seed", str(i)], cwd=REPO,
-                                  env=env, stdout=open(home / f"cell{i}.log", "w"), stderr=subprocess.STDOUT)
-                 for i in range(cells)]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-m", "harness.cli", "run", *CELL, "--seed", str(i)],
+                cwd=REPO,
+                env=env,
+                stdout=open(home / f"cell{i}.log", "w"),
+                stderr=subprocess.STDOUT,
+            )
+            for i in range(cells)
+        ]
         codes = [p.wait(timeout=timeout) for p in procs]
         wall = time.time() - t0
         from mlflow.tracking import MlflowClient
@@ -81,10 +102,16 @@ def run(cells: int, home: Path, server: bool = False, timeout: float = 900.0) ->
             srv.terminate()
             srv.wait(timeout=30)
     failed_logs = {i: (home / f"cell{i}.log").read_text()[-1500:] for i, c in enumerate(codes) if c != 0}
-    return {"cells": cells, "exit_ok": sum(c == 0 for c in codes), "finished": len(finished),
-            "lost": cells - len(finished), "leaderboard_rows": len(rows),
-            "seeds_counted": max((len(r.seeds) for r in rows), default=0), "wall_s": round(wall, 1),
-            "failed_logs": failed_logs}
+    return {
+        "cells": cells,
+        "exit_ok": sum(c == 0 for c in codes),
+        "finished": len(finished),
+        "lost": cells - len(finished),
+        "leaderboard_rows": len(rows),
+        "seeds_counted": max((len(r.seeds) for r in rows), default=0),
+        "wall_s": round(wall, 1),
+        "failed_logs": failed_logs,
+    }
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ Uses the demo generator itself (``harness.demos``), so the figures are the ones 
 is built with. Smoothness is the mean L1 step-to-step action change |a_t - a_t-1| (suite units)
 of the successful episodes. Run: .venv/bin/python benchmarks/expert_success.py [N] [suite ...]
 """
+
 from __future__ import annotations
 
 import sys
@@ -18,7 +19,9 @@ def rates(suite, n: int, workers: int = 2) -> dict[str, tuple[int, int, float]]:
     """task id -> (successes, tries, mean |a_t - a_t-1|) over the first n demo-split initial states."""
     out = {}
     for task, kept, tries in demos._rolled(suite, suite.tasks(), n, 32, workers, stop_at_tries=n):
-        changes = [float(np.abs(np.diff(t["actions"], axis=0)).sum(-1).mean()) for _, t in kept if len(t["actions"]) > 1]
+        changes = [
+            float(np.abs(np.diff(t["actions"], axis=0)).sum(-1).mean()) for _, t in kept if len(t["actions"]) > 1
+        ]
         out[task.id] = (len(kept), tries, float(np.mean(changes)) if changes else float("nan"))
     return out
 

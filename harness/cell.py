@@ -2,6 +2,7 @@
 
 This is the only module that knows suites, backbones and methods at once.
 """
+
 from __future__ import annotations
 
 import csv
@@ -10,9 +11,9 @@ import resource
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -20,9 +21,9 @@ import torch
 from harness import checkpoint, demos
 from harness.config import RunConfig, cell_tasks
 from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
+from harness.device import autocast, model_device, resolve_device, resolve_precision, to_device
 from harness.evaluate import EpisodeRecord, evaluate
 from harness.paths import data_dir, sub
-from harness.device import autocast, model_device, resolve_device, resolve_precision, to_device
 from harness.pretrain import ensure_pretrained, load_pretrained
 from harness.progress import progress
 from harness.provenance import git_commit, package_versions
@@ -94,8 +95,15 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     set_determinism(cfg.seed, cfg.train.threads)  # pretraining (when it ran) must not shift this cell's randomness
     strategy = PEFT.get(cfg.peft).cls(cfg.peft_cfg)
     strategy.apply(backbone, BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 3).next)
-    optim = OptimConfig(cfg.train.lr, cfg.train.weight_decay, cfg.train.grad_clip, cfg.train.steps, cfg.seed,
-                        cfg.train.schedule, cfg.train.warmup_steps)
+    optim = OptimConfig(
+        cfg.train.lr,
+        cfg.train.weight_decay,
+        cfg.train.grad_clip,
+        cfg.train.steps,
+        cfg.seed,
+        cfg.train.schedule,
+        cfg.train.warmup_steps,
+    )
     method: Method = method_cls(backbone, cfg.method_cfg, optim)
     device = resolve_device(cfg.train.device)
     method.to(device)
@@ -103,12 +111,14 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
 
     unlabeled = (
         UnlabeledDataset(parts.unlabeled, spec.instructions, cams, backbone.action_horizon, backbone.obs_window)
-        if parts.unlabeled else None
+        if parts.unlabeled
+        else None
     )
     lab_sampler = BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 1, shift=cfg.train.augment_shift)
     unl_sampler = (
         BatchSampler(unlabeled, cfg.train.unlabeled_batch_size, seed=cfg.seed * 1000 + 2)
-        if unlabeled is not None and method.uses_unlabeled else None
+        if unlabeled is not None and method.uses_unlabeled
+        else None
     )
 
     chash = cfg.config_hash()
@@ -117,17 +127,29 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         log("resume: no interrupted run of this cell; starting a new one")
     commit, dirty = git_commit()
     tags = {
-        "method": cfg.method, "backbone": cfg.backbone, "suite": cfg.suite, "labels": cfg.label_regime,
+        "method": cfg.method,
+        "backbone": cfg.backbone,
+        "suite": cfg.suite,
+        "labels": cfg.label_regime,
         "peft": cfg.peft,
-        "seed": str(cfg.seed), "config_hash": chash, "group_hash": cfg.group_hash(), "overrides": cfg.overrides() or "-",
-        "profile": cfg.profile, "variant": variant or "none", "eval_split": cfg.eval.split,
+        "seed": str(cfg.seed),
+        "config_hash": chash,
+        "group_hash": cfg.group_hash(),
+        "overrides": cfg.overrides() or "-",
+        "profile": cfg.profile,
+        "variant": variant or "none",
+        "eval_split": cfg.eval.split,
         "pretrained": pretrained_key,
-        "git_commit": commit, "git_dirty": str(dirty),
+        "git_commit": commit,
+        "git_dirty": str(dirty),
         **{f"version.{k}": v for k, v in package_versions().items()},
     }
     vname = f"-{variant}" if variant else ""
-    run_id = tracker.start(tags, run_name=f"{cfg.method}-{cfg.backbone}-{cfg.suite}{vname}-{cfg.label_regime}-s{cfg.seed}",
-                           resume_id=resume_id)
+    run_id = tracker.start(
+        tags,
+        run_name=f"{cfg.method}-{cfg.backbone}-{cfg.suite}{vname}-{cfg.label_regime}-s{cfg.seed}",
+        resume_id=resume_id,
+    )
     ckpt_dir = sub("checkpoints") / chash / run_id
     log(f"mlflow run {run_id} ({'resumed' if resume_id else 'new'}) in {tracker.uri}")
     with tracker.ending():
@@ -135,29 +157,64 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             tracker.log_params(cfg.flat())
             tracker.log_params({f"protocol.{k}": v for k, v in suite.protocol().items()})
             train_ids = {tr.task_id for tr in [*parts.labeled, *parts.unlabeled]}
-            tracker.log_params({"data.train_tasks": ",".join(t.id for t in tasks if t.id in train_ids),
-                                "eval.tasks": ",".join(t.id for t in eval_tasks)})
-            tracker.log_params({"data.demo_file": str(demo_path), "model.trainable_params": backbone.num_trainable(),
-                                "peft.selected_layers": ",".join(getattr(strategy, "selected", [])) or "-"})
-        diagnose = (PseudoDiagnostics(unlabeled, parts.hidden, backbone.normalizer, cfg.seed)
-                    if unlabeled is not None and method.uses_unlabeled else None)
+            tracker.log_params(
+                {
+                    "data.train_tasks": ",".join(t.id for t in tasks if t.id in train_ids),
+                    "eval.tasks": ",".join(t.id for t in eval_tasks),
+                }
+            )
+            tracker.log_params(
+                {
+                    "data.demo_file": str(demo_path),
+                    "model.trainable_params": backbone.num_trainable(),
+                    "peft.selected_layers": ",".join(getattr(strategy, "selected", [])) or "-",
+                }
+            )
+        diagnose = (
+            PseudoDiagnostics(unlabeled, parts.hidden, backbone.normalizer, cfg.seed)
+            if unlabeled is not None and method.uses_unlabeled
+            else None
+        )
+
         def validate(m: Method) -> dict[str, float]:
             # The training RNG is put back afterwards: a learning curve must not change the run.
             rng = torch.get_rng_state()
-            records = evaluate(m.policy(), suite, eval_tasks, spec, episodes_per_task=cfg.train.val_episodes_per_task,
-                               parallel_envs=cfg.eval.parallel_envs, workers=cfg.eval.workers, variant=variant,
-                               image_size=cfg.data.image_size, max_episode_steps=cfg.eval.max_episode_steps, split="val")
+            records = evaluate(
+                m.policy(),
+                suite,
+                eval_tasks,
+                spec,
+                episodes_per_task=cfg.train.val_episodes_per_task,
+                parallel_envs=cfg.eval.parallel_envs,
+                workers=cfg.eval.workers,
+                variant=variant,
+                image_size=cfg.data.image_size,
+                max_episode_steps=cfg.eval.max_episode_steps,
+                split="val",
+            )
             torch.set_rng_state(rng)
             return {f"val/{k}": v for k, v in success_metrics(records, suite.chain_length).items()}
 
         t0 = time.time()
-        train(method, lab_sampler, unl_sampler, cfg, tracker, ckpt_dir, log, diagnose,
-              validate if cfg.train.val_every else None)
+        train(
+            method,
+            lab_sampler,
+            unl_sampler,
+            cfg,
+            tracker,
+            ckpt_dir,
+            log,
+            diagnose,
+            validate if cfg.train.val_every else None,
+        )
         train_time = time.time() - t0
-        metrics = {"train_time_s": train_time, "trainable_params": float(backbone.num_trainable()),
-                   "trainable_ratio": backbone.num_trainable() / backbone.num_parameters(),
-                   "model_mb": backbone.model_bytes() / 2**20,
-                   "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+        metrics = {
+            "train_time_s": train_time,
+            "trainable_params": float(backbone.num_trainable()),
+            "trainable_ratio": backbone.num_trainable() / backbone.num_parameters(),
+            "model_mb": backbone.model_bytes() / 2**20,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        }
         metrics.update({f"expert_success/{k}": v for k, v in expert_rates.items()})
         metrics["expert/action_change"] = expert_change
         if diagnose is not None:
@@ -167,11 +224,19 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             out = Path(tmp)
             t1 = time.time()
             records = evaluate(
-                method.policy(), suite, eval_tasks, spec,
-                episodes_per_task=cfg.eval.episodes_per_task, parallel_envs=cfg.eval.parallel_envs,
-                workers=cfg.eval.workers, variant=variant, image_size=cfg.data.image_size,
+                method.policy(),
+                suite,
+                eval_tasks,
+                spec,
+                episodes_per_task=cfg.eval.episodes_per_task,
+                parallel_envs=cfg.eval.parallel_envs,
+                workers=cfg.eval.workers,
+                variant=variant,
+                image_size=cfg.data.image_size,
                 max_episode_steps=cfg.eval.max_episode_steps,
-                videos_per_task=cfg.eval.videos_per_task, video_dir=out / "videos", split=cfg.eval.split,
+                videos_per_task=cfg.eval.videos_per_task,
+                video_dir=out / "videos",
+                split=cfg.eval.split,
             )
             metrics["eval_time_s"] = time.time() - t1
             metrics.update(success_metrics(records, suite.chain_length))
@@ -182,9 +247,17 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     return CellResult(run_id, records, metrics, chash)
 
 
-def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunConfig, tracker: Tracker,
-          ckpt_dir: Path, log: Callable[[str], None], diagnose: Callable | None = None,
-          validate: Callable | None = None) -> None:
+def train(
+    method: Method,
+    lab: BatchSampler,
+    unl: BatchSampler | None,
+    cfg: RunConfig,
+    tracker: Tracker,
+    ckpt_dir: Path,
+    log: Callable[[str], None],
+    diagnose: Callable | None = None,
+    validate: Callable | None = None,
+) -> None:
     """The training loop: checkpoints every ``train.checkpoint_every`` steps, resumable exactly."""
     t = cfg.train
     window: dict[str, list[float]] = defaultdict(list)
@@ -231,7 +304,9 @@ def train(method: Method, lab: BatchSampler, unl: BatchSampler | None, cfg: RunC
             if step % t.checkpoint_every == 0 or step == t.steps:
                 checkpoint.save(
                     {
-                        "step": step, "method": method.state_dict(), "lab_sampler": lab.state_dict(),
+                        "step": step,
+                        "method": method.state_dict(),
+                        "lab_sampler": lab.state_dict(),
                         "unl_sampler": unl.state_dict() if unl is not None else None,
                         "torch_rng": torch.get_rng_state(),
                         "window": {k: [float(x) for x in v] for k, v in window.items()},
@@ -250,8 +325,9 @@ class PseudoDiagnostics:
     for the run's scatter artifact.
     """
 
-    def __init__(self, unlabeled: UnlabeledDataset, hidden: HiddenActions, normalizer, seed: int,
-                 max_frames: int = 512) -> None:
+    def __init__(
+        self, unlabeled: UnlabeledDataset, hidden: HiddenActions, normalizer, seed: int, max_frames: int = 512
+    ) -> None:
         rng = np.random.default_rng(seed + 4242)
         n = len(unlabeled)
         self.idx = np.sort(rng.choice(n, size=min(n, max_frames), replace=False))
@@ -267,8 +343,14 @@ class PseudoDiagnostics:
             return {}
         actions = labels.actions.float().cpu()  # compared on the CPU, whatever the method ran on
         with torch.no_grad():
-            err = (self.normalizer.normalize(actions.to(self.normalizer.q01.device)).cpu()
-                   - self.normalizer.normalize(self.truth.to(self.normalizer.q01.device)).cpu()).abs().mean(-1)
+            err = (
+                (
+                    self.normalizer.normalize(actions.to(self.normalizer.q01.device)).cpu()
+                    - self.normalizer.normalize(self.truth.to(self.normalizer.q01.device)).cpu()
+                )
+                .abs()
+                .mean(-1)
+            )
         acc = labels.accepted.bool().cpu()
         out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean())}
         if acc.any():
@@ -294,7 +376,10 @@ def selection_metrics(score: np.ndarray, error: np.ndarray) -> dict[str, float]:
     n1, n0 = int(good.sum()), int((~good).sum())
     ranks = rankdata(score)  # ties share their mean rank: the Mann-Whitney form of the AUROC
     auroc = (ranks[good].sum() - n1 * (n1 + 1) / 2) / (n1 * n0) if n1 and n0 else float("nan")
-    return {"pseudo/selection_spearman": float(spearmanr(score, error).statistic), "pseudo/selection_auroc": float(auroc)}
+    return {
+        "pseudo/selection_spearman": float(spearmanr(score, error).statistic),
+        "pseudo/selection_auroc": float(auroc),
+    }
 
 
 def write_selection_plot(out: Path, diagnose: PseudoDiagnostics | None, title: str) -> None:
@@ -362,7 +447,9 @@ def chain_metrics(records: list[EpisodeRecord], chain_length: int) -> dict[str, 
 def write_artifacts(out: Path, cfg: RunConfig, records: list[EpisodeRecord], method: Method, suite) -> None:
     from safetensors.torch import save_file
 
-    (out / "config.json").write_text(json.dumps({"config": cfg.to_dict(), "sources": cfg.provenance}, indent=2, default=str))
+    (out / "config.json").write_text(
+        json.dumps({"config": cfg.to_dict(), "sources": cfg.provenance}, indent=2, default=str)
+    )
     (out / "protocol.json").write_text(json.dumps(suite.protocol(), indent=2))
     with open(out / "episodes.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["task", "init_index", "seed", "steps", "success", "completed"])

@@ -5,11 +5,13 @@ A checkpoint holds tensors and plain data only (dicts, lists, numbers, strings) 
 crafted file must fail to load, never run code. Reading reports which file it used and why it
 skipped another; with files present but none readable it is an error, not a silent restart.
 """
+
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
@@ -56,6 +58,8 @@ def load(directory: Path, log: Callable[[str], None] = print) -> dict[str, Any] 
         log(f"resume: using {path} (step {state['step']})")
         return state
     if skipped:
-        raise CheckpointError(f"no usable checkpoint to resume from: {'; '.join(skipped)}; "
-                              f"delete {directory} to restart this cell from step 0")
+        raise CheckpointError(
+            f"no usable checkpoint to resume from: {'; '.join(skipped)}; "
+            f"delete {directory} to restart this cell from step 0"
+        )
     return None

@@ -1,4 +1,5 @@
 """The ``harness`` command line: run, pretrain, sweep, report, leaderboard, server, list."""
+
 from __future__ import annotations
 
 import argparse
@@ -24,18 +25,31 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--method")
     run.add_argument("--backbone")
     run.add_argument("--suite")
-    run.add_argument("--peft", help="adaptation strategy (`harness list peft`): full | linear-probe | adapter | lora | qlora | selective-lora")
+    run.add_argument(
+        "--peft",
+        help="adaptation strategy (`harness list peft`): full | linear-probe | adapter | lora | qlora | selective-lora",
+    )
     regime = run.add_mutually_exclusive_group()
     regime.add_argument("--label-ratio", type=float, help="fraction of trajectories per task with actions, in (0, 1]")
     regime.add_argument("--shots", type=int, help="labelled trajectories per task (>= 1)")
     run.add_argument("--seed", type=int)
-    run.add_argument("--variant", help="robustness variant of the evaluation: unseen-task | lighting | object | "
-                                       "distractor | camera (the training data stays the source distribution)")
+    run.add_argument(
+        "--variant",
+        help="robustness variant of the evaluation: unseen-task | lighting | object | "
+        "distractor | camera (the training data stays the source distribution)",
+    )
     run.add_argument("--profile", default="default", help="smoke | default | paper")
-    run.add_argument("--device", help="where the policy trains and acts: auto (default: CUDA when available) | cpu | "
-                                      "cuda | cuda:N (train.device)")
-    run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config value, e.g. train.steps=200")
-    run.add_argument("--resume", action="store_true", help="continue this cell's interrupted run from its last checkpoint")
+    run.add_argument(
+        "--device",
+        help="where the policy trains and acts: auto (default: CUDA when available) | cpu | "
+        "cuda | cuda:N (train.device)",
+    )
+    run.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help="override any config value, e.g. train.steps=200"
+    )
+    run.add_argument(
+        "--resume", action="store_true", help="continue this cell's interrupted run from its last checkpoint"
+    )
     run.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
 
     pre = sub.add_parser("pretrain", help="pretrain a backbone on a suite's source tasks (cached; cells reuse it)")
@@ -46,17 +60,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("list", help="list registered backbones, methods, suites, peft strategies")
     ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites", "peft"])
-    ls.add_argument("--details", action="store_true", help="suites: protocol constants, target robot, and what the "
-                                                          "demonstrations cached in this data directory measured "
-                                                          "of each expert (success, mean |a_t - a_t-1|)")
+    ls.add_argument(
+        "--details",
+        action="store_true",
+        help="suites: protocol constants, target robot, and what the "
+        "demonstrations cached in this data directory measured "
+        "of each expert (success, mean |a_t - a_t-1|)",
+    )
 
-    sw = sub.add_parser("sweep", help="run a preset's cells: skips finished ones, resumes interrupted ones, "
-                                      "retries a failed one once")
+    sw = sub.add_parser(
+        "sweep", help="run a preset's cells: skips finished ones, resumes interrupted ones, retries a failed one once"
+    )
     _selection_args(sw)
     sw.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value in every cell")
-    sw.add_argument("--dry-run", action="store_true", help="list the cells, their state and the estimated time; run nothing")
+    sw.add_argument(
+        "--dry-run", action="store_true", help="list the cells, their state and the estimated time; run nothing"
+    )
     sw.add_argument("--executor", default="local", help="local | ray")
-    sw.add_argument("--workers", type=int, default=0, help="cells at once (0: sized to this machine's cores and memory)")
+    sw.add_argument(
+        "--workers", type=int, default=0, help="cells at once (0: sized to this machine's cores and memory)"
+    )
     sw.add_argument("--retries", type=int, default=1, help="reruns of a failed cell (resuming it)")
     sw.add_argument("--gpus-per-cell", type=float, default=0.0, help="ray: GPUs each cell's task asks for")
     sw.add_argument("--ray-address", help="ray: the cluster to join (default: RAY_ADDRESS, else a local instance)")
@@ -65,8 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     _selection_args(rp)
     rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="the same overrides the sweep had")
     rp.add_argument("--out", type=Path, help="output folder (default: $HARNESS_HOME/reports/PRESET)")
-    rp.add_argument("--baseline", help="row the paired differences compare against (default: the supervised row "
-                                       "with the same PEFT, else the first supervised row)")
+    rp.add_argument(
+        "--baseline",
+        help="row the paired differences compare against (default: the supervised row "
+        "with the same PEFT, else the first supervised row)",
+    )
 
     sv = sub.add_parser("server", help="start the MLflow tracking server on this data directory (for several workers)")
     sv.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
@@ -80,9 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _selection_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", required=True, help="main | cross-benchmark | many-model | label-ratio | few-shot | "
-                                                   "efficiency | ablation-components | ablation-reliability | "
-                                                   "ablation-teacher | robustness | headroom")
+    p.add_argument(
+        "--preset",
+        required=True,
+        help="main | cross-benchmark | many-model | label-ratio | few-shot | "
+        "efficiency | ablation-components | ablation-reliability | "
+        "ablation-teacher | robustness | headroom",
+    )
     p.add_argument("--suites", help="comma-separated suites (default: the preset's)")
     p.add_argument("--backbones", help="comma-separated backbones to keep")
     p.add_argument("--methods", help="comma-separated methods to keep")
@@ -101,10 +131,16 @@ def _selection(args):
 def cmd_sweep(args) -> int:
     from harness.config import parse_set, resolve
     from harness.paths import data_dir, sub
-    from harness.sweep import auto_workers, fmt_duration, label_collapse_warnings, make_executor, make_plan, run_plan
+    from harness.sweep import (
+        EXECUTORS,
+        auto_workers,
+        fmt_duration,
+        label_collapse_warnings,
+        make_executor,
+        make_plan,
+        run_plan,
+    )
     from harness.tracking import Tracker
-
-    from harness.sweep import EXECUTORS
 
     if args.executor not in EXECUTORS:
         raise UsageError(f"unknown executor {args.executor!r}; valid executors: {', '.join(EXECUTORS)}")
@@ -135,8 +171,11 @@ def cmd_sweep(args) -> int:
     sources = ", ".join(f"{n} from {how}" for how, n in plan.estimate_source.most_common())
     states = ", ".join(f"{n} {s}" for s, n in sorted(Counter(plan.state.values()).items()))
     if known:
-        guess = (f"estimated {fmt_duration(total)}" + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
-                 + f" [estimates: {sources}; medians of finished runs' wall times in this store]")
+        guess = (
+            f"estimated {fmt_duration(total)}"
+            + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
+            + f" [estimates: {sources}; medians of finished runs' wall times in this store]"
+        )
     else:
         guess = "no estimate: this store has no finished run of a comparable cell to measure from"
     print(f"{len(plan.jobs)} cells ({states}); {len(todo)} to run on {workers} worker(s) ({args.executor}); {guess}")
@@ -147,8 +186,10 @@ def cmd_sweep(args) -> int:
     executor = make_executor(args.executor, workers, threads, args.gpus_per_cell, args.ray_address)
     t0 = time.time()
     counts = run_plan(plan, executor, retries=args.retries)
-    print(f"sweep {args.preset}: {counts['finished']} run, {counts['skipped']} already finished, "
-          f"{counts['failed']} failed, in {fmt_duration(time.time() - t0)}")
+    print(
+        f"sweep {args.preset}: {counts['finished']} run, {counts['skipped']} already finished, "
+        f"{counts['failed']} failed, in {fmt_duration(time.time() - t0)}"
+    )
     return 0 if counts["failed"] == 0 else 1
 
 
@@ -169,17 +210,32 @@ def cmd_server(args) -> int:
     import os
 
     from harness.paths import data_dir
-
     from harness.tracking import prepare_local_store
 
     home = data_dir()
     prepare_local_store(home)  # migrated under the store's lock before the server opens it
     artifacts = home / "server-artifacts"
     artifacts.mkdir(exist_ok=True)
-    cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{home / 'mlflow.db'}",
-           "--serve-artifacts", "--artifacts-destination", str(artifacts), "--host", args.host, "--port", str(args.port)]
-    print(f"MLflow tracking server on http://{args.host}:{args.port} for {home}; point workers at it with "
-          f"MLFLOW_TRACKING_URI=http://{args.host}:{args.port}", flush=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "server",
+        "--backend-store-uri",
+        f"sqlite:///{home / 'mlflow.db'}",
+        "--serve-artifacts",
+        "--artifacts-destination",
+        str(artifacts),
+        "--host",
+        args.host,
+        "--port",
+        str(args.port),
+    ]
+    print(
+        f"MLflow tracking server on http://{args.host}:{args.port} for {home}; point workers at it with "
+        f"MLFLOW_TRACKING_URI=http://{args.host}:{args.port}",
+        flush=True,
+    )
     os.execv(sys.executable, cmd)  # the server replaces this process: signals reach it directly
     return 0
 
@@ -209,17 +265,24 @@ def _suite_details(suite) -> None:
     limits = sorted(set(proto["max_episode_steps"].values()))
     robot = proto.get("embodiment", "source")
     rewiring = proto.get("rewiring")
-    robot += f" (robot[j] = signs[j] * action[perm[j]], perm {rewiring['perm']}, signs {rewiring['signs']})" \
-        if robot == "rewired" and rewiring else ""
-    print(f"      control {proto['control_hz']:g} Hz; episode limit {', '.join(map(str, limits))} steps; "
-          f"expert {proto['expert_version']}; target robot: {robot}")
+    robot += (
+        f" (robot[j] = signs[j] * action[perm[j]], perm {rewiring['perm']}, signs {rewiring['signs']})"
+        if robot == "rewired" and rewiring
+        else ""
+    )
+    print(
+        f"      control {proto['control_hz']:g} Hz; episode limit {', '.join(map(str, limits))} steps; "
+        f"expert {proto['expert_version']}; target robot: {robot}"
+    )
     stats = cached_expert_stats(sub("demos"), suite.name)
     if not stats:
         print("      expert: no demonstrations cached in this data directory yet (a cell makes them)")
     for st in stats:
         kind = "source" if set(st["tasks"]) <= {t.id for t in suite.source_tasks()} else "target"
-        print(f"      expert on {len(st['tasks'])} {kind} tasks ({st['demos']} demos): success {100 * st['success']:.0f}%, "
-              f"mean |a_t - a_t-1| {st['action_change']:.3f}, length {st['mean_length']:.0f} (max {st['max_length']})")
+        print(
+            f"      expert on {len(st['tasks'])} {kind} tasks ({st['demos']} demos): success {100 * st['success']:.0f}%, "
+            f"mean |a_t - a_t-1| {st['action_change']:.3f}, length {st['mean_length']:.0f} (max {st['max_length']})"
+        )
 
 
 def print_config(cfg) -> None:
@@ -238,9 +301,15 @@ def cmd_run(args) -> int:
     from harness.config import parse_set, resolve
 
     flags = {
-        "method.name": args.method, "backbone.name": args.backbone, "suite.name": args.suite, "peft.name": args.peft,
-        "data.label_ratio": args.label_ratio, "data.shots": args.shots, "seed": args.seed,
-        "eval.variant": args.variant, "train.device": args.device,
+        "method.name": args.method,
+        "backbone.name": args.backbone,
+        "suite.name": args.suite,
+        "peft.name": args.peft,
+        "data.label_ratio": args.label_ratio,
+        "data.shots": args.shots,
+        "seed": args.seed,
+        "eval.variant": args.variant,
+        "train.device": args.device,
     }
     cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)
     print_config(cfg)
@@ -263,9 +332,13 @@ def cmd_run(args) -> int:
     console.print(f"mean success {100 * result.success_mean:.1f}%  mlflow run {result.run_id}")
     m = result.metrics
     if "avg_len" in m:  # a suite scored by sub-tasks completed (CALVIN's average length)
-        chain = " ".join(f"{k}:{100 * m[f'chain_success/{k}']:.0f}%" for k in range(1, 100) if f"chain_success/{k}" in m)
-        console.print(f"average length {m['avg_len']:.2f} [{m['avg_len_ci_low']:.2f}, {m['avg_len_ci_high']:.2f}]  "
-                      f"first k sub-tasks done: {chain}")
+        chain = " ".join(
+            f"{k}:{100 * m[f'chain_success/{k}']:.0f}%" for k in range(1, 100) if f"chain_success/{k}" in m
+        )
+        console.print(
+            f"average length {m['avg_len']:.2f} [{m['avg_len_ci_low']:.2f}, {m['avg_len_ci_high']:.2f}]  "
+            f"first k sub-tasks done: {chain}"
+        )
     return 0
 
 
@@ -275,8 +348,11 @@ def cmd_pretrain(args) -> int:
     from harness.registry import BACKBONES, SUITES
     from harness.specs import PolicySpec
 
-    cfg = resolve(profile=args.profile, overrides=parse_set(args.set),
-                  flags={"backbone.name": args.backbone, "suite.name": args.suite})
+    cfg = resolve(
+        profile=args.profile,
+        overrides=parse_set(args.set),
+        flags={"backbone.name": args.backbone, "suite.name": args.suite},
+    )
     suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
     spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
     path, key = ensure_pretrained(cfg, suite, spec, lambda: BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg))
@@ -319,8 +395,15 @@ def main(argv: list[str] | None = None) -> int:
         command = args.command or "run"
         if args.command is None:
             args = build_parser().parse_args(["run", *(argv or [])])
-        handler = {"run": cmd_run, "list": cmd_list, "leaderboard": cmd_leaderboard, "pretrain": cmd_pretrain,
-                   "sweep": cmd_sweep, "report": cmd_report, "server": cmd_server}[command]
+        handler = {
+            "run": cmd_run,
+            "list": cmd_list,
+            "leaderboard": cmd_leaderboard,
+            "pretrain": cmd_pretrain,
+            "sweep": cmd_sweep,
+            "report": cmd_report,
+            "server": cmd_server,
+        }[command]
         return handler(args)
     except HarnessError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -4,6 +4,7 @@ Resolution order (later wins): dataclass defaults < the suite's own ``defaults``
 ``--set key=value`` < explicit CLI flags. Every size is a config value, addressed by a dotted key: ``train.steps``,
 ``data.image_size``, ``backbone.d_model``, ``method.warmup_fraction``, ``suite.camera`` ...
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,8 +13,9 @@ import hashlib
 import json
 import types
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 from harness.errors import UsageError
 from harness.registry import BACKBONES, METHODS, PEFT, SUITES, Registry
@@ -129,13 +131,27 @@ PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
     },
 }
 
-DEFAULT_CELL = {"method.name": "supervised", "backbone.name": "openvla", "suite.name": "dmc-reacher",
-                "peft.name": "full"}
+DEFAULT_CELL = {
+    "method.name": "supervised",
+    "backbone.name": "openvla",
+    "suite.name": "dmc-reacher",
+    "peft.name": "full",
+}
 
 # Keys that change how a run is presented or checkpointed, not its numbers: left out of the hash.
 NON_RESULT_KEYS = frozenset(
-    {"profile", "eval.videos_per_task", "eval.parallel_envs", "eval.workers", "data.workers", "train.log_every",
-     "train.checkpoint_every", "train.diagnose_every", "train.val_every", "train.val_episodes_per_task"}
+    {
+        "profile",
+        "eval.videos_per_task",
+        "eval.parallel_envs",
+        "eval.workers",
+        "data.workers",
+        "train.log_every",
+        "train.checkpoint_every",
+        "train.diagnose_every",
+        "train.val_every",
+        "train.val_episodes_per_task",
+    }
 )
 
 
@@ -258,8 +274,11 @@ class RunConfig:
 
     def overrides(self) -> str:
         """The ``--set`` values that change results, as ``key=value`` (a short label for tables)."""
-        return ",".join(f"{k}={v}" for k, v in sorted(self.flat().items())
-                        if self.provenance.get(k) == "--set" and k not in NON_RESULT_KEYS)
+        return ",".join(
+            f"{k}={v}"
+            for k, v in sorted(self.flat().items())
+            if self.provenance.get(k) == "--set" and k not in NON_RESULT_KEYS
+        )
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -284,15 +303,14 @@ def _valid_keys(kind_classes: dict[str, type | None]) -> list[str]:
 
 
 def resolve(
-    *,
-    profile: str = "default",
-    overrides: Mapping[str, str] | None = None,
-    flags: Mapping[str, Any] | None = None,
+    *, profile: str = "default", overrides: Mapping[str, str] | None = None, flags: Mapping[str, Any] | None = None
 ) -> RunConfig:
     """Resolve a cell: defaults < profile < ``overrides`` (strings from --set) < ``flags`` (typed)."""
     if profile not in PROFILES:
         close = difflib.get_close_matches(profile, PROFILES, n=1, cutoff=0.0)
-        raise UsageError(f"unknown profile {profile!r}; valid profiles: {', '.join(PROFILES)}; did you mean {close[0]!r}?")
+        raise UsageError(
+            f"unknown profile {profile!r}; valid profiles: {', '.join(PROFILES)}; did you mean {close[0]!r}?"
+        )
     overrides = dict(overrides or {})
     flags = {k: v for k, v in (flags or {}).items() if v is not None}
 
@@ -317,8 +335,10 @@ def resolve(
     # A suite's own defaults for harness keys (its demonstrations, steps ...) sit under every profile:
     # the smoke and paper profiles still decide their sizes.
     suite_defaults = dict(getattr(SUITES.get(names["suite"]).cls, "defaults", {}) or {})
-    layers: list[tuple[str, dict[str, Any], bool]] = [(f"suite:{names['suite']}", suite_defaults, False),
-                                                      (f"profile:{profile}", dict(PROFILE_OVERRIDES[profile]), False)]
+    layers: list[tuple[str, dict[str, Any], bool]] = [
+        (f"suite:{names['suite']}", suite_defaults, False),
+        (f"profile:{profile}", dict(PROFILE_OVERRIDES[profile]), False),
+    ]
     for kind, cls in plugin_classes.items():
         plugin_profile = getattr(cls, "PROFILES", {}).get(profile, {}) if cls is not None else {}
         layers.append((f"profile:{profile}", {f"{kind}.{k}": v for k, v in plugin_profile.items()}, False))
@@ -391,15 +411,17 @@ def selected_tasks(suite, spec: str | None) -> list:
     return [by_id[tid] for tid in wanted]
 
 
-def cell_tasks(cfg: "RunConfig", suite) -> tuple[list, list]:
+def cell_tasks(cfg: RunConfig, suite) -> tuple[list, list]:
     """(training tasks, evaluation tasks) of a cell; checked before anything is built."""
     tasks = selected_tasks(suite, cfg.data.tasks)
     if cfg.eval.variant != "unseen-task":
         return tasks, tasks
     eval_tasks = [t for t in suite.heldout_tasks() if t in tasks]
     if not eval_tasks or len(eval_tasks) == len(tasks):
-        raise UsageError(f"variant unseen-task needs held-out and training tasks among {', '.join(t.id for t in tasks)}; "
-                         f"held out: {', '.join(t.id for t in suite.heldout_tasks())}")
+        raise UsageError(
+            f"variant unseen-task needs held-out and training tasks among {', '.join(t.id for t in tasks)}; "
+            f"held out: {', '.join(t.id for t in suite.heldout_tasks())}"
+        )
     return tasks, eval_tasks
 
 
@@ -446,8 +468,10 @@ def validate(cfg: RunConfig) -> None:
     _require(e.episodes_per_task >= 1, f"eval.episodes_per_task {e.episodes_per_task} must be >= 1")
     _require(e.parallel_envs >= 1, f"eval.parallel_envs {e.parallel_envs} must be >= 1")
     _require(e.videos_per_task >= 0, f"eval.videos_per_task {e.videos_per_task} must be >= 0")
-    _require(e.max_episode_steps is None or e.max_episode_steps >= 1,
-             f"eval.max_episode_steps {e.max_episode_steps} must be >= 1")
+    _require(
+        e.max_episode_steps is None or e.max_episode_steps >= 1,
+        f"eval.max_episode_steps {e.max_episode_steps} must be >= 1",
+    )
     _require(e.split in EVAL_SPLITS, f"unknown eval.split {e.split!r}; valid: {', '.join(EVAL_SPLITS)}")
     for kind in PLUGIN_KINDS:
         plugin_cfg = getattr(cfg, f"{kind}_cfg")
@@ -457,11 +481,18 @@ def validate(cfg: RunConfig) -> None:
     suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)  # plain data: no simulator is loaded
     suite.check_variant(e.variant)
     cell_tasks(cfg, suite)
-    _require(cfg.pretrain.use or not METHODS.get(cfg.method).cls.needs_pretrained,
-             f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false")
+    _require(
+        cfg.pretrain.use or not METHODS.get(cfg.method).cls.needs_pretrained,
+        f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false",
+    )
     supported = BACKBONES.get(cfg.backbone).cls.supported_peft()
-    _require(cfg.peft in supported, f"peft {cfg.peft} needs a backbone built on the shared trunk; backbone "
-                                    f"{cfg.backbone} supports: {', '.join(supported)}")
+    _require(
+        cfg.peft in supported,
+        f"peft {cfg.peft} needs a backbone built on the shared trunk; backbone "
+        f"{cfg.backbone} supports: {', '.join(supported)}",
+    )
     # Before any demonstration is rolled: a plug-in suite without source tasks cannot pretrain.
-    _require(not cfg.pretrain.use or bool(suite.source_tasks()),
-             f"suite {cfg.suite} defines no source tasks to pretrain on; set pretrain.use=false")
+    _require(
+        not cfg.pretrain.use or bool(suite.source_tasks()),
+        f"suite {cfg.suite} defines no source tasks to pretrain on; set pretrain.use=false",
+    )

@@ -4,6 +4,7 @@ The unlabelled dataset is built from copies of the observations only: it has no 
 the actions, to the labelled trajectories or to the demo file, so a method cannot reach them.
 The hidden actions stay with the harness (:class:`HiddenActions`) for diagnostics only.
 """
+
 from __future__ import annotations
 
 import zlib
@@ -25,7 +26,7 @@ class SplitResult:
 
     labeled: list[Trajectory]
     unlabeled: list[Trajectory]
-    hidden: "HiddenActions"
+    hidden: HiddenActions
 
 
 class HiddenActions:
@@ -75,7 +76,11 @@ class FrameDataset:
     """All (trajectory, time) frames of a list of trajectories, as batches of torch tensors."""
 
     def __init__(
-        self, trajs: list[Trajectory], instructions: tuple[str, ...], cameras: tuple[str, ...], action_horizon: int = 1,
+        self,
+        trajs: list[Trajectory],
+        instructions: tuple[str, ...],
+        cameras: tuple[str, ...],
+        action_horizon: int = 1,
         obs_window: int = 1,
     ) -> None:
         self.cameras = cameras
@@ -151,7 +156,7 @@ class UnlabeledDataset(FrameDataset):
 def random_shift(images: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
     """Each image shifted by up to ``pad`` pixels (edge-replicated border, as DrQ's and robomimic's
     crop randomisers): (..., H, W, 3) uint8 in, the same shape out."""
-    lead, (h, w) = images.shape[:-3], images.shape[-3:-1]
+    h, w = images.shape[-3:-1]
     flat = images.reshape(-1, h, w, images.shape[-1])
     padded = np.pad(flat, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
     oy, ox = rng.integers(0, 2 * pad + 1, size=(2, len(flat)))

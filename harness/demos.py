@@ -7,6 +7,7 @@ Layout: ``data/demo_<k>/obs/<key>`` (``image_<camera>`` as TxHxWx3 uint8, ``stat
 each file, ``<key>.sha256`` holds the file's SHA-256, checked on every load: damage inside a
 dataset (which HDF5 would read back silently as other numbers) regenerates the file too.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -89,8 +90,9 @@ def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any],
     }, success
 
 
-def _task_demos(suite: Suite, task: Task, count: int, image_size: int,
-                stop_at_tries: int | None = None) -> tuple[list[tuple[int, dict]], int]:
+def _task_demos(
+    suite: Suite, task: Task, count: int, image_size: int, stop_at_tries: int | None = None
+) -> tuple[list[tuple[int, dict]], int]:
     """Roll the expert on ``task`` until ``count`` successes (or ``stop_at_tries`` tries, to measure
     its success rate); return the successes (with their index) and the tries."""
     env = suite.make_env(task, image_size)
@@ -112,8 +114,9 @@ def _task_demos(suite: Suite, task: Task, count: int, image_size: int,
     return kept, index
 
 
-def _rolled(suite: Suite, tasks: list[Task], count: int, image_size: int, workers: int,
-            stop_at_tries: int | None = None):
+def _rolled(
+    suite: Suite, tasks: list[Task], count: int, image_size: int, workers: int, stop_at_tries: int | None = None
+):
     """(task, kept, tries) per task in task order, from ``workers`` spawned processes (0: here)."""
     if workers <= 1 or len(tasks) == 1:
         for task in tasks:
@@ -131,8 +134,9 @@ def _rolled(suite: Suite, tasks: list[Task], count: int, image_size: int, worker
             yield (task, *fut.result())
 
 
-def generate(suite: Suite, tasks: list[Task], count: int, image_size: int, path: Path,
-             workers: int = 0) -> dict[str, float]:
+def generate(
+    suite: Suite, tasks: list[Task], count: int, image_size: int, path: Path, workers: int = 0
+) -> dict[str, float]:
     """Roll the expert until ``count`` successful demos per task are kept; write them to ``path``.
 
     Tasks are rolled in ``workers`` processes; the file is written in task order, so its content
@@ -209,7 +213,7 @@ def load(path: Path) -> tuple[list[Trajectory], dict[str, float]]:
             for k in range(total):
                 g = data[f"demo_{k}"]
                 obs = g["obs"]
-                images = {key[len("image_"):]: obs[key][()] for key in obs if key.startswith("image_")}
+                images = {key[len("image_") :]: obs[key][()] for key in obs if key.startswith("image_")}
                 trajs.append(
                     Trajectory(
                         task_id=str(g.attrs["task_id"]),
@@ -262,8 +266,11 @@ def build_or_load(
 def action_change(trajs: list[Trajectory]) -> float:
     """Mean over demonstrations of the mean L1 step-to-step change |a_t - a_t-1| (suite units):
     how smooth the expert is (a teleoperator's actions change little from one step to the next)."""
-    per = [float(np.abs(np.diff(tr.actions, axis=0)).sum(-1).mean()) for tr in trajs
-           if tr.actions is not None and len(tr.actions) > 1]
+    per = [
+        float(np.abs(np.diff(tr.actions, axis=0)).sum(-1).mean())
+        for tr in trajs
+        if tr.actions is not None and len(tr.actions) > 1
+    ]
     return float(np.mean(per)) if per else float("nan")
 
 
@@ -283,7 +290,15 @@ def cached_expert_stats(cache_dir: Path, suite_name: str) -> list[dict[str, Any]
             continue
         changes = [float(np.abs(np.diff(a, axis=0)).sum(-1).mean()) for a in actions if len(a) > 1]
         lengths = [len(a) for a in actions]
-        out.append({"file": path.name, "tasks": sorted(rates), "demos": len(actions),
-                    "success": float(np.mean(list(rates.values()))), "action_change": float(np.mean(changes)),
-                    "mean_length": float(np.mean(lengths)), "max_length": int(max(lengths))})
+        out.append(
+            {
+                "file": path.name,
+                "tasks": sorted(rates),
+                "demos": len(actions),
+                "success": float(np.mean(list(rates.values()))),
+                "action_change": float(np.mean(changes)),
+                "mean_length": float(np.mean(lengths)),
+                "max_length": int(max(lengths)),
+            }
+        )
     return out

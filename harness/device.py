@@ -7,6 +7,7 @@ only the policy and the training move. Random draws of the methods come from the
 and are moved to the device, so views and samples are the same on any device; CUDA kernels
 themselves are not bit-deterministic (see the README).
 """
+
 from __future__ import annotations
 
 import re
@@ -28,8 +29,10 @@ def check_device(name: str) -> None:
 
         if not torch.cuda.is_available():
             build = "a CPU build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}"
-            raise UsageError(f"train.device {name}: torch {torch.__version__} ({build}) sees no CUDA device; "
-                             f"use --device cpu, or install the CUDA build of torch (bash scripts/setup.sh --cuda)")
+            raise UsageError(
+                f"train.device {name}: torch {torch.__version__} ({build}) sees no CUDA device; "
+                f"use --device cpu, or install the CUDA build of torch (bash scripts/setup.sh --cuda)"
+            )
         index = int(name.split(":")[1]) if ":" in name else 0
         if index >= torch.cuda.device_count():
             raise UsageError(f"train.device {name}: only {torch.cuda.device_count()} CUDA device(s) visible")
@@ -73,8 +76,9 @@ def to_device(batch: dict[str, Any], device) -> dict[str, Any]:
     """A batch with its tensors on ``device`` (other entries, e.g. numpy frame indices, as they are)."""
     if device.type == "cpu":
         return batch
-    return {k: v.to(device, non_blocking=True) if hasattr(v, "to") and hasattr(v, "device") else v
-            for k, v in batch.items()}
+    return {
+        k: v.to(device, non_blocking=True) if hasattr(v, "to") and hasattr(v, "device") else v for k, v in batch.items()
+    }
 
 
 def model_device(module):

@@ -4,6 +4,7 @@ Episodes of all tasks are stepped in lockstep across envs (in subprocesses when 
 so the policy runs batched; each episode's initial state comes from its own index only, so
 results do not depend on ``parallel_envs`` or ``workers``.
 """
+
 from __future__ import annotations
 
 from collections import deque
@@ -77,9 +78,15 @@ def evaluate(
         for slot in slots:
             if queue:
                 task, index = queue.popleft()
-                running[slot] = {"task": task, "index": index, "steps": 0, "completed": 0, "executor": executor_for(policy),
-                                 "window": deque(maxlen=max(window - 1, 1)),  # earlier frames only
-                                 "frames": [] if index < videos_per_task else None}
+                running[slot] = {
+                    "task": task,
+                    "index": index,
+                    "steps": 0,
+                    "completed": 0,
+                    "executor": executor_for(policy),
+                    "window": deque(maxlen=max(window - 1, 1)),  # earlier frames only
+                    "frames": [] if index < videos_per_task else None,
+                }
                 out[slot] = (task.id, index, split)
             else:
                 running.pop(slot, None)
@@ -111,13 +118,19 @@ def evaluate(
                     batch = {
                         "images": torch.from_numpy(np.stack([observed(obs, s) for s in need])),
                         "state": torch.from_numpy(obs["state"][need].astype(np.float32)),
-                        "instruction": torch.tensor([instruction_id[running[s]["task"].instruction_at(running[s]["completed"])]
-                                                     for s in need]),
+                        "instruction": torch.tensor(
+                            [instruction_id[running[s]["task"].instruction_at(running[s]["completed"])] for s in need]
+                        ),
                     }
                     if window > 1:
                         batch["history"] = torch.from_numpy(np.stack([np.stack(running[s]["window"]) for s in need]))
                     with torch.no_grad():
-                        chunks = policy.predict(to_device(batch, device), with_confidence=False).actions.float().cpu().numpy()
+                        chunks = (
+                            policy.predict(to_device(batch, device), with_confidence=False)
+                            .actions.float()
+                            .cpu()
+                            .numpy()
+                        )
                     for s, chunk in zip(need, chunks):
                         running[s]["executor"].push(chunk)
                 actions = np.zeros((vec.n, spec.action.dim), np.float32)
@@ -138,8 +151,9 @@ def evaluate(
                     if slot_done[s] or ep["steps"] >= limits[ep["task"].id]:
                         task = ep["task"]
                         seed = init_seed(suite.name, task.id, split, ep["index"])
-                        records.append(EpisodeRecord(task.id, ep["index"], seed, ep["steps"], bool(success[s]),
-                                                     ep["completed"]))
+                        records.append(
+                            EpisodeRecord(task.id, ep["index"], seed, ep["steps"], bool(success[s]), ep["completed"])
+                        )
                         if ep["frames"] is not None:
                             videos.setdefault(task.id, {})[ep["index"]] = ep["frames"]
                         bar.update(1)

@@ -6,6 +6,7 @@
   for this step with weights exp(-m * i), i = 0 for the oldest (ACT's temporal ensembling, which
   Octo's evaluation also uses).
 """
+
 from __future__ import annotations
 
 from collections import deque

@@ -12,6 +12,7 @@ with every label, adapted from one pretrained checkpoint) and measures, on the s
 each with a bootstrap interval that resamples the pairs within each task (:func:`harness.stats.paired_difference`).
 Success and differences are in percent.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -21,8 +22,17 @@ import numpy as np
 
 from harness.stats import paired_difference
 
-COLUMNS = ("suite", "zero_shot", "sup_low", "sup_full", "full_minus_low", "full_minus_low_ci_low", "low_minus_zero",
-           "low_minus_zero_ci_low", "verdict")
+COLUMNS = (
+    "suite",
+    "zero_shot",
+    "sup_low",
+    "sup_full",
+    "full_minus_low",
+    "full_minus_low_ci_low",
+    "low_minus_zero",
+    "low_minus_zero_ci_low",
+    "verdict",
+)
 
 # The thresholds of the verdict (percentage points).
 MIN_SUP_FULL = 50.0  # all labels must solve the suite at least half the time
@@ -87,7 +97,9 @@ def judge(suite: str, zero: list, low: list, full: list) -> Headroom:
         if fu < MIN_SUP_FULL:
             reasons.append(f"sup_full {fu:.1f} < {MIN_SUP_FULL:g}")
         if fml < MIN_FULL_MINUS_LOW or fml_lo <= 0:
-            reasons.append(f"full_minus_low {fml:.1f} (CI low {fml_lo:.1f}) not >= {MIN_FULL_MINUS_LOW:g} with CI low > 0")
+            reasons.append(
+                f"full_minus_low {fml:.1f} (CI low {fml_lo:.1f}) not >= {MIN_FULL_MINUS_LOW:g} with CI low > 0"
+            )
         if lmz_lo < 0:
             reasons.append(f"low_minus_zero CI low {lmz_lo:.1f} < 0 (few labels hurt)")
         if z > fu - MIN_ZERO_GAP:
@@ -112,11 +124,19 @@ def headroom_table(runs: list) -> list[Headroom]:
 def summary(runs: list) -> dict[str, Any]:
     """The table a report puts first and writes as ``headroom.csv``."""
     rows = headroom_table(runs)
-    note = ("Success % on the evaluation states; differences paired on seed, task and initial state, with the "
-            "lower end of their 95% bootstrap interval. Verdict yes: sup_full >= 50, full_minus_low >= 15 with "
-            "its CI low > 0, low_minus_zero CI low >= 0, zero_shot <= sup_full - 20.")
-    return {"name": "headroom", "title": "Headroom", "header": list(COLUMNS), "rows": [h.row() for h in rows],
-            "notes": {h.suite: "; ".join(h.reasons) for h in rows if h.reasons}, "note": note}
+    note = (
+        "Success % on the evaluation states; differences paired on seed, task and initial state, with the "
+        "lower end of their 95% bootstrap interval. Verdict yes: sup_full >= 50, full_minus_low >= 15 with "
+        "its CI low > 0, low_minus_zero CI low >= 0, zero_shot <= sup_full - 20."
+    )
+    return {
+        "name": "headroom",
+        "title": "Headroom",
+        "header": list(COLUMNS),
+        "rows": [h.row() for h in rows],
+        "notes": {h.suite: "; ".join(h.reasons) for h in rows if h.reasons},
+        "note": note,
+    }
 
 
 __all__ = ["COLUMNS", "Headroom", "headroom_table", "judge", "summary"]

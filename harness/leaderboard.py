@@ -5,6 +5,7 @@ Runs of the same cell (same config hash) are counted once (the latest); seeds of
 seeds and episodes (:mod:`harness.stats`); runs with other settings are other rows, labelled with
 their ``--set`` overrides.
 """
+
 from __future__ import annotations
 
 import csv
@@ -18,9 +19,27 @@ from harness.stats import Estimate, bootstrap_chain_length, bootstrap_success
 from harness.tables import latex_escape
 
 FORMATS = ("table", "md", "csv", "html", "latex")
-CSV_COLUMNS = ["method", "peft", "backbone", "suite", "variant", "eval_split", "labels", "profile", "overrides",
-               "config", "seeds", "success_mean", "ci_low", "ci_high", "avg_len", "avg_len_ci_low", "avg_len_ci_high",
-               "episodes", "run_ids"]
+CSV_COLUMNS = [
+    "method",
+    "peft",
+    "backbone",
+    "suite",
+    "variant",
+    "eval_split",
+    "labels",
+    "profile",
+    "overrides",
+    "config",
+    "seeds",
+    "success_mean",
+    "ci_low",
+    "ci_high",
+    "avg_len",
+    "avg_len_ci_low",
+    "avg_len_ci_high",
+    "episodes",
+    "run_ids",
+]
 
 
 @dataclass
@@ -58,7 +77,7 @@ def _lengths(metrics: dict[str, float], tasks: list[str]) -> dict[str, list[floa
     out = {}
     for t in tasks:
         prefix = f"completed/{t}/"
-        ks = sorted(int(k[len(prefix):]) for k in metrics if k.startswith(prefix))
+        ks = sorted(int(k[len(prefix) :]) for k in metrics if k.startswith(prefix))
         if not ks:
             return None
         out[t] = [metrics[f"{prefix}{k}"] for k in range(ks[-1] + 1)]
@@ -95,9 +114,15 @@ def collect(runs: list[Any]) -> list[Row]:
         labels = "none" if t.get("method") == "zero-shot" else t.get("labels", "?")  # nothing trains on labels
         key = (method, t.get("backbone", "?"), suite, labels, t.get("group_hash", ""))
         groups.setdefault(key, []).append(run)
-        plain[key] = {"name": t.get("method", "?"), "peft": t.get("peft", "full"), "overrides": t.get("overrides", "-"),
-                      "profile": t.get("profile", "default"), "suite_name": t.get("suite", "?"),
-                      "variant": t.get("variant", "none"), "eval_split": t.get("eval_split", "eval")}
+        plain[key] = {
+            "name": t.get("method", "?"),
+            "peft": t.get("peft", "full"),
+            "overrides": t.get("overrides", "-"),
+            "profile": t.get("profile", "default"),
+            "suite_name": t.get("suite", "?"),
+            "variant": t.get("variant", "none"),
+            "eval_split": t.get("eval_split", "eval"),
+        }
     shown: dict[tuple, int] = {}
     for key in groups:
         shown[key[:4]] = shown.get(key[:4], 0) + 1
@@ -110,19 +135,26 @@ def collect(runs: list[Any]) -> list[Row]:
         per_run = []
         for run in group:
             m = run.data.metrics
-            tasks = [k[len("success/"):] for k in m if k.startswith("success/")]
+            tasks = [k[len("success/") :] for k in m if k.startswith("success/")]
             per_run.append({t: (round(m[f"success/{t}"] * m[f"episodes/{t}"]), int(m[f"episodes/{t}"])) for t in tasks})
         common = set.intersection(*(set(r) for r in per_run))
         per_run = [{t: r[t] for t in common} for r in per_run]
         lengths = [_lengths(r.data.metrics, sorted(common)) for r in group]
         rows.append(
-            Row(method, backbone, suite, labels,
+            Row(
+                method,
+                backbone,
+                suite,
+                labels,
                 sorted(int(r.data.tags.get("seed", -1)) for r in group),
                 bootstrap_success(per_run),
                 sum(n for r in per_run for _, n in r.values()),
-                [r.info.run_id for r in group], config=config, **fields,
+                [r.info.run_id for r in group],
+                config=config,
+                **fields,
                 length=bootstrap_chain_length(lengths) if all(x is not None for x in lengths) else None,
-                by_length=_scored_by_length(fields["suite_name"]))
+                by_length=_scored_by_length(fields["suite_name"]),
+            )
         )
     return rows
 
@@ -153,11 +185,31 @@ def render(rows: list[Row], fmt: str) -> str:
         # tidy: one column per setting, the registered names as they are
         w.writerow(CSV_COLUMNS)
         for r in rows:
-            w.writerow([r.name, r.peft, r.backbone, r.suite_name, r.variant, r.eval_split, r.labels, r.profile,
-                        r.overrides, r.config, len(r.seeds), f"{r.estimate.mean:.4f}", f"{r.estimate.low:.4f}",
-                        f"{r.estimate.high:.4f}",
-                        *([f"{r.length.mean:.4f}", f"{r.length.low:.4f}", f"{r.length.high:.4f}"] if r.length else ["", "", ""]),
-                        r.episodes, " ".join(r.run_ids)])
+            w.writerow(
+                [
+                    r.name,
+                    r.peft,
+                    r.backbone,
+                    r.suite_name,
+                    r.variant,
+                    r.eval_split,
+                    r.labels,
+                    r.profile,
+                    r.overrides,
+                    r.config,
+                    len(r.seeds),
+                    f"{r.estimate.mean:.4f}",
+                    f"{r.estimate.low:.4f}",
+                    f"{r.estimate.high:.4f}",
+                    *(
+                        [f"{r.length.mean:.4f}", f"{r.length.low:.4f}", f"{r.length.high:.4f}"]
+                        if r.length
+                        else ["", "", ""]
+                    ),
+                    r.episodes,
+                    " ".join(r.run_ids),
+                ]
+            )
         return buf.getvalue()
     suites, keys, cells, best = matrix(rows)
     header = ["method", "backbone", "labels", *suites]
@@ -224,8 +276,12 @@ def _html(header, body) -> str:
 
 def _latex(header, body) -> str:
     esc = latex_escape
-    lines = [r"\begin{tabular}{" + "l" * 3 + "c" * (len(header) - 3) + "}", r"\toprule",
-             " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
+    lines = [
+        r"\begin{tabular}{" + "l" * 3 + "c" * (len(header) - 3) + "}",
+        r"\toprule",
+        " & ".join(esc(h) for h in header) + r" \\",
+        r"\midrule",
+    ]
     for line in body:
         cells = []
         for v in line:

@@ -1,4 +1,5 @@
 """The one data directory that holds all state: demo cache, checkpoints, the MLflow store."""
+
 from __future__ import annotations
 
 import os
@@ -20,7 +21,8 @@ def data_dir() -> Path:
             pass
     except OSError as exc:
         raise HarnessError(
-            f"data directory {root} is not writable ({exc.strerror}); set HARNESS_HOME to a writable folder") from None
+            f"data directory {root} is not writable ({exc.strerror}); set HARNESS_HOME to a writable folder"
+        ) from None
     return root
 
 

@@ -4,10 +4,11 @@ A preset fixes the *shape* of a table (which rows, which columns); ``--suites``,
 ``--methods``, ``--seeds`` and ``--profile`` narrow or widen it. Every cell is a :class:`CellSpec`
 whose key is the resolved config's content hash, so a sweep and a report find the same runs.
 """
+
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from harness.errors import UsageError
 
@@ -37,9 +38,16 @@ class CellSpec:
     column: str = ""  # the table column (a suite, a label ratio, a variant ...)
 
     def flags(self) -> dict:
-        return {"method.name": self.method, "backbone.name": self.backbone, "suite.name": self.suite,
-                "peft.name": self.peft, "data.label_ratio": self.label_ratio, "data.shots": self.shots,
-                "seed": self.seed, "eval.variant": self.variant}
+        return {
+            "method.name": self.method,
+            "backbone.name": self.backbone,
+            "suite.name": self.suite,
+            "peft.name": self.peft,
+            "data.label_ratio": self.label_ratio,
+            "data.shots": self.shots,
+            "seed": self.seed,
+            "eval.variant": self.variant,
+        }
 
     def resolve(self, profile: str, extra: dict[str, str] | None = None):
         from harness.config import resolve
@@ -47,8 +55,21 @@ class CellSpec:
         return resolve(profile=profile, overrides={**dict(self.sets), **(extra or {})}, flags=self.flags())
 
     def cli_args(self, profile: str, extra: dict[str, str] | None = None) -> list[str]:
-        args = ["run", "--method", self.method, "--backbone", self.backbone, "--suite", self.suite,
-                "--peft", self.peft, "--seed", str(self.seed), "--profile", profile]
+        args = [
+            "run",
+            "--method",
+            self.method,
+            "--backbone",
+            self.backbone,
+            "--suite",
+            self.suite,
+            "--peft",
+            self.peft,
+            "--seed",
+            str(self.seed),
+            "--profile",
+            profile,
+        ]
         args += ["--shots", str(self.shots)] if self.shots is not None else ["--label-ratio", str(self.label_ratio)]
         if self.variant:
             args += ["--variant", self.variant]
@@ -72,7 +93,7 @@ class Preset:
     name: str
     caption: str
     columns: str  # what the columns are: "suite", "label_ratio", "shots", "variant"
-    build: Callable[["Options"], list[CellSpec]]
+    build: Callable[[Options], list[CellSpec]]
     default_suites: tuple[str, ...] = LIBERO
     # A table the report puts first and writes as ``<name>.csv`` (see :mod:`harness.headroom`).
     summary: Callable[[list], dict] | None = None
@@ -91,11 +112,25 @@ class Options:
         return range(self.seeds)
 
 
-PEFT_NAMES = {"linear-probe": "Linear Probe", "adapter": "Adapter", "lora": "LoRA", "qlora": "QLoRA",
-              "selective-lora": "Selective LoRA", "full": "Full FT"}
-METHOD_NAMES = {"supervised": "{backbone}", "semivla": "SemiVLA", "pseudoaction": "PseudoAction-VLA",
-                "meanteacher": "MeanTeacher-VLA", "fixmatch": "FixMatch-VLA", "lam-pseudo": "LAM-Pseudo",
-                "lara-align": "LARA-style Align", "idm-pseudo": "IDM-Pseudo", "zero-shot": "{backbone} Zero-shot"}
+PEFT_NAMES = {
+    "linear-probe": "Linear Probe",
+    "adapter": "Adapter",
+    "lora": "LoRA",
+    "qlora": "QLoRA",
+    "selective-lora": "Selective LoRA",
+    "full": "Full FT",
+}
+METHOD_NAMES = {
+    "supervised": "{backbone}",
+    "semivla": "SemiVLA",
+    "pseudoaction": "PseudoAction-VLA",
+    "meanteacher": "MeanTeacher-VLA",
+    "fixmatch": "FixMatch-VLA",
+    "lam-pseudo": "LAM-Pseudo",
+    "lara-align": "LARA-style Align",
+    "idm-pseudo": "IDM-Pseudo",
+    "zero-shot": "{backbone} Zero-shot",
+}
 
 
 def _name(method: str, backbone: str, peft: str | None = None) -> str:
@@ -120,10 +155,21 @@ def _cells(opts: Options, suites, rows, *, column=lambda s, **kw: s, **fixed) ->
         if opts.backbones and backbone not in opts.backbones:
             continue
         for suite in suites:
-            for seed in (opts.seed_list() if method != "zero-shot" else range(1)):
+            for seed in opts.seed_list() if method != "zero-shot" else range(1):
                 kw = {**fixed, **extra}
-                out.append(CellSpec(method, backbone, suite, peft, seed=seed, row=row, group=_group(method),
-                                    column=column(suite, **kw), **kw))
+                out.append(
+                    CellSpec(
+                        method,
+                        backbone,
+                        suite,
+                        peft,
+                        seed=seed,
+                        row=row,
+                        group=_group(method),
+                        column=column(suite, **kw),
+                        **kw,
+                    )
+                )
     return out
 
 
@@ -166,8 +212,13 @@ def _label_ratio(opts: Options) -> list[CellSpec]:
     rows += _peft_rows("semivla", ("lora", "adapter", "qlora", "selective-lora"))
     out = []
     for r in RATIOS:
-        out += _cells(opts, _suites(opts, LIBERO), rows, label_ratio=r,
-                      column=lambda s, label_ratio, **kw: "Full" if label_ratio == 1.0 else f"{100 * label_ratio:g}%")
+        out += _cells(
+            opts,
+            _suites(opts, LIBERO),
+            rows,
+            label_ratio=r,
+            column=lambda s, label_ratio, **kw: "Full" if label_ratio == 1.0 else f"{100 * label_ratio:g}%",
+        )
     return out
 
 
@@ -177,14 +228,24 @@ SHOTS = (1, 5, 10, 20)
 def _few_shot(opts: Options) -> list[CellSpec]:
     # More demonstrations than the largest shot count, so every regime has unlabelled data too.
     demos = (("data.demos_per_task", str(2 * max(SHOTS))),)
-    zero = _cells(opts, _suites(opts, LIBERO), [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"),
-                                                {"sets": demos})], column=lambda s, **kw: "any")
+    zero = _cells(
+        opts,
+        _suites(opts, LIBERO),
+        [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {"sets": demos})],
+        column=lambda s, **kw: "any",
+    )
     rows = _peft_rows("supervised", ("lora", "adapter", "selective-lora"))
     rows += _peft_rows("semivla", ("lora", "adapter", "selective-lora"))
     out = zero
     for k in SHOTS:
-        out += _cells(opts, _suites(opts, LIBERO), [(*r[:4], {"sets": demos}) for r in rows], shots=k, label_ratio=None,
-                      column=lambda s, shots, **kw: f"{shots}-shot")
+        out += _cells(
+            opts,
+            _suites(opts, LIBERO),
+            [(*r[:4], {"sets": demos}) for r in rows],
+            shots=k,
+            label_ratio=None,
+            column=lambda s, shots, **kw: f"{shots}-shot",
+        )
     return out
 
 
@@ -198,36 +259,55 @@ def _ablation_components(opts: Options) -> list[CellSpec]:
     def sv(label, **sets):
         return ("semivla", "openvla", "lora", label, {"sets": tuple((f"method.{k}", str(v)) for k, v in sets.items())})
 
-    rows = [("supervised", "openvla", "lora", "Supervised LoRA", {}),
-            sv("Naive pseudo-action", reliability="", teacher_update="frozen"),
-            sv("+ VLA reliability controller", reliability="vl,act,temp", teacher_update="frozen"),
-            sv("+ Bottleneck-projected update", reliability="vl,act,temp", teacher_update="bpa", lambda_align=0.0),
-            sv("SemiVLA Full")]
+    rows = [
+        ("supervised", "openvla", "lora", "Supervised LoRA", {}),
+        sv("Naive pseudo-action", reliability="", teacher_update="frozen"),
+        sv("+ VLA reliability controller", reliability="vl,act,temp", teacher_update="frozen"),
+        sv("+ Bottleneck-projected update", reliability="vl,act,temp", teacher_update="bpa", lambda_align=0.0),
+        sv("SemiVLA Full"),
+    ]
     return _cells(opts, _suites(opts, LIBERO), rows)
 
 
-RELIABILITY_DESIGNS = (("Confidence only", "confidence"), ("Vision-language only", "vl"),
-                       ("Action feasibility only", "act"), ("Temporal consistency only", "temp"),
-                       ("VL + Action", "vl,act"), ("VL + Action + Temporal", "vl,act,temp"))
+RELIABILITY_DESIGNS = (
+    ("Confidence only", "confidence"),
+    ("Vision-language only", "vl"),
+    ("Action feasibility only", "act"),
+    ("Temporal consistency only", "temp"),
+    ("VL + Action", "vl,act"),
+    ("VL + Action + Temporal", "vl,act,temp"),
+)
 
 
 def _ablation_reliability(opts: Options) -> list[CellSpec]:
-    rows = [("semivla", "openvla", "lora", label, {"sets": (("method.reliability", terms),)})
-            for label, terms in RELIABILITY_DESIGNS]
+    rows = [
+        ("semivla", "openvla", "lora", label, {"sets": (("method.reliability", terms),)})
+        for label, terms in RELIABILITY_DESIGNS
+    ]
     return _cells(opts, _suites(opts, LIBERO), rows)
 
 
-TEACHER_UPDATES = (("Frozen teacher", "frozen"), ("Standard EMA", "ema"), ("Reliability-aware EMA", "reliability-ema"),
-                   ("Bottleneck-projected update", "bpa"))
+TEACHER_UPDATES = (
+    ("Frozen teacher", "frozen"),
+    ("Standard EMA", "ema"),
+    ("Reliability-aware EMA", "reliability-ema"),
+    ("Bottleneck-projected update", "bpa"),
+)
 
 
 def _ablation_teacher(opts: Options) -> list[CellSpec]:
-    rows = [("semivla", "openvla", "lora", label, {"sets": (("method.teacher_update", u),)}) for label, u in TEACHER_UPDATES]
+    rows = [
+        ("semivla", "openvla", "lora", label, {"sets": (("method.teacher_update", u),)}) for label, u in TEACHER_UPDATES
+    ]
     return _cells(opts, _suites(opts, LIBERO), rows)
 
 
-VARIANT_COLUMNS = (("unseen-task", "Unseen Task"), ("lighting", "Lighting Var."), ("object", "Object Var."),
-                   ("distractor", "Distractor"))
+VARIANT_COLUMNS = (
+    ("unseen-task", "Unseen Task"),
+    ("lighting", "Lighting Var."),
+    ("object", "Object Var."),
+    ("distractor", "Distractor"),
+)
 
 
 def _robustness(opts: Options) -> list[CellSpec]:
@@ -246,10 +326,17 @@ HEADROOM_LOW_RATIO = 0.1
 
 def _headroom(opts: Options) -> list[CellSpec]:
     # Zero-shot, few labels, all labels: every cell adapts (or evaluates) the same pretrained checkpoint.
-    rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {}),
-            ("supervised", "openvla", "full", f"openvla, {100 * HEADROOM_LOW_RATIO:g}% labels",
-             {"label_ratio": HEADROOM_LOW_RATIO}),
-            ("supervised", "openvla", "full", "openvla, all labels", {"label_ratio": 1.0})]
+    rows = [
+        ("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {}),
+        (
+            "supervised",
+            "openvla",
+            "full",
+            f"openvla, {100 * HEADROOM_LOW_RATIO:g}% labels",
+            {"label_ratio": HEADROOM_LOW_RATIO},
+        ),
+        ("supervised", "openvla", "full", "openvla, all labels", {"label_ratio": 1.0}),
+    ]
     # Suite by suite, so a sweep finishes one suite's verdict before it starts the next.
     return [c for suite in _suites(opts, HEADROOM_SUITES) for c in _cells(opts, (suite,), rows)]
 
@@ -260,24 +347,59 @@ def _headroom_summary(runs: list) -> dict:
     return summary(runs)
 
 
-PRESETS: dict[str, Preset] = {p.name: p for p in [
-    Preset("main", "Main results under limited action supervision (OpenVLA backbone, 10% labels)", "suite", _main),
-    Preset("cross-benchmark", "Cross-benchmark evaluation (OpenVLA, 10% labels)", "suite", _cross,
-           LIBERO + SIMPLER + ("calvin-style",)),
-    Preset("many-model", "Many-model comparison (10% labelled, 90% unlabelled trajectories)", "suite", _many_model,
-           LIBERO + SIMPLER),
-    Preset("label-ratio", "Effect of the labelled trajectory ratio (average over suites)", "label_ratio", _label_ratio),
-    Preset("few-shot", "Few-shot adaptation (average over suites)", "shots", _few_shot),
-    Preset("efficiency", "Efficiency under limited action supervision (OpenVLA, 10% labels)", "efficiency", _efficiency),
-    Preset("ablation-components", "Ablation of SemiVLA's components (OpenVLA + LoRA, 10% labels)", "avg",
-           _ablation_components),
-    Preset("ablation-reliability", "Ablation of the reliability controller (SemiVLA + LoRA, OpenVLA)", "reliability",
-           _ablation_reliability),
-    Preset("ablation-teacher", "Effect of the teacher update (SemiVLA + LoRA, OpenVLA)", "teacher", _ablation_teacher),
-    Preset("robustness", "Generalisation and robustness under limited supervision (OpenVLA)", "variant", _robustness),
-    Preset("headroom", "Headroom: zero-shot < few labels < all labels (supervised, one pretrained checkpoint)",
-           "suite", _headroom, HEADROOM_SUITES, summary=_headroom_summary),
-]}
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in [
+        Preset("main", "Main results under limited action supervision (OpenVLA backbone, 10% labels)", "suite", _main),
+        Preset(
+            "cross-benchmark",
+            "Cross-benchmark evaluation (OpenVLA, 10% labels)",
+            "suite",
+            _cross,
+            LIBERO + SIMPLER + ("calvin-style",),
+        ),
+        Preset(
+            "many-model",
+            "Many-model comparison (10% labelled, 90% unlabelled trajectories)",
+            "suite",
+            _many_model,
+            LIBERO + SIMPLER,
+        ),
+        Preset(
+            "label-ratio", "Effect of the labelled trajectory ratio (average over suites)", "label_ratio", _label_ratio
+        ),
+        Preset("few-shot", "Few-shot adaptation (average over suites)", "shots", _few_shot),
+        Preset(
+            "efficiency", "Efficiency under limited action supervision (OpenVLA, 10% labels)", "efficiency", _efficiency
+        ),
+        Preset(
+            "ablation-components",
+            "Ablation of SemiVLA's components (OpenVLA + LoRA, 10% labels)",
+            "avg",
+            _ablation_components,
+        ),
+        Preset(
+            "ablation-reliability",
+            "Ablation of the reliability controller (SemiVLA + LoRA, OpenVLA)",
+            "reliability",
+            _ablation_reliability,
+        ),
+        Preset(
+            "ablation-teacher", "Effect of the teacher update (SemiVLA + LoRA, OpenVLA)", "teacher", _ablation_teacher
+        ),
+        Preset(
+            "robustness", "Generalisation and robustness under limited supervision (OpenVLA)", "variant", _robustness
+        ),
+        Preset(
+            "headroom",
+            "Headroom: zero-shot < few labels < all labels (supervised, one pretrained checkpoint)",
+            "suite",
+            _headroom,
+            HEADROOM_SUITES,
+            summary=_headroom_summary,
+        ),
+    ]
+}
 
 
 def get_preset(name: str) -> Preset:
@@ -290,8 +412,11 @@ def expand(name: str, opts: Options) -> list[CellSpec]:
     """The preset's cells, narrowed by ``opts``; a selection that leaves nothing is an error."""
     from harness.registry import BACKBONES, METHODS, SUITES
 
-    for kind, values, registry in (("suite", opts.suites, SUITES), ("backbone", opts.backbones, BACKBONES),
-                                   ("method", opts.methods, METHODS)):
+    for kind, values, registry in (
+        ("suite", opts.suites, SUITES),
+        ("backbone", opts.backbones, BACKBONES),
+        ("method", opts.methods, METHODS),
+    ):
         for v in values:
             if v not in registry:
                 raise UsageError(f"unknown {kind} {v!r}; valid: {', '.join(registry.names())}")
@@ -299,8 +424,10 @@ def expand(name: str, opts: Options) -> list[CellSpec]:
         raise UsageError(f"--seeds {opts.seeds} must be >= 1")
     cells = get_preset(name).build(opts)
     if not cells:
-        raise UsageError(f"preset {name} has no cells for this selection (methods {', '.join(opts.methods) or 'all'}, "
-                         f"backbones {', '.join(opts.backbones) or 'all'})")
+        raise UsageError(
+            f"preset {name} has no cells for this selection (methods {', '.join(opts.methods) or 'all'}, "
+            f"backbones {', '.join(opts.backbones) or 'all'})"
+        )
     return cells
 
 

@@ -5,15 +5,16 @@ the "foundation" policy itself on tasks disjoint from the adaptation targets. Th
 shared by every cell of that (backbone, suite, config) whatever the cell's seed (pretraining uses
 seed 0), as a released checkpoint would be. It is logged to its own MLflow experiment.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -41,19 +42,30 @@ def _device_key(cfg: RunConfig) -> dict[str, str]:
 
 
 def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
-    blob = json.dumps({
-        "backbone": cfg.backbone, "backbone_cfg": asdict(cfg.backbone_cfg), "suite": suite.name,
-        "suite_cfg": suite.config_key(suite.source_tasks()), "source": [[t.id, t.instruction, t.params] for t in suite.source_tasks()],
-        "instructions": spec.instructions, "image_size": cfg.data.image_size, "pretrain": asdict(cfg.pretrain),
-        "expert": suite.expert_version,
-        "observation": suite.observation_version, "seed": PRETRAIN_SEED,
-        **_device_key(cfg),
-    }, sort_keys=True, default=str)
+    blob = json.dumps(
+        {
+            "backbone": cfg.backbone,
+            "backbone_cfg": asdict(cfg.backbone_cfg),
+            "suite": suite.name,
+            "suite_cfg": suite.config_key(suite.source_tasks()),
+            "source": [[t.id, t.instruction, t.params] for t in suite.source_tasks()],
+            "instructions": spec.instructions,
+            "image_size": cfg.data.image_size,
+            "pretrain": asdict(cfg.pretrain),
+            "expert": suite.expert_version,
+            "observation": suite.observation_version,
+            "seed": PRETRAIN_SEED,
+            **_device_key(cfg),
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backbone],
-                      log: Callable[[str], None] = print) -> tuple[Path, str]:
+def ensure_pretrained(
+    cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backbone], log: Callable[[str], None] = print
+) -> tuple[Path, str]:
     """Path of the cached pretrained weights (trained now when missing) and their key."""
     sources = suite.source_tasks()
     if not sources:
@@ -72,13 +84,29 @@ def ensure_pretrained(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[
     return path, key
 
 
-def _pretrain(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backbone], log: Callable[[str], None],
-              key: str, path: Path) -> None:
+def _pretrain(
+    cfg: RunConfig,
+    suite,
+    spec: PolicySpec,
+    build: Callable[[], Backbone],
+    log: Callable[[str], None],
+    key: str,
+    path: Path,
+) -> None:
     sources = suite.source_tasks()
-    log(f"pretrained: no checkpoint for {cfg.backbone} on {suite.name} yet; pretraining it on "
-        f"{len(sources)} source tasks ({cfg.pretrain.steps} steps); later cells reuse it")
-    trajs, rates, demo_path = demos.build_or_load(suite, sources, cfg.pretrain.demos_per_task, cfg.data.image_size,
-                                                  sub("demos"), log=log, workers=cfg.data.workers)
+    log(
+        f"pretrained: no checkpoint for {cfg.backbone} on {suite.name} yet; pretraining it on "
+        f"{len(sources)} source tasks ({cfg.pretrain.steps} steps); later cells reuse it"
+    )
+    trajs, rates, demo_path = demos.build_or_load(
+        suite,
+        sources,
+        cfg.pretrain.demos_per_task,
+        cfg.data.image_size,
+        sub("demos"),
+        log=log,
+        workers=cfg.data.workers,
+    )
     torch.manual_seed(PRETRAIN_SEED)
     model = build()
     model.set_action_stats(np.concatenate([tr.actions for tr in trajs]))
@@ -89,10 +117,14 @@ def _pretrain(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backb
     sampler = BatchSampler(data, cfg.pretrain.batch_size, seed=PRETRAIN_SEED)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.pretrain.lr, weight_decay=cfg.train.weight_decay)
     tracker = Tracker(data_dir(), experiment=EXPERIMENT)
-    run_id = tracker.start({"backbone": cfg.backbone, "suite": suite.name, "pretrain_key": key}, f"pretrain-{cfg.backbone}-{suite.name}")
+    tracker.start(
+        {"backbone": cfg.backbone, "suite": suite.name, "pretrain_key": key}, f"pretrain-{cfg.backbone}-{suite.name}"
+    )
     with tracker.ending():
-        tracker.log_params({f"pretrain.{k}": v for k, v in asdict(cfg.pretrain).items()}
-                           | {"source_tasks": ",".join(t.id for t in sources), "demo_file": str(demo_path)})
+        tracker.log_params(
+            {f"pretrain.{k}": v for k, v in asdict(cfg.pretrain).items()}
+            | {"source_tasks": ",".join(t.id for t in sources), "demo_file": str(demo_path)}
+        )
         t0, losses = time.time(), []
         model.train()
         with progress(total=cfg.pretrain.steps, desc=f"pretrain {cfg.backbone}") as bar:
@@ -108,8 +140,10 @@ def _pretrain(cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backb
                 if step % cfg.train.log_every == 0 or step == cfg.pretrain.steps:
                     tracker.log_metrics({"pretrain/loss": float(np.mean(losses))}, step)
                     losses = []
-        tracker.log_metrics({"pretrain_time_s": time.time() - t0}
-                            | {f"expert_success/{k}": v for k, v in rates.items()}, cfg.pretrain.steps)
+        tracker.log_metrics(
+            {"pretrain_time_s": time.time() - t0} | {f"expert_success/{k}": v for k, v in rates.items()},
+            cfg.pretrain.steps,
+        )
         from safetensors.torch import save_file
 
         tmp = path.with_suffix(f".tmp{os.getpid()}")

@@ -1,9 +1,10 @@
 """Progress bars (tqdm) that stay quiet when output is not a terminal, e.g. in CI logs."""
+
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 from tqdm.auto import tqdm
 

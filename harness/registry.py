@@ -4,15 +4,17 @@ A plug-in is a class plus a decorator; its hyperparameters live in a config data
 (the class attribute ``Config``). Out-of-tree plug-ins are installed distributions declaring an
 entry point in the group ``harness.plugins``; :func:`load_plugins` imports them at start-up.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import difflib
 import importlib
 import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from importlib.metadata import entry_points
-from typing import Any, Callable, Iterator, TypeVar
+from typing import Any, TypeVar
 
 from harness.errors import HarnessError, UsageError
 

@@ -8,6 +8,7 @@ share of the supervised-to-full-label gap a row closes. Outputs: ``report.md`` (
 a self-contained ``report.html`` (plots inlined), ``table.tex``, and ``cells.csv``. The appendix
 lists every MLflow run id behind a number and the protocol constants.
 """
+
 from __future__ import annotations
 
 import base64
@@ -27,8 +28,11 @@ from harness.presets import SEMI, SUP, ZERO, CellSpec, get_preset
 from harness.stats import Estimate, bootstrap_success, gap_closed, iqm, paired_difference, stratified_bootstrap
 from harness.tables import latex_escape
 
-GROUP_TITLES = {ZERO: "Zero-shot", SUP: "Supervised adaptation with limited action labels",
-                SEMI: "Semi-supervised adaptation with unlabelled trajectories"}
+GROUP_TITLES = {
+    ZERO: "Zero-shot",
+    SUP: "Supervised adaptation with limited action labels",
+    SEMI: "Semi-supervised adaptation with unlabelled trajectories",
+}
 
 
 @dataclass
@@ -98,11 +102,27 @@ def gather(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker) 
         for key, run in latest.items():
             path = tracker.artifact(run, "episodes.csv", tmp)
             with open(path) as f:
-                episodes = [{"task": r["task"], "init_index": int(r["init_index"]), "seed": int(r["seed"]),
-                             "success": float(r["success"] in ("True", "true", "1")),
-                             "completed": int(r.get("completed") or 0)} for r in csv.DictReader(f)]
-            out.append(CellRun(wanted[key], run.info.run_id, key, dict(run.data.metrics), dict(run.data.params),
-                               dict(run.data.tags), episodes))
+                episodes = [
+                    {
+                        "task": r["task"],
+                        "init_index": int(r["init_index"]),
+                        "seed": int(r["seed"]),
+                        "success": float(r["success"] in ("True", "true", "1")),
+                        "completed": int(r.get("completed") or 0),
+                    }
+                    for r in csv.DictReader(f)
+                ]
+            out.append(
+                CellRun(
+                    wanted[key],
+                    run.info.run_id,
+                    key,
+                    dict(run.data.metrics),
+                    dict(run.data.params),
+                    dict(run.data.tags),
+                    episodes,
+                )
+            )
     missing = [s for k, s in wanted.items() if k not in latest]
     return out, missing
 
@@ -115,8 +135,11 @@ def chain_summary(runs: list[CellRun]) -> dict | None:
     from harness.stats import bootstrap_chain_length
 
     load_plugins()
-    chained = {r.spec.suite: SUITES.get(r.spec.suite).cls.chain_length for r in runs
-               if r.spec.suite in SUITES.names() and SUITES.get(r.spec.suite).cls.chain_length}
+    chained = {
+        r.spec.suite: SUITES.get(r.spec.suite).cls.chain_length
+        for r in runs
+        if r.spec.suite in SUITES.names() and SUITES.get(r.spec.suite).cls.chain_length
+    }
     if not chained:
         return None
     n_max = max(chained.values())
@@ -132,14 +155,31 @@ def chain_summary(runs: list[CellRun]) -> dict | None:
             hists.append(hist)
         est = bootstrap_chain_length(hists)
         rates = [np.mean([h[k:].sum() / h.sum() for hist in hists for h in hist.values()]) for k in range(1, n + 1)]
-        rows.append([row, suite, f"{est.mean:.2f}", f"{est.low:.2f}", f"{est.high:.2f}",
-                     *[f"{100 * x:.1f}" for x in rates], *[""] * (n_max - n), str(len(mine))])
+        rows.append(
+            [
+                row,
+                suite,
+                f"{est.mean:.2f}",
+                f"{est.low:.2f}",
+                f"{est.high:.2f}",
+                *[f"{100 * x:.1f}" for x in rates],
+                *[""] * (n_max - n),
+                str(len(mine)),
+            ]
+        )
     header = ["row", "suite", "avg_len", "ci_low", "ci_high", *[f"first_{k}_%" for k in range(1, n_max + 1)], "seeds"]
-    note = ("Average number of sub-tasks completed in order (CALVIN's average length; chains end at the first "
-            "sub-task that runs out of steps), mean over tasks and seeds, 95% hierarchical bootstrap interval; "
-            "first_k_%: episodes whose first k sub-tasks succeeded.")
-    return {"name": "average_length", "title": "Average length (sub-tasks completed)", "header": header,
-            "rows": rows, "note": note}
+    note = (
+        "Average number of sub-tasks completed in order (CALVIN's average length; chains end at the first "
+        "sub-task that runs out of steps), mean over tasks and seeds, 95% hierarchical bootstrap interval; "
+        "first_k_%: episodes whose first k sub-tasks succeeded."
+    )
+    return {
+        "name": "average_length",
+        "title": "Average length (sub-tasks completed)",
+        "header": header,
+        "rows": rows,
+        "note": note,
+    }
 
 
 FULL_SUFFIX = " (all labels)"
@@ -210,8 +250,11 @@ def build_table(runs: list[CellRun]) -> Table:
 
 def episodes_by_key(runs: list[CellRun]) -> dict[tuple, float]:
     """(column, seed, suite/task, init_index) -> success, for pairing."""
-    return {(r.spec.column, r.spec.seed, f"{r.spec.suite}/{e['task']}", e["init_index"]): e["success"]
-            for r in runs for e in r.episodes}
+    return {
+        (r.spec.column, r.spec.seed, f"{r.spec.suite}/{e['task']}", e["init_index"]): e["success"]
+        for r in runs
+        for e in r.episodes
+    }
 
 
 def choose_baseline(row: str, rows: list[tuple[str, str]], runs: list[CellRun], wanted: str | None) -> str | None:
@@ -225,11 +268,14 @@ def choose_baseline(row: str, rows: list[tuple[str, str]], runs: list[CellRun], 
     return (same or sup or [None])[0]
 
 
-def statistics_rows(table: Table, runs: list[CellRun], baseline: str | None,
-                    references: list[CellRun] = ()) -> list[dict[str, Any]]:
+def statistics_rows(
+    table: Table, runs: list[CellRun], baseline: str | None, references: list[CellRun] = ()
+) -> list[dict[str, Any]]:
     out = []
     for group, row in table.rows:
-        cell = table.cells.get((row, AVG)) or next(table.cells[(row, c)] for c in table.columns if (row, c) in table.cells)
+        cell = table.cells.get((row, AVG)) or next(
+            table.cells[(row, c)] for c in table.columns if (row, c) in table.cells
+        )
         base = choose_baseline(row, table.rows, runs, baseline)
         diff = None
         if base and base != row:
@@ -241,13 +287,28 @@ def statistics_rows(table: Table, runs: list[CellRun], baseline: str | None,
                 diff = None
         gap = None
         full = [r for r in references if base and r.spec.row == base + FULL_SUFFIX]
-        if base and base != row and full and (base, AVG if (base, AVG) in table.cells else table.columns[0]) in table.cells:
+        if (
+            base
+            and base != row
+            and full
+            and (base, AVG if (base, AVG) in table.cells else table.columns[0]) in table.cells
+        ):
             col = AVG if (row, AVG) in table.cells else table.columns[0]
             base_mean = table.cells[(base, col)].mean.mean
-            full_mean = _cell(full, prefix=lambda r: f"{r.spec.column}|" if col == AVG else "").mean.mean
+            full_mean = _cell(full, prefix=lambda r, col=col: f"{r.spec.column}|" if col == AVG else "").mean.mean
             gap = (gap_closed(cell.mean.mean, base_mean, full_mean), base + FULL_SUFFIX)
-        out.append({"group": group, "row": row, "mean": cell.mean, "iqm": cell.iqm, "seeds": cell.scores.shape[0],
-                    "tasks": cell.scores.shape[1], "diff": diff, "gap": gap})
+        out.append(
+            {
+                "group": group,
+                "row": row,
+                "mean": cell.mean,
+                "iqm": cell.iqm,
+                "seeds": cell.scores.shape[0],
+                "tasks": cell.scores.shape[1],
+                "diff": diff,
+                "gap": gap,
+            }
+        )
     return out
 
 
@@ -259,7 +320,13 @@ def per_task(runs: list[CellRun], rows: list[tuple[str, str]]) -> tuple[list[str
     out = {}
     for _, row in rows:
         for t in tasks:
-            eps = [e["success"] for r in runs if r.spec.row == row for e in r.episodes if f"{r.spec.suite}/{e['task']}" == t]
+            eps = [
+                e["success"]
+                for r in runs
+                if r.spec.row == row
+                for e in r.episodes
+                if f"{r.spec.suite}/{e['task']}" == t
+            ]
             if eps:
                 k, n = int(sum(eps)), len(eps)
                 out[(row, t)] = (k, n, *wilson(k, n))
@@ -272,7 +339,7 @@ def gap_table(table: Table, runs: list[CellRun]) -> dict[tuple[str, str], float]
     if "Full" not in table.columns:
         return None
     out = {}
-    for group, row in table.rows:
+    for _, row in table.rows:
         base = choose_baseline(row, table.rows, runs, None)
         if base is None or (base, "Full") not in table.cells:
             continue
@@ -288,15 +355,19 @@ def gap_table(table: Table, runs: list[CellRun]) -> dict[tuple[str, str], float]
 SELECTION_COLUMNS = [("Selection rho", "pseudo/selection_spearman", lambda v: f"{v:+.2f}")]
 
 EXTRA_METRICS = {  # per preset kind: (header, metric, formatter)
-    "efficiency": [("Trainable", "trainable_params", lambda v: f"{v / 1e6:.3f}M"),
-                   ("Ratio", "trainable_ratio", lambda v: f"{100 * v:.2f}%"),
-                   ("Train time", "train_time_s", lambda v: f"{v / 60:.1f} min"),
-                   ("Weights", "model_mb", lambda v: f"{v:.2f} MB"),
-                   ("Peak RSS", "peak_rss_mb", lambda v: f"{v / 1024:.2f} GB")],
-    "reliability": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"),
-                    *SELECTION_COLUMNS],
-    "teacher": [("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
-                ("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"), *SELECTION_COLUMNS],
+    "efficiency": [
+        ("Trainable", "trainable_params", lambda v: f"{v / 1e6:.3f}M"),
+        ("Ratio", "trainable_ratio", lambda v: f"{100 * v:.2f}%"),
+        ("Train time", "train_time_s", lambda v: f"{v / 60:.1f} min"),
+        ("Weights", "model_mb", lambda v: f"{v:.2f} MB"),
+        ("Peak RSS", "peak_rss_mb", lambda v: f"{v / 1024:.2f} GB"),
+    ],
+    "reliability": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"), *SELECTION_COLUMNS],
+    "teacher": [
+        ("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
+        ("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"),
+        *SELECTION_COLUMNS,
+    ],
     "suite": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"), *SELECTION_COLUMNS],
 }
 
@@ -321,9 +392,14 @@ def make_plots(kind: str, table: Table, runs: list[CellRun], out: Path) -> list[
         for _, row in table.rows:
             xs = [i for i, c in enumerate(cols) if (row, c) in table.cells]
             es = [table.cells[(row, cols[i])].mean for i in xs]
-            ax.errorbar(xs, [100 * e.mean for e in es], yerr=[[100 * (e.mean - e.low) for e in es],
-                                                              [100 * (e.high - e.mean) for e in es]],
-                        marker="o", capsize=3, label=row)
+            ax.errorbar(
+                xs,
+                [100 * e.mean for e in es],
+                yerr=[[100 * (e.mean - e.low) for e in es], [100 * (e.high - e.mean) for e in es]],
+                marker="o",
+                capsize=3,
+                label=row,
+            )
         ax.set_xticks(range(len(cols)), cols)
         ax.set_xlabel("labelled trajectories" if kind == "label_ratio" else "labelled trajectories per task")
         title = "Success against the amount of labels"
@@ -331,9 +407,13 @@ def make_plots(kind: str, table: Table, runs: list[CellRun], out: Path) -> list[
         col = AVG if AVG in table.columns else cols[0]
         labels = [row for _, row in table.rows if (row, col) in table.cells]
         es = [table.cells[(row, col)].mean for row in labels]
-        ax.barh(range(len(labels)), [100 * e.mean for e in es],
-                xerr=[[100 * (e.mean - e.low) for e in es], [100 * (e.high - e.mean) for e in es]], color="#1f77b4",
-                capsize=3)
+        ax.barh(
+            range(len(labels)),
+            [100 * e.mean for e in es],
+            xerr=[[100 * (e.mean - e.low) for e in es], [100 * (e.high - e.mean) for e in es]],
+            color="#1f77b4",
+            capsize=3,
+        )
         ax.set_yticks(range(len(labels)), labels)
         ax.invert_yaxis()
         ax.set_xlabel(f"success % ({col}, 95% stratified bootstrap CI)")
@@ -356,22 +436,38 @@ def make_plots(kind: str, table: Table, runs: list[CellRun], out: Path) -> list[
                 grid[i, j] = 100 * np.mean(vals)
     fig, ax = plt.subplots(figsize=(max(5, 0.55 * len(tasks) + 3), max(2.5, 0.4 * len(labels) + 1.5)))
     im = ax.imshow(grid, cmap="viridis", vmin=0, vmax=100, aspect="auto")
-    ax.set_xticks(range(len(tasks)), [t.split("/", 1)[1] if one_suite else t for t in tasks], rotation=60, ha="right",
-                  fontsize=7)
+    ax.set_xticks(
+        range(len(tasks)), [t.split("/", 1)[1] if one_suite else t for t in tasks], rotation=60, ha="right", fontsize=7
+    )
     ax.set_yticks(range(len(labels)), labels, fontsize=8)
     for i in range(len(labels)):
         for j in range(len(tasks)):
             if not np.isnan(grid[i, j]):
-                ax.text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center", fontsize=6,
-                        color="white" if grid[i, j] < 60 else "black")
+                ax.text(
+                    j,
+                    i,
+                    f"{grid[i, j]:.0f}",
+                    ha="center",
+                    va="center",
+                    fontsize=6,
+                    color="white" if grid[i, j] < 60 else "black",
+                )
     fig.colorbar(im, ax=ax, label="success %")
     ax.set_title("Success per task" + (f" ({tasks[0].split('/')[0]})" if one_suite and tasks else ""))
     fig.tight_layout()
     plots.append(("tasks", _save(fig, out / "tasks.png")))
 
     col = AVG if AVG in table.columns else cols[0]
-    pts = [(row_metric(runs, row, "trainable_params"), row_metric(runs, row, "train_time_s"),
-            table.cells[(row, col)].mean.mean, row) for _, row in table.rows if (row, col) in table.cells]
+    pts = [
+        (
+            row_metric(runs, row, "trainable_params"),
+            row_metric(runs, row, "train_time_s"),
+            table.cells[(row, col)].mean.mean,
+            row,
+        )
+        for _, row in table.rows
+        if (row, col) in table.cells
+    ]
     pts = [p for p in pts if p[0] is not None]
     if pts:
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
@@ -386,8 +482,11 @@ def make_plots(kind: str, table: Table, runs: list[CellRun], out: Path) -> list[
         fig.tight_layout()
         plots.append(("cost", _save(fig, out / "cost.png")))
 
-    acc = [(row_metric(runs, row, "pseudo/accept_ratio"), table.cells[(row, col)].mean.mean, row)
-           for _, row in table.rows if (row, col) in table.cells]
+    acc = [
+        (row_metric(runs, row, "pseudo/accept_ratio"), table.cells[(row, col)].mean.mean, row)
+        for _, row in table.rows
+        if (row, col) in table.cells
+    ]
     acc = [a for a in acc if a[0] is not None]
     if acc:
         fig, ax = plt.subplots(figsize=(5.5, 3.8))
@@ -418,13 +517,23 @@ def _fmt(e: Estimate) -> tuple[str, str]:
 def _table_lines(table: Table, runs: list[CellRun], kind: str) -> tuple[list[str], list[tuple[str, list]]]:
     """Header and (group, [row label, *(text, ci, rank) | str]) lines shared by every format."""
     # a column no row has a value for (no method of this table filters its pseudo-actions) is left out
-    extra = [e for e in EXTRA_METRICS.get(kind, []) if any(row_metric(runs, row, e[1]) is not None for _, row in table.rows)]
+    extra = [
+        e for e in EXTRA_METRICS.get(kind, []) if any(row_metric(runs, row, e[1]) is not None for _, row in table.rows)
+    ]
     header = ["Method", "Labels", *table.columns, *(h for h, _, _ in extra)]
     body = []
     for group, row in table.rows:
         specs = [r.spec for r in runs if r.spec.row == row]
-        regimes = sorted({"0" if s.method == "zero-shot" else f"{s.shots}-shot" if s.shots is not None
-                          else f"{100 * s.label_ratio:g}%" for s in specs})
+        regimes = sorted(
+            {
+                "0"
+                if s.method == "zero-shot"
+                else f"{s.shots}-shot"
+                if s.shots is not None
+                else f"{100 * s.label_ratio:g}%"
+                for s in specs
+            }
+        )
         line: list = [row, ", ".join(regimes) if kind not in ("label_ratio", "shots") else "-"]
         for col in table.columns:
             c = table.cells.get((row, col))
@@ -467,7 +576,12 @@ def _summary_html(summary) -> str:
 
 
 def _one_summary_markdown(summary: dict) -> list[str]:
-    out = [f"## {summary['title']}", "", "| " + " | ".join(summary["header"]) + " |", "|" + "---|" * len(summary["header"])]
+    out = [
+        f"## {summary['title']}",
+        "",
+        "| " + " | ".join(summary["header"]) + " |",
+        "|" + "---|" * len(summary["header"]),
+    ]
     out += ["| " + " | ".join(v or "-" for v in row) + " |" for row in summary["rows"]]
     out += ["", summary["note"], ""]
     out += [f"- {k}: {v}" for k, v in summary.get("notes", {}).items()]
@@ -478,13 +592,27 @@ def _one_summary_html(summary: dict) -> str:
     esc = html.escape
     rows = "".join("<tr>" + "".join(f"<td>{esc(v or '-')}</td>" for v in row) + "</tr>" for row in summary["rows"])
     notes = "".join(f"<li>{esc(k)}: {esc(v)}</li>" for k, v in summary.get("notes", {}).items())
-    return (f"<h2>{esc(summary['title'])}</h2><table id='summary-{esc(summary['name'])}'><tr>"
-            + "".join(f"<th>{esc(h)}</th>" for h in summary["header"]) + f"</tr>{rows}</table><p>{esc(summary['note'])}</p>"
-            + (f"<ul>{notes}</ul>" if notes else ""))
+    return (
+        f"<h2>{esc(summary['title'])}</h2><table id='summary-{esc(summary['name'])}'><tr>"
+        + "".join(f"<th>{esc(h)}</th>" for h in summary["header"])
+        + f"</tr>{rows}</table><p>{esc(summary['note'])}</p>"
+        + (f"<ul>{notes}</ul>" if notes else "")
+    )
 
 
-def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, missing, per_task_data,
-                    summary: dict | list | None = None) -> str:
+def render_markdown(
+    title,
+    caption,
+    header,
+    body,
+    stats,
+    gaps,
+    plots,
+    appendix,
+    missing,
+    per_task_data,
+    summary: dict | list | None = None,
+) -> str:
     def cell(v):
         if isinstance(v, tuple):
             text, ci, rank = v
@@ -492,25 +620,50 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
             return f"{text} {ci}".strip()
         return str(v)
 
-    out = [f"# {title}", "", caption, "", *_summary_markdown(summary), "| " + " | ".join(header) + " |",
-           "|" + "---|" * len(header)]
+    out = [
+        f"# {title}",
+        "",
+        caption,
+        "",
+        *_summary_markdown(summary),
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
     group = None
     for g, line in body:
         if g != group:
             out.append(f"| *{GROUP_TITLES.get(g, g)}* |" + " |" * (len(header) - 1))
             group = g
         out.append("| " + " | ".join(cell(v) for v in line) + " |")
-    out += ["", "Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; "
-            "a single-seed row resamples its episodes per task); "
-            "**best** and <u>second best</u> per column.", ""]
-    out += ["## Statistics", "", "| Row | seeds | tasks | mean [95% CI] | IQM [95% CI] | paired difference vs baseline "
-            "| gap to full labels closed |", "|---|---|---|---|---|---|---|"]
+    out += [
+        "",
+        "Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; "
+        "a single-seed row resamples its episodes per task); "
+        "**best** and <u>second best</u> per column.",
+        "",
+    ]
+    out += [
+        "## Statistics",
+        "",
+        "| Row | seeds | tasks | mean [95% CI] | IQM [95% CI] | paired difference vs baseline "
+        "| gap to full labels closed |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for s in stats:
-        out.append(f"| {s['row']} | {s['seeds']} | {s['tasks']} | {' '.join(_fmt(s['mean']))} | {' '.join(_fmt(s['iqm']))} "
-                   f"| {_diff_text(s)} | {_gap_text(s)} |")
+        out.append(
+            f"| {s['row']} | {s['seeds']} | {s['tasks']} | {' '.join(_fmt(s['mean']))} | {' '.join(_fmt(s['iqm']))} "
+            f"| {_diff_text(s)} | {_gap_text(s)} |"
+        )
     tasks, cells = per_task_data
-    out += ["", "## Per task", "", "Successes / episodes over seeds and columns, rate % and Wilson 95% interval.", "",
-            "| Row | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    out += [
+        "",
+        "## Per task",
+        "",
+        "Successes / episodes over seeds and columns, rate % and Wilson 95% interval.",
+        "",
+        "| Row | " + " | ".join(tasks) + " |",
+        "|---|" + "---|" * len(tasks),
+    ]
     for row in dict.fromkeys(r for r, _ in cells):
         out.append(f"| {row} | " + " | ".join(_task_text(cells.get((row, t))) for t in tasks) + " |")
     if gaps:
@@ -518,7 +671,9 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
         cols = sorted({c for _, c in gaps}, key=lambda c: float(c.rstrip("%")))
         out += ["| Row | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
         for row in dict.fromkeys(r for r, _ in gaps):
-            out.append(f"| {row} | " + " | ".join(f"{gaps[(row, c)]:.2f}" if (row, c) in gaps else "-" for c in cols) + " |")
+            out.append(
+                f"| {row} | " + " | ".join(f"{gaps[(row, c)]:.2f}" if (row, c) in gaps else "-" for c in cols) + " |"
+            )
     out += ["", "## Plots", ""] + [f"![{name}]({path.name})" for name, path in plots]
     out += ["", "## Appendix: runs and protocol", "", *appendix]
     if missing:
@@ -527,8 +682,19 @@ def render_markdown(title, caption, header, body, stats, gaps, plots, appendix, 
     return "\n".join(out) + "\n"
 
 
-def render_html(title, caption, header, body, stats, gaps, plots, appendix_html, missing, per_task_data,
-                summary: dict | list | None = None) -> str:
+def render_html(
+    title,
+    caption,
+    header,
+    body,
+    stats,
+    gaps,
+    plots,
+    appendix_html,
+    missing,
+    per_task_data,
+    summary: dict | list | None = None,
+) -> str:
     esc = html.escape
 
     def cell(v):
@@ -547,31 +713,60 @@ def render_html(title, caption, header, body, stats, gaps, plots, appendix_html,
     stat_rows = "".join(
         f"<tr><td>{esc(s['row'])}</td><td>{s['seeds']}</td><td>{s['tasks']}</td><td>{' '.join(map(esc, _fmt(s['mean'])))}</td>"
         f"<td>{' '.join(map(esc, _fmt(s['iqm'])))}</td><td>{esc(_diff_text(s))}</td><td>{esc(_gap_text(s))}</td></tr>"
-        for s in stats)
+        for s in stats
+    )
     tasks, tcells = per_task_data
-    task_html = ("<h2>Per task</h2><p>Successes / episodes over seeds and columns, rate % and Wilson 95% interval.</p>"
-                 "<table id='per-task'><tr><th>Row</th>" + "".join(f"<th>{esc(t)}</th>" for t in tasks) + "</tr>"
-                 + "".join("<tr><td>" + esc(row) + "</td>" + "".join(f"<td>{esc(_task_text(tcells.get((row, t))))}</td>"
-                                                                    for t in tasks) + "</tr>"
-                           for row in dict.fromkeys(r for r, _ in tcells)) + "</table>")
+    task_html = (
+        "<h2>Per task</h2><p>Successes / episodes over seeds and columns, rate % and Wilson 95% interval.</p>"
+        "<table id='per-task'><tr><th>Row</th>"
+        + "".join(f"<th>{esc(t)}</th>" for t in tasks)
+        + "</tr>"
+        + "".join(
+            "<tr><td>"
+            + esc(row)
+            + "</td>"
+            + "".join(f"<td>{esc(_task_text(tcells.get((row, t))))}</td>" for t in tasks)
+            + "</tr>"
+            for row in dict.fromkeys(r for r, _ in tcells)
+        )
+        + "</table>"
+    )
     gap_html = ""
     if gaps:
         cols = sorted({c for _, c in gaps}, key=lambda c: float(c.rstrip("%")))
-        gap_html = ("<h2>Gap to full labels closed</h2><table><tr><th>Row</th>" + "".join(f"<th>{esc(c)}</th>" for c in cols)
-                    + "</tr>" + "".join("<tr><td>" + esc(row) + "</td>" + "".join(
-                        f"<td>{gaps[(row, c)]:.2f}</td>" if (row, c) in gaps else "<td>-</td>" for c in cols) + "</tr>"
-                        for row in dict.fromkeys(r for r, _ in gaps)) + "</table>")
-    imgs = "".join(f"<figure><img id='plot-{name}' alt='{name}' src='data:image/png;base64,"
-                   f"{base64.b64encode(path.read_bytes()).decode()}'></figure>" for name, path in plots)
-    miss = ("" if not missing else f"<p>{len(missing)} cell(s) of the preset have no finished run yet:</p><ul>"
-            + "".join(f"<li>{esc(s.label())}</li>" for s in missing) + "</ul>")
+        gap_html = (
+            "<h2>Gap to full labels closed</h2><table><tr><th>Row</th>"
+            + "".join(f"<th>{esc(c)}</th>" for c in cols)
+            + "</tr>"
+            + "".join(
+                "<tr><td>"
+                + esc(row)
+                + "</td>"
+                + "".join(f"<td>{gaps[(row, c)]:.2f}</td>" if (row, c) in gaps else "<td>-</td>" for c in cols)
+                + "</tr>"
+                for row in dict.fromkeys(r for r, _ in gaps)
+            )
+            + "</table>"
+        )
+    imgs = "".join(
+        f"<figure><img id='plot-{name}' alt='{name}' src='data:image/png;base64,"
+        f"{base64.b64encode(path.read_bytes()).decode()}'></figure>"
+        for name, path in plots
+    )
+    miss = (
+        ""
+        if not missing
+        else f"<p>{len(missing)} cell(s) of the preset have no finished run yet:</p><ul>"
+        + "".join(f"<li>{esc(s.label())}</li>" for s in missing)
+        + "</ul>"
+    )
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>{esc(title)}</title><style>
 body{{font-family:sans-serif;margin:24px;color:#111}} table{{border-collapse:collapse;margin:12px 0}}
 td,th{{border:1px solid #bbb;padding:4px 8px;font-size:13px}} th{{background:#dde8f5}}
 tr.group td{{background:#f1f1f1;font-style:italic}} .best{{font-weight:bold}} .second{{text-decoration:underline}}
 .ci{{color:#666;font-size:11px}} img{{max-width:100%;border:1px solid #ddd}} figure{{margin:8px 0}}
 </style></head><body><h1>{esc(title)}</h1><p>{esc(caption)}</p>{_summary_html(summary)}
-<table id="main-table"><thead><tr>{''.join(f'<th>{esc(h)}</th>' for h in header)}</tr></thead><tbody>{''.join(rows)}</tbody></table>
+<table id="main-table"><thead><tr>{"".join(f"<th>{esc(h)}</th>" for h in header)}</tr></thead><tbody>{"".join(rows)}</tbody></table>
 <p>Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; a single-seed row resamples its episodes per task); best in bold, second underlined.</p>
 <h2>Statistics</h2><table id="stats"><tr><th>Row</th><th>seeds</th><th>tasks</th><th>mean [95% CI]</th><th>IQM [95% CI]</th>
 <th>paired difference vs baseline</th><th>gap to full labels closed</th></tr>{stat_rows}</table>{gap_html}
@@ -582,21 +777,31 @@ tr.group td{{background:#f1f1f1;font-style:italic}} .best{{font-weight:bold}} .s
 
 def render_latex(caption, header, body) -> str:
     esc = latex_escape
-    lines = [r"\begin{table}[t]", r"\centering", r"\caption{" + esc(caption) + "}",
-             r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}", r"\toprule",
-             " & ".join(r"\textbf{" + esc(h) + "}" for h in header) + r" \\", r"\midrule"]
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\caption{" + esc(caption) + "}",
+        r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}",
+        r"\toprule",
+        " & ".join(r"\textbf{" + esc(h) + "}" for h in header) + r" \\",
+        r"\midrule",
+    ]
     group = None
     for g, line in body:
         if g != group:
             if group is not None:
                 lines.append(r"\midrule")
-            lines.append(r"\multicolumn{" + str(len(header)) + r"}{l}{\textit{" + esc(GROUP_TITLES.get(g, g)) + r"}} \\")
+            lines.append(
+                r"\multicolumn{" + str(len(header)) + r"}{l}{\textit{" + esc(GROUP_TITLES.get(g, g)) + r"}} \\"
+            )
             group = g
         cells = []
         for v in line:
             if isinstance(v, tuple):
                 text, _, rank = v
-                cells.append(r"\textbf{" + text + "}" if rank == 1 else r"\underline{" + text + "}" if rank == 2 else esc(text))
+                cells.append(
+                    r"\textbf{" + text + "}" if rank == 1 else r"\underline{" + text + "}" if rank == 2 else esc(text)
+                )
             else:
                 cells.append(esc(v))
         lines.append(" & ".join(cells) + r" \\")
@@ -610,41 +815,72 @@ def appendix(runs: list[CellRun]) -> tuple[list[str], str]:
     md = ["| Row | Column | Suite | Seed | MLflow run id | config hash |", "|---|---|---|---|---|---|"]
     rows_html = []
     for r in sorted(runs, key=lambda r: (r.spec.row, r.spec.column, r.spec.suite, r.spec.seed)):
-        md.append(f"| {r.spec.row} | {r.spec.column} | {r.spec.suite} | {r.spec.seed} | `{r.run_id}` | `{r.config_hash}` |")
-        rows_html.append(f"<tr><td>{esc(r.spec.row)}</td><td>{esc(r.spec.column)}</td><td>{esc(r.spec.suite)}</td>"
-                         f"<td>{r.spec.seed}</td><td><code>{r.run_id}</code></td><td><code>{r.config_hash}</code></td></tr>")
+        md.append(
+            f"| {r.spec.row} | {r.spec.column} | {r.spec.suite} | {r.spec.seed} | `{r.run_id}` | `{r.config_hash}` |"
+        )
+        rows_html.append(
+            f"<tr><td>{esc(r.spec.row)}</td><td>{esc(r.spec.column)}</td><td>{esc(r.spec.suite)}</td>"
+            f"<td>{r.spec.seed}</td><td><code>{r.run_id}</code></td><td><code>{r.config_hash}</code></td></tr>"
+        )
     consts: dict[str, dict[str, str]] = {}
     for r in runs:
         p = r.params
-        consts.setdefault(r.spec.suite, {}).update({
-            "control rate (Hz)": p.get("protocol.control_hz", "?"), "evaluation initial states": p.get("protocol.num_eval_states", "?"),
-            "episodes per task": p.get("eval.episodes_per_task", "?"), "image size": p.get("data.image_size", "?"),
-            "episode limits": p.get("protocol.max_episode_steps", "?"), "demonstrations per task": p.get("data.demos_per_task", "?"),
-            "expert version": p.get("protocol.expert_version", "?")})
-    versions = {k[len("version."):]: v for r in runs for k, v in r.tags.items() if k.startswith("version.")}
-    commits = sorted({r.tags.get("git_commit", "?") + (" (dirty)" if r.tags.get("git_dirty") == "True" else "") for r in runs})
+        consts.setdefault(r.spec.suite, {}).update(
+            {
+                "control rate (Hz)": p.get("protocol.control_hz", "?"),
+                "evaluation initial states": p.get("protocol.num_eval_states", "?"),
+                "episodes per task": p.get("eval.episodes_per_task", "?"),
+                "image size": p.get("data.image_size", "?"),
+                "episode limits": p.get("protocol.max_episode_steps", "?"),
+                "demonstrations per task": p.get("data.demos_per_task", "?"),
+                "expert version": p.get("protocol.expert_version", "?"),
+            }
+        )
+    versions = {k[len("version.") :]: v for r in runs for k, v in r.tags.items() if k.startswith("version.")}
+    commits = sorted(
+        {r.tags.get("git_commit", "?") + (" (dirty)" if r.tags.get("git_dirty") == "True" else "") for r in runs}
+    )
     md += ["", "| Suite | constant | value |", "|---|---|---|"]
     md += [f"| {s} | {k} | {v} |" for s, c in sorted(consts.items()) for k, v in c.items()]
-    md += ["", "Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())),
-           "Harness commit(s): " + ", ".join(commits)]
-    html_out = ("<table id='runs'><tr><th>Row</th><th>Column</th><th>Suite</th><th>Seed</th><th>MLflow run id</th>"
-                "<th>config hash</th></tr>" + "".join(rows_html) + "</table><table><tr><th>Suite</th><th>constant</th>"
-                "<th>value</th></tr>" + "".join(f"<tr><td>{esc(s)}</td><td>{esc(k)}</td><td>{esc(str(v))}</td></tr>"
-                                                for s, c in sorted(consts.items()) for k, v in c.items()) + "</table>"
-                f"<p>Versions: {esc(', '.join(f'{k} {v}' for k, v in sorted(versions.items())))}</p>"
-                f"<p>Harness commit(s): {esc(', '.join(commits))}</p>")
+    md += [
+        "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())),
+        "Harness commit(s): " + ", ".join(commits),
+    ]
+    html_out = (
+        "<table id='runs'><tr><th>Row</th><th>Column</th><th>Suite</th><th>Seed</th><th>MLflow run id</th>"
+        "<th>config hash</th></tr>" + "".join(rows_html) + "</table><table><tr><th>Suite</th><th>constant</th>"
+        "<th>value</th></tr>"
+        + "".join(
+            f"<tr><td>{esc(s)}</td><td>{esc(k)}</td><td>{esc(str(v))}</td></tr>"
+            for s, c in sorted(consts.items())
+            for k, v in c.items()
+        )
+        + "</table>"
+        f"<p>Versions: {esc(', '.join(f'{k} {v}' for k, v in sorted(versions.items())))}</p>"
+        f"<p>Harness commit(s): {esc(', '.join(commits))}</p>"
+    )
     return md, html_out
 
 
-def write_report(preset_name: str, cells: list[CellSpec], profile: str, extra: dict[str, str], out: Path, home: Path,
-                 baseline: str | None = None) -> list[Path]:
+def write_report(
+    preset_name: str,
+    cells: list[CellSpec],
+    profile: str,
+    extra: dict[str, str],
+    out: Path,
+    home: Path,
+    baseline: str | None = None,
+) -> list[Path]:
     from harness.tracking import Tracker
 
     preset = get_preset(preset_name)
     runs, missing = gather(cells, profile, extra, Tracker(home))
     if not runs:
-        raise UsageError(f"no finished runs of preset {preset_name} at the {profile} profile in {home}; "
-                         f"run `harness sweep --preset {preset_name}` first")
+        raise UsageError(
+            f"no finished runs of preset {preset_name} at the {profile} profile in {home}; "
+            f"run `harness sweep --preset {preset_name}` first"
+        )
     references, _ = gather(reference_specs(cells), profile, extra, Tracker(home))
     out.mkdir(parents=True, exist_ok=True)
     table = build_table(runs)
@@ -655,12 +891,18 @@ def write_report(preset_name: str, cells: list[CellSpec], profile: str, extra: d
     plots = make_plots(preset.columns, table, runs, out)
     app_md, app_html = appendix(runs)
     title = f"{preset.name}: {preset.caption}"
-    caption = (f"{len(runs)} finished runs at the {profile} profile; success rates from per-episode records. "
-               f"Columns: {preset.columns}.")
+    caption = (
+        f"{len(runs)} finished runs at the {profile} profile; success rates from per-episode records. "
+        f"Columns: {preset.columns}."
+    )
     files = [out / "report.md", out / "report.html", out / "table.tex", out / "cells.csv"]
     summaries = _summaries([preset.summary(runs) if preset.summary else None, chain_summary(runs)])
-    files[0].write_text(render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summaries))
-    files[1].write_text(render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks, summaries))
+    files[0].write_text(
+        render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summaries)
+    )
+    files[1].write_text(
+        render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks, summaries)
+    )
     for summary in summaries:
         files.append(out / f"{summary['name']}.csv")
         with open(files[-1], "w", newline="") as f:
@@ -670,12 +912,40 @@ def write_report(preset_name: str, cells: list[CellSpec], profile: str, extra: d
     files[2].write_text(render_latex(preset.caption, header, body))
     with open(files[3], "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["row", "group", "column", "mean", "ci_low", "ci_high", "iqm", "iqm_low", "iqm_high", "seeds", "tasks", "run_ids"])
+        w.writerow(
+            [
+                "row",
+                "group",
+                "column",
+                "mean",
+                "ci_low",
+                "ci_high",
+                "iqm",
+                "iqm_low",
+                "iqm_high",
+                "seeds",
+                "tasks",
+                "run_ids",
+            ]
+        )
         for (row, col), c in table.cells.items():
             group = next(g for g, r in table.rows if r == row)
-            w.writerow([row, group, col, f"{c.mean.mean:.4f}", f"{c.mean.low:.4f}", f"{c.mean.high:.4f}", f"{c.iqm.mean:.4f}",
-                        f"{c.iqm.low:.4f}", f"{c.iqm.high:.4f}", c.scores.shape[0], c.scores.shape[1],
-                        " ".join(r.run_id for r in c.runs)])
+            w.writerow(
+                [
+                    row,
+                    group,
+                    col,
+                    f"{c.mean.mean:.4f}",
+                    f"{c.mean.low:.4f}",
+                    f"{c.mean.high:.4f}",
+                    f"{c.iqm.mean:.4f}",
+                    f"{c.iqm.low:.4f}",
+                    f"{c.iqm.high:.4f}",
+                    c.scores.shape[0],
+                    c.scores.shape[1],
+                    " ".join(r.run_id for r in c.runs),
+                ]
+            )
     return files + [p for _, p in plots]
 
 

@@ -1,4 +1,5 @@
 """Plain data types shared by suites, backbones and methods (no simulator, no model code)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field

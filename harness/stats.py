@@ -5,6 +5,7 @@ on two levels (seeds, then episodes within each task of a seed), which scipy's d
 Resampling episodes of one task with replacement is a binomial draw, so only per-task counts
 are needed.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -31,8 +32,7 @@ class Estimate:
 
 
 def bootstrap_success(
-    runs: list[dict[str, tuple[int, int]]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95,
-    statistic=None,
+    runs: list[dict[str, tuple[int, int]]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95, statistic=None
 ) -> Estimate:
     """Mean success over tasks, averaged over runs (seeds), with a hierarchical bootstrap interval.
 
@@ -55,7 +55,7 @@ def bootstrap_success(
 
 
 def bootstrap_chain_length(
-    runs: list[dict[str, np.ndarray]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95,
+    runs: list[dict[str, np.ndarray]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95
 ) -> Estimate:
     """Average number of sub-tasks completed (CALVIN's "average length"), mean over tasks and
     seeds, with the same hierarchical bootstrap as :func:`bootstrap_success`.
@@ -89,8 +89,9 @@ def iqm(values: np.ndarray) -> float:
     return float(trim_mean(np.asarray(values, dtype=float).ravel(), 0.25))
 
 
-def stratified_bootstrap(scores: np.ndarray, statistic=np.mean, n_boot: int = 2000, seed: int = 0,
-                         confidence: float = 0.95) -> Estimate:
+def stratified_bootstrap(
+    scores: np.ndarray, statistic=np.mean, n_boot: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> Estimate:
     """rliable's interval: ``scores`` (runs x tasks); each task's runs are resampled with replacement
     independently (the tasks are the strata), ``statistic`` is taken over the whole resampled matrix."""
     scores = np.asarray(scores, dtype=float)
@@ -105,8 +106,13 @@ def stratified_bootstrap(scores: np.ndarray, statistic=np.mean, n_boot: int = 20
     return Estimate(float(statistic(scores)), float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha)))
 
 
-def paired_difference(method: dict[tuple, float], baseline: dict[tuple, float], n_boot: int = 2000, seed: int = 0,
-                      confidence: float = 0.95) -> tuple[Estimate, int]:
+def paired_difference(
+    method: dict[tuple, float],
+    baseline: dict[tuple, float],
+    n_boot: int = 2000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> tuple[Estimate, int]:
     """Mean of (method - baseline) over episodes that share seed, task and initial state, with a
     bootstrap interval that resamples those pairs within each task; returns it and the pair count.
 

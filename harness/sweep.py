@@ -9,6 +9,7 @@ Each cell runs as its own ``harness run`` process: a crash, a kill or a memory b
 cannot take the sweep or another cell with it, and a killed sweep leaves each run KILLED (the
 process ends its MLflow run on SIGTERM), to be resumed by the next sweep.
 """
+
 from __future__ import annotations
 
 import os
@@ -19,10 +20,11 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from harness.errors import UsageError
 from harness.presets import CellSpec
@@ -86,8 +88,15 @@ def cell_states(runs: list[Any], keys: list[str]) -> dict[str, str]:
             status[key].add(run.info.status)
     out = {}
     for k, seen in status.items():
-        out[k] = ("finished" if "FINISHED" in seen else "interrupted" if seen & {"RUNNING", "KILLED", "SCHEDULED"}
-                  else "failed" if "FAILED" in seen else "new")
+        out[k] = (
+            "finished"
+            if "FINISHED" in seen
+            else "interrupted"
+            if seen & {"RUNNING", "KILLED", "SCHEDULED"}
+            else "failed"
+            if "FAILED" in seen
+            else "new"
+        )
     return out
 
 
@@ -99,8 +108,9 @@ def measured_durations(runs: list[Any]) -> dict[tuple, list[tuple[float, str]]]:
             continue
         t = run.data.tags
         secs = (run.info.end_time - run.info.start_time) / 1000
-        for key in _estimate_keys(t.get("method"), t.get("backbone"), t.get("peft", "full"), t.get("suite"),
-                                  t.get("profile")):
+        for key in _estimate_keys(
+            t.get("method"), t.get("backbone"), t.get("peft", "full"), t.get("suite"), t.get("profile")
+        ):
             out.setdefault(key, []).append((secs, t.get("suite")))
     return out
 
@@ -113,9 +123,13 @@ def _estimate_keys(method, backbone, peft, suite, profile) -> list[tuple]:
     # From the exact cell kind to the coarsest: the same method on the same suite, anything on the
     # same suite, the same method on a suite of the same simulator (scaled), that simulator at all.
     fam = _family(suite)
-    return [("cell", method, backbone, peft, suite, profile), ("method", method, backbone, suite, profile),
-            ("suite", suite, profile), ("method on a sibling suite", method, backbone, fam, profile),
-            ("sibling suite", fam, profile)]
+    return [
+        ("cell", method, backbone, peft, suite, profile),
+        ("method", method, backbone, suite, profile),
+        ("suite", suite, profile),
+        ("method on a sibling suite", method, backbone, fam, profile),
+        ("sibling suite", fam, profile),
+    ]
 
 
 def episode_budget(suite: str) -> float:
@@ -133,8 +147,10 @@ def estimate(spec: CellSpec, profile: str, durations: dict[tuple, list[tuple[flo
     a sibling suite is scaled by the ratio of the two suites' episode budgets."""
     for key in _estimate_keys(spec.method, spec.backbone, spec.peft, spec.suite, profile):
         if key in durations:
-            scaled = [secs * (episode_budget(spec.suite) / episode_budget(suite) if suite != spec.suite else 1.0)
-                      for secs, suite in durations[key]]
+            scaled = [
+                secs * (episode_budget(spec.suite) / episode_budget(suite) if suite != spec.suite else 1.0)
+                for secs, suite in durations[key]
+            ]
             return statistics.median(scaled), f"same {key[0]}"
     return None, "no measured run"
 
@@ -153,8 +169,10 @@ def label_collapse_warnings(plan: Plan, profile: str, extra: dict[str, str]) -> 
     for (row, suite, _), counts in seen.items():
         for n, ratios in counts.items():
             if len(set(ratios)) > 1:
-                out.add(f"label ratios {', '.join(sorted(set(ratios)))} all give {n} labelled demonstration(s) per task "
-                        f"on {suite} ({row}); raise data.demos_per_task to tell them apart")
+                out.add(
+                    f"label ratios {', '.join(sorted(set(ratios)))} all give {n} labelled demonstration(s) per task "
+                    f"on {suite} ({row}); raise data.demos_per_task to tell them apart"
+                )
     return sorted(out)
 
 
@@ -204,8 +222,10 @@ class Progress:
             mean = statistics.mean(self.times) if self.times else job.estimate_s
             eta = None if mean is None else mean * left / self.workers
             verdict = "done  " if ok else ("FAILED" if final else "failed, will retry")
-            self.log(f"[sweep] {verdict} {job.key} in {fmt_duration(job.seconds)} | {self.done}/{self.total} done, "
-                     f"{self.running} {self.running_label}, {self.failed} failed, about {fmt_duration(eta)} left")
+            self.log(
+                f"[sweep] {verdict} {job.key} in {fmt_duration(job.seconds)} | {self.done}/{self.total} done, "
+                f"{self.running} {self.running_label}, {self.failed} failed, about {fmt_duration(eta)} left"
+            )
 
 
 def run_job(job: Job, env: dict[str, str], procs: set | None = None) -> int:
@@ -215,8 +235,9 @@ def run_job(job: Job, env: dict[str, str], procs: set | None = None) -> int:
     with open(job.log_path, "a") as out:
         out.write(f"\n$ harness {' '.join(job.argv)}\n")
         out.flush()
-        proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *job.argv], stdout=out, stderr=subprocess.STDOUT,
-                                env=env)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "harness.cli", *job.argv], stdout=out, stderr=subprocess.STDOUT, env=env
+        )
         if procs is not None:
             procs.add(proc)
         try:
@@ -284,7 +305,9 @@ class RayExecutor:
     ``address`` (or RAY_ADDRESS) names a cluster. MLflow must then be a tracking server every
     node reaches (``harness server``, MLFLOW_TRACKING_URI)."""
 
-    def __init__(self, workers: int, cpus_per_cell: int, gpus_per_cell: float = 0.0, address: str | None = None) -> None:
+    def __init__(
+        self, workers: int, cpus_per_cell: int, gpus_per_cell: float = 0.0, address: str | None = None
+    ) -> None:
         self.workers, self.cpus, self.gpus, self.address = workers, cpus_per_cell, gpus_per_cell, address
 
     def run(self, jobs: list[Job], env: dict[str, str], progress: Progress, final: bool) -> None:
@@ -338,12 +361,16 @@ def run_plan(plan: Plan, executor, *, retries: int = 1, log: Callable[[str], Non
             progress.failed = 0
         executor.run(round_jobs, env, progress, final=attempt == retries)
     counts = Counter(j.status for j in todo)
-    return {"finished": counts.get("finished", 0), "failed": counts.get("failed", 0),
-            "skipped": len(plan.jobs) - len(todo)}
+    return {
+        "finished": counts.get("finished", 0),
+        "failed": counts.get("failed", 0),
+        "skipped": len(plan.jobs) - len(todo),
+    }
 
 
-def make_executor(name: str, workers: int, threads_per_cell: int, gpus_per_cell: float = 0.0,
-                  address: str | None = None):
+def make_executor(
+    name: str, workers: int, threads_per_cell: int, gpus_per_cell: float = 0.0, address: str | None = None
+):
     if name not in EXECUTORS:
         raise UsageError(f"unknown executor {name!r}; valid executors: {', '.join(EXECUTORS)}")
     if name == "ray":
@@ -351,5 +378,15 @@ def make_executor(name: str, workers: int, threads_per_cell: int, gpus_per_cell:
     return LocalExecutor(workers)
 
 
-__all__ = ["EXECUTORS", "Job", "LocalExecutor", "Plan", "RayExecutor", "auto_workers", "label_collapse_warnings",
-           "make_executor", "make_plan", "run_plan"]
+__all__ = [
+    "EXECUTORS",
+    "Job",
+    "LocalExecutor",
+    "Plan",
+    "RayExecutor",
+    "auto_workers",
+    "label_collapse_warnings",
+    "make_executor",
+    "make_plan",
+    "run_plan",
+]

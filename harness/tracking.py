@@ -3,13 +3,15 @@
 Uses ``MlflowClient`` (not the fluent API) so a run can be reopened by id for ``--resume`` and
 ended with an explicit status. Metrics are buffered and written with ``log_batch``.
 """
+
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 from harness.errors import HarnessError
 
@@ -43,8 +45,11 @@ def prepare_local_store(data_dir: Path) -> None:
 def _unopenable(db: Path | None, uri: str | None, exc: Exception) -> HarnessError:
     """One line for a store that cannot be opened: a damaged file, a server that is not there."""
     where = f"tracking store {db}" if db is not None else f"tracking server {uri}"
-    hint = "move it aside or set HARNESS_HOME to another folder" if db is not None else \
-        "start it with `harness server` or unset MLFLOW_TRACKING_URI"
+    hint = (
+        "move it aside or set HARNESS_HOME to another folder"
+        if db is not None
+        else "start it with `harness server` or unset MLFLOW_TRACKING_URI"
+    )
     first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
     return HarnessError(f"{where} cannot be opened ({type(exc).__name__}: {first}); {hint}")
 
@@ -60,7 +65,7 @@ class Tracker:
             # file at once break it. A lock beside the store serialises opening it.
             from filelock import FileLock
 
-            db = Path(self.uri[len("sqlite:///"):])
+            db = Path(self.uri[len("sqlite:///") :])
             with FileLock(str(db) + ".lock"):
                 self._open(experiment, db)
         else:
@@ -188,7 +193,7 @@ class Tracker:
             recorded = Path(unquote(urlparse(uri).path))
             if not recorded.exists() and "artifacts" in recorded.parts:
                 first = recorded.parts.index("artifacts")  # <home>/artifacts/<experiment>/<run>/artifacts
-                moved = self.data_dir.joinpath("artifacts", *recorded.parts[first + 1:])
+                moved = self.data_dir.joinpath("artifacts", *recorded.parts[first + 1 :])
                 if (moved / name).exists():
                     return moved / name
         return Path(self.client.download_artifacts(run.info.run_id, name, dst))
@@ -203,8 +208,9 @@ class Tracker:
         """Every run of the experiment matching the filter, across result pages."""
         out, token = [], None
         while True:
-            page = self.client.search_runs([self.experiment_id], filter_string=filter_string, max_results=1000,
-                                           page_token=token)
+            page = self.client.search_runs(
+                [self.experiment_id], filter_string=filter_string, max_results=1000, page_token=token
+            )
             out += list(page)
             token = page.token
             if not token:

@@ -7,6 +7,7 @@ first instance in a process and ~0.2 GB for each further one). Episodes are assi
 through ``set_attr("next_episodes", ...)`` followed by a masked reset, so each slot starts its own
 initial state; a slot with nothing left to run goes idle and is not stepped.
 """
+
 from __future__ import annotations
 
 import os
@@ -142,7 +143,7 @@ class SlotVector:
         else:
             with worker_env():
                 self.vec = AsyncVectorEnv(
-                    [make] * groups, shared_memory=True, context="spawn", autoreset_mode=AutoresetMode.DISABLED,
+                    [make] * groups, shared_memory=True, context="spawn", autoreset_mode=AutoresetMode.DISABLED
                 )
         self.groups = groups
         self.obs: dict[str, Any] | None = None
@@ -175,4 +176,3 @@ class SlotVector:
 
     def close(self) -> None:
         self.vec.close()
-

@@ -4,6 +4,7 @@ A method owns the student backbone it is given, any teacher copies and its optim
 harness calls ``train_step(labeled_batch, unlabeled_batch, step)`` for ``step`` in
 ``range(total_steps)`` and evaluates ``policy()`` afterwards.
 """
+
 from __future__ import annotations
 
 import copy
@@ -59,8 +60,11 @@ def probe_batch(backbone: Backbone) -> dict:
     """A one-frame dummy batch of the backbone's observation spec (to read feature widths)."""
     spec = backbone.spec
     size = spec.obs.image_size
-    return {"images": torch.zeros(1, len(spec.obs.cameras), size, size, 3, dtype=torch.uint8),
-            "state": torch.zeros(1, spec.obs.state_dim), "instruction": torch.zeros(1, dtype=torch.long)}
+    return {
+        "images": torch.zeros(1, len(spec.obs.cameras), size, size, 3, dtype=torch.uint8),
+        "state": torch.zeros(1, spec.obs.state_dim),
+        "instruction": torch.zeros(1, dtype=torch.long),
+    }
 
 
 class Method(ABC):
@@ -78,7 +82,7 @@ class Method(ABC):
         self.generator = torch.Generator().manual_seed(optim.seed + 7919)
         self.updates = 0  # optimiser steps taken: the learning-rate schedule's clock
 
-    def to(self, device: torch.device) -> "Method":
+    def to(self, device: torch.device) -> Method:
         """The student, its teachers and every module the method added, on ``device`` (before the
         first step: the optimiser is built on first use, over the moved parameters)."""
         for name, value in vars(self).items():
@@ -93,8 +97,9 @@ class Method(ABC):
         """AdamW over ``trainable_parameters()``, built on first use, so a subclass may add its own
         modules anywhere in its ``__init__`` (before or after ``super().__init__()``)."""
         if self._optimizer is None:
-            self._optimizer = torch.optim.AdamW(self.trainable_parameters(), lr=self.optim_cfg.lr,
-                                                weight_decay=self.optim_cfg.weight_decay)
+            self._optimizer = torch.optim.AdamW(
+                self.trainable_parameters(), lr=self.optim_cfg.lr, weight_decay=self.optim_cfg.weight_decay
+            )
         return self._optimizer
 
     def trainable_parameters(self) -> list[nn.Parameter]:
@@ -115,8 +120,9 @@ class Method(ABC):
         return None
 
     # -- helpers shared by methods --------------------------------------------------------------
-    def supervised_plus_pseudo(self, labeled: dict, pseudo: dict | None, weight: float,
-                               out: dict[str, float] | None = None) -> dict[str, float]:
+    def supervised_plus_pseudo(
+        self, labeled: dict, pseudo: dict | None, weight: float, out: dict[str, float] | None = None
+    ) -> dict[str, float]:
         """One update on L_sup + weight * L_pseudo (the pseudo-labelled batch may be None)."""
         out = dict(out or {})
         self.student.train()
@@ -155,8 +161,13 @@ class Method(ABC):
     # -- checkpointing ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: student, optimiser and the method's own state."""
-        return {"student": self.student.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "generator": self.generator.get_state(), "updates": self.updates, "extra": self.extra_state()}
+        return {
+            "student": self.student.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "updates": self.updates,
+            "extra": self.extra_state(),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.student.load_state_dict(state["student"])
@@ -168,5 +179,5 @@ class Method(ABC):
     def extra_state(self) -> dict[str, Any]:
         return {}
 
-    def load_extra_state(self, state: dict[str, Any]) -> None:
+    def load_extra_state(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook, a no-op by default
         pass

@@ -9,6 +9,7 @@
 Images are compared at a reduced resolution (``recon_size``): the forward decoder must explain
 motion, not texture.
 """
+
 from __future__ import annotations
 
 import torch
@@ -37,7 +38,9 @@ class PairEncoder(nn.Module):
         self.head = nn.Sequential(nn.Linear(c * 4 + extra_dim, 128), nn.GELU(), nn.Linear(128, out_dim))
         self.size = size
 
-    def forward(self, images: torch.Tensor, next_images: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, images: torch.Tensor, next_images: torch.Tensor, extra: torch.Tensor | None = None
+    ) -> torch.Tensor:
         x = torch.cat([_frames(images, self.size), _frames(next_images, self.size)], 1)
         h = self.conv(x)
         return self.head(h if extra is None else torch.cat([h, extra], -1))
@@ -102,15 +105,19 @@ class VectorQuantizer(nn.Module):
 class LatentActionModel(nn.Module):
     """VQ inverse-dynamics encoder + forward decoder on low-resolution frames, plus latent -> action."""
 
-    def __init__(self, cameras: int, state_dim: int, action_dim: int, codes: int = 16, dim: int = 16,
-                 size: int = 16) -> None:
+    def __init__(
+        self, cameras: int, state_dim: int, action_dim: int, codes: int = 16, dim: int = 16, size: int = 16
+    ) -> None:
         super().__init__()
         self.size, self.cameras = size, cameras
         self.encoder = PairEncoder(3 * cameras, dim, size)
         self.vq = VectorQuantizer(codes, dim)
         c = 3 * cameras
         self.decoder = nn.Sequential(  # (o_t, code) -> o_{t+1} as a residual image
-            nn.Conv2d(c + dim, 64, 3, padding=1), nn.GELU(), nn.Conv2d(64, 64, 3, padding=1), nn.GELU(),
+            nn.Conv2d(c + dim, 64, 3, padding=1),
+            nn.GELU(),
+            nn.Conv2d(64, 64, 3, padding=1),
+            nn.GELU(),
             nn.Conv2d(64, c, 3, padding=1),
         )
         self.to_action = nn.Sequential(nn.Linear(dim + state_dim, 128), nn.GELU(), nn.Linear(128, action_dim))

@@ -1,4 +1,5 @@
 """FixMatch (Sohn et al., 2020) for action prediction."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,7 +18,9 @@ from methods.views import ViewConfig, strong_view, weak_view, with_images
 class FixMatchConfig(ViewConfig):
     """Confidence threshold and unlabelled weight; view strengths from ViewConfig."""
 
-    threshold: float = 0.95  # on the head's confidence (token heads: mean probability of the chosen bins); Sohn et al.'s 0.95
+    threshold: float = (
+        0.95  # on the head's confidence (token heads: mean probability of the chosen bins); Sohn et al.'s 0.95
+    )
     lambda_u: float = 1.0
     warmup_fraction: float = 0.2  # labelled-only steps first, so early pseudo-actions are not noise
     # After a smoke cell's few steps no head is 0.7 confident anywhere: the mask would keep nothing
@@ -47,8 +50,11 @@ class FixMatch(Method):
         self.student.eval()
         pred = self.student.predict(weak)
         self.student.train(was_training)
-        return (pred.actions, confidence_mask(pred.confidence, self.cfg.threshold, pred.actions.shape[0], pred.actions.device),
-                pred.confidence)
+        return (
+            pred.actions,
+            confidence_mask(pred.confidence, self.cfg.threshold, pred.actions.shape[0], pred.actions.device),
+            pred.confidence,
+        )
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         self.student.train()
@@ -56,8 +62,9 @@ class FixMatch(Method):
         loss, out = loss_sup, {"loss_sup": float(loss_sup.detach())}
         if unlabeled is not None and step >= self.warmup_steps:
             weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, self.generator))
-            strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, self.generator,
-                                                        unlabeled.get("next_images")))
+            strong = with_images(
+                unlabeled, strong_view(unlabeled["images"], self.cfg, self.generator, unlabeled.get("next_images"))
+            )
             actions, mask, _ = self.label(weak)
             loss_u = weighted_mean(self.student.loss(pseudo_batch(strong, actions)), mask)
             loss = loss + self.cfg.lambda_u * loss_u

@@ -1,4 +1,5 @@
 """Inverse-dynamics pseudo-labelling (the VPT recipe), a strong baseline the paper omits."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,9 +8,9 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
+from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels
-from harness.errors import UsageError
 from methods.dynamics import IDM_INPUTS, InverseDynamics
 from methods.ssl import pseudo_batch
 
@@ -43,8 +44,9 @@ class IDMPseudo(Method):
     def __init__(self, student, cfg: IDMPseudoConfig, optim) -> None:
         super().__init__(student, cfg, optim)
         spec = student.spec
-        self.idm = InverseDynamics(len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim, cfg.idm_image_size,
-                                   inputs=cfg.inputs)
+        self.idm = InverseDynamics(
+            len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim, cfg.idm_image_size, inputs=cfg.inputs
+        )
         self.idm_opt = torch.optim.AdamW(self.idm.parameters(), lr=cfg.idm_lr, weight_decay=1e-4)
         self.warmup_steps = int(round(cfg.warmup_fraction * optim.total_steps))
 

@@ -1,4 +1,5 @@
 """Methods built on a latent action model learnt from all trajectories without actions."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,8 +39,9 @@ class _LatentActions(Method):
 
     def __init__(self, student, cfg: LatentConfig, optim) -> None:
         spec = student.spec
-        self.lam = LatentActionModel(len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim,
-                                     cfg.codes, cfg.code_dim, cfg.recon_size)
+        self.lam = LatentActionModel(
+            len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim, cfg.codes, cfg.code_dim, cfg.recon_size
+        )
         super().__init__(student, cfg, optim)
         self.lam_opt = torch.optim.AdamW(self.lam.parameters(), lr=cfg.lam_lr, weight_decay=1e-4)
         self.warmup_steps = int(round(getattr(cfg, "warmup_fraction", 0.0) * optim.total_steps))
@@ -63,9 +65,14 @@ class _LatentActions(Method):
         counts = torch.bincount(idx, minlength=self.cfg.codes).float()
         p = counts / counts.sum()
         perplexity = float(torch.exp(-(p[p > 0] * p[p > 0].log()).sum()))
-        return {"lam/recon": float(recon.detach()), "lam/vq": float(vq_loss.detach()),
-                "lam/action_l1": float(act_loss.detach()), "lam/perplexity": perplexity,
-                "lam/codes_used": float((counts > 0).sum()), "lam/restarted": float(restarted)}
+        return {
+            "lam/recon": float(recon.detach()),
+            "lam/vq": float(vq_loss.detach()),
+            "lam/action_l1": float(act_loss.detach()),
+            "lam/perplexity": perplexity,
+            "lam/codes_used": float((counts > 0).sum()),
+            "lam/restarted": float(restarted),
+        }
 
     def latent(self, batch: dict) -> torch.Tensor:
         self.lam.eval()

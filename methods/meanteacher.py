@@ -1,4 +1,5 @@
 """Mean Teacher (Tarvainen & Valpola, 2017) for action prediction."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

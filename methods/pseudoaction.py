@@ -1,4 +1,5 @@
 """Pseudo-action self-training with a fixed teacher."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -40,7 +41,11 @@ class PseudoAction(Method):
 
     def _label(self, unlabeled: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         pred = self.teacher.predict(unlabeled)
-        conf = pred.confidence if pred.confidence is not None else torch.ones(pred.actions.shape[0], device=pred.actions.device)
+        conf = (
+            pred.confidence
+            if pred.confidence is not None
+            else torch.ones(pred.actions.shape[0], device=pred.actions.device)
+        )
         return pred.actions, (conf >= self.cfg.confidence_threshold).float(), pred.confidence
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
@@ -52,8 +57,11 @@ class PseudoAction(Method):
         loss = loss_sup
         if self.teacher is not None and unlabeled is not None:
             actions, keep, _ = self._label(unlabeled)
-            pseudo = dict(unlabeled, actions=actions,
-                          action_mask=torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device))
+            pseudo = dict(
+                unlabeled,
+                actions=actions,
+                action_mask=torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device),
+            )
             per_sample = self.student.loss(pseudo)
             loss_u = (per_sample * keep).sum() / keep.sum().clamp(min=1)
             loss = loss + self.cfg.lambda_u * loss_u

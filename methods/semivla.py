@@ -54,6 +54,7 @@ Choices the paper leaves open, and why:
   M r = 0 in L_sd: the same loss and gradient), and BPA skips a step that accepted nothing (there
   is no feedback to align the teacher with).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -111,14 +112,19 @@ class SemiVLAConfig(ViewConfig):
     def validate(self) -> None:
         bad = [t for t in self.terms() if t not in RELIABILITY_TERMS]
         if bad:
-            raise UsageError(f"method.reliability term {bad[0]!r} is unknown; valid terms: {', '.join(RELIABILITY_TERMS)}")
+            raise UsageError(
+                f"method.reliability term {bad[0]!r} is unknown; valid terms: {', '.join(RELIABILITY_TERMS)}"
+            )
         if self.transition_inputs not in TRANSITION_INPUTS:
-            raise UsageError(f"method.transition_inputs {self.transition_inputs!r} is unknown; "
-                             f"valid: {', '.join(TRANSITION_INPUTS)}")
+            raise UsageError(
+                f"method.transition_inputs {self.transition_inputs!r} is unknown; valid: {', '.join(TRANSITION_INPUTS)}"
+            )
         if self.delta_a <= 0:
             raise UsageError(f"method.delta_a {self.delta_a:g} must be > 0 (1: the action range)")
         if self.teacher_update not in TEACHER_UPDATES:
-            raise UsageError(f"method.teacher_update {self.teacher_update!r} is unknown; valid: {', '.join(TEACHER_UPDATES)}")
+            raise UsageError(
+                f"method.teacher_update {self.teacher_update!r} is unknown; valid: {', '.join(TEACHER_UPDATES)}"
+            )
         if not 0.0 <= self.warmup_fraction <= self.bpa_start_fraction <= 1.0:
             raise UsageError("method.warmup_fraction <= method.bpa_start_fraction must both lie in [0, 1]")
 
@@ -128,8 +134,9 @@ class TransitionPredictor(nn.Module):
 
     def __init__(self, d_x: int, d_a: int, d_q: int, hidden: int) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(d_x + d_a + d_q, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(),
-                                 nn.Linear(hidden, d_x))
+        self.net = nn.Sequential(
+            nn.Linear(d_x + d_a + d_q, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_x)
+        )
 
     def forward(self, x: torch.Tensor, a: torch.Tensor, z_q: torch.Tensor) -> torch.Tensor:
         return x + self.net(torch.cat([x, a.flatten(1), z_q], -1))
@@ -150,8 +157,9 @@ def r_vl(g: torch.Tensor, z_all: torch.Tensor, own: torch.Tensor, tau: float) ->
     return torch.sigmoid((mine - others) / tau)
 
 
-def r_act(a_t: torch.Tensor, a_next: torch.Tensor, tau: float, delta: float,
-          entropy: torch.Tensor | None = None) -> torch.Tensor:
+def r_act(
+    a_t: torch.Tensor, a_next: torch.Tensor, tau: float, delta: float, entropy: torch.Tensor | None = None
+) -> torch.Tensor:
     """exp(-d / tau) * 1[||a_t||_inf <= delta] (* (1 - entropy) for token heads), on normalised
     (B, H, A) chunks predicted at t and t+1: d is the per-step L1 distance averaged over the H-1
     steps both chunks predict (the first step when H = 1); the bound is inclusive (a saturated
@@ -170,8 +178,9 @@ def r_act(a_t: torch.Tensor, a_next: torch.Tensor, tau: float, delta: float,
     return out
 
 
-def transition_error(x_next: torch.Tensor, pred: torch.Tensor, x_t: torch.Tensor,
-                     groups: tuple[int, ...] | None = None) -> torch.Tensor:
+def transition_error(
+    x_next: torch.Tensor, pred: torch.Tensor, x_t: torch.Tensor, groups: tuple[int, ...] | None = None
+) -> torch.Tensor:
     """Per-sample squared error per dimension over the batch's mean squared change of that
     dimension, averaged within each group of dimensions (h, state) and then over the groups."""
     change = (x_next - x_t).pow(2).mean(0)
@@ -235,9 +244,14 @@ def token_channel_params(model: nn.Module, width: int) -> set[str]:
 
 
 @torch.no_grad()
-def bpa_update(teacher: dict[str, nn.Parameter], student: dict[str, nn.Parameter], groups: dict[str, list[str]],
-               rho: dict[str, float], gates: dict[str, torch.Tensor | float],
-               per_channel: set[str] | None = None) -> None:
+def bpa_update(
+    teacher: dict[str, nn.Parameter],
+    student: dict[str, nn.Parameter],
+    groups: dict[str, list[str]],
+    rho: dict[str, float],
+    gates: dict[str, torch.Tensor | float],
+    per_channel: set[str] | None = None,
+) -> None:
     """xi_g <- xi_g + rho_g * P_g(theta_g - xi_g) for every group g (``per_channel``: the names
     gated per token channel; None: every parameter with a matching dimension)."""
     for g, names in groups.items():
@@ -257,8 +271,14 @@ def distill_pass(student, labeled: dict, pseudo: dict, w: torch.Tensor) -> tuple
     per_sample, feats = student.loss_and_features(batch)
     dist = per_sample[n_l:]
     loss_sd = (dist * w[keep]).sum() / max(n_u, 1)
-    return (keep, per_sample[:n_l].mean(), dist, loss_sd,
-            {k: v[:n_l] for k, v in feats.items()}, {k: v[n_l:] for k, v in feats.items()})
+    return (
+        keep,
+        per_sample[:n_l].mean(),
+        dist,
+        loss_sd,
+        {k: v[:n_l] for k, v in feats.items()},
+        {k: v[n_l:] for k, v in feats.items()},
+    )
 
 
 @METHODS.register("semivla")
@@ -277,8 +297,9 @@ class SemiVLA(Method):
             d_q = student.features(probe)["z_q"].shape[-1]
         d_s = spec.obs.state_dim if cfg.transition_inputs == "frames+state" else 0
         self.x_groups = (d_h, d_s) if d_s else (d_h,)
-        self.predictor = TransitionPredictor(d_h + d_s, student.action_horizon * spec.action.dim, d_q,
-                                             cfg.predictor_hidden)
+        self.predictor = TransitionPredictor(
+            d_h + d_s, student.action_horizon * spec.action.dim, d_q, cfg.predictor_hidden
+        )
         self.vl_proj = nn.Linear(d_h, d_q)  # g: language-free frame features -> instruction space
         self.instruction_ids = torch.arange(len(spec.instructions))
         self.token_params = token_channel_params(student, d_q)
@@ -293,8 +314,10 @@ class SemiVLA(Method):
         self.delta_mean: dict[str, torch.Tensor] = {}
         groups = student.param_groups()
         by_id = {id(p): name for name, p in student.named_parameters()}
-        self.groups = {"sem": [by_id[id(p)] for p in groups["semantic"] if p.requires_grad],
-                       "act": [by_id[id(p)] for p in groups["action"] if p.requires_grad]}
+        self.groups = {
+            "sem": [by_id[id(p)] for p in groups["semantic"] if p.requires_grad],
+            "act": [by_id[id(p)] for p in groups["action"] if p.requires_grad],
+        }
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [*super().trainable_parameters(), *self.predictor.parameters(), *self.vl_proj.parameters()]
@@ -319,8 +342,14 @@ class SemiVLA(Method):
         self.teacher = self.frozen_copy(self.student)  # xi <- theta
         self.h_model = self.frozen_copy(self.student)
 
-    def reliability(self, weak: dict, next_weak: dict | None, raw: dict, with_grad_predictor: bool = False,
-                    h: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict[str, Any]:
+    def reliability(
+        self,
+        weak: dict,
+        next_weak: dict | None,
+        raw: dict,
+        with_grad_predictor: bool = False,
+        h: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> dict[str, Any]:
         """The teacher's pseudo-actions on the weak view and every reliability term; h(o_t) and
         h(o_t+1) (``h`` when the caller has them already) are of the ``raw`` frames."""
         b = weak["state"].shape[0]
@@ -329,8 +358,9 @@ class SemiVLA(Method):
         confidence = "confidence" in self.terms
         pred = self.teacher.predict(weak, with_features=True, with_confidence=confidence)
         a_t = self._normalized(pred)
-        a_next = a_t if next_weak is None else self._normalized(
-            self.teacher.predict(next_weak, with_confidence=confidence))
+        a_next = (
+            a_t if next_weak is None else self._normalized(self.teacher.predict(next_weak, with_confidence=confidence))
+        )
         feats = pred.features
         h_t, h_next = h if h is not None else (self._h(raw["images"]), self._h(raw["next_images"]))
         terms: dict[str, torch.Tensor] = {}
@@ -348,8 +378,14 @@ class SemiVLA(Method):
         for t in self.terms:
             r = r * terms[t]
         mask = (r >= self.cfg.tau_r).float()
-        return {"actions": pred.actions, "terms": terms, "r": r, "mask": mask, "trans_err": err,
-                "tokens": feats["visual_tokens"]}
+        return {
+            "actions": pred.actions,
+            "terms": terms,
+            "r": r,
+            "mask": mask,
+            "trans_err": err,
+            "tokens": feats["visual_tokens"],
+        }
 
     # -- the step --------------------------------------------------------------------------------
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
@@ -370,7 +406,9 @@ class SemiVLA(Method):
         strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
         # h(.) of every frame this step needs (raw frames: one view per term), in one frozen-encoder pass
         n_u, n_l = weak["images"].shape[0], labeled["images"].shape[0]
-        h = self._h(torch.cat([unlabeled["images"], unlabeled["next_images"], labeled["images"], labeled["next_images"]]))
+        h = self._h(
+            torch.cat([unlabeled["images"], unlabeled["next_images"], labeled["images"], labeled["next_images"]])
+        )
         h_t, h_next, h_l, h_l_next = h.split([n_u, n_u, n_l, n_l])
         rel = self.reliability(weak, next_weak, unlabeled, with_grad_predictor=True, h=(h_t, h_next))
         w = (rel["mask"] * rel["r"]).detach()
@@ -378,7 +416,8 @@ class SemiVLA(Method):
         # One student pass over the labelled frames and the accepted frames of the strong view with
         # their pseudo-actions (a rejected frame weighs M r = 0: the same L_sd at a fraction of the cost).
         keep, loss_sup, dist, loss_sd, feats_l, feats_s = distill_pass(
-            self.student, labeled, pseudo_batch(strong, rel["actions"]), w)
+            self.student, labeled, pseudo_batch(strong, rel["actions"]), w
+        )
         out["loss_sup"] = float(loss_sup.detach())
         loss = loss_sup
         ramp = sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
@@ -402,22 +441,28 @@ class SemiVLA(Method):
         m = rel["mask"]
         vl_student = self._r_vl(self.student, h_t, unlabeled["instruction"])
         temp_grad = r_temp(rel["trans_err"], self.cfg.tau_temp)
-        align = m * ((1 - vl_student) + self.cfg.lambda_a * (1 - rel["terms"]["act"])
-                     + self.cfg.lambda_t * (1 - temp_grad))
+        align = m * (
+            (1 - vl_student) + self.cfg.lambda_a * (1 - rel["terms"]["act"]) + self.cfg.lambda_t * (1 - temp_grad)
+        )
         loss_align = align.mean()
         loss = loss + self.cfg.lambda_align * loss_align
 
-        out.update(loss_sd=float(loss_sd.detach()), loss_trans=float(loss_trans.detach()),
-                   loss_align=float(loss_align.detach()), unsup_weight=ramp,
-                   **{"pseudo/train_accept_ratio": float(m.mean()), "reliability/r": float(rel["r"].mean())},
-                   **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()})
+        out.update(
+            loss_sd=float(loss_sd.detach()),
+            loss_trans=float(loss_trans.detach()),
+            loss_align=float(loss_align.detach()),
+            unsup_weight=ramp,
+            **{"pseudo/train_accept_ratio": float(m.mean()), "reliability/r": float(rel["r"].mean())},
+            **{f"reliability/{k}": float(v.mean()) for k, v in rel["terms"].items()},
+        )
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
         if stage3:
             out.update(self._teacher_update(step, rel, keep, feats_s["visual_tokens"].detach(), dist.detach()))
         return out
 
-    def _teacher_update(self, step: int, rel: dict, keep: torch.Tensor, tokens_s: torch.Tensor, dist: torch.Tensor
-                        ) -> dict[str, float]:
+    def _teacher_update(
+        self, step: int, rel: dict, keep: torch.Tensor, tokens_s: torch.Tensor, dist: torch.Tensor
+    ) -> dict[str, float]:
         kind = self.cfg.teacher_update
         if kind == "frozen":
             return {}
@@ -449,14 +494,27 @@ class SemiVLA(Method):
             vol[g] = 0.0 if mean is None else float((delta - mean).norm() / (mean.norm() + 1e-8))
             m = self.cfg.volatility_momentum
             self.delta_mean[g] = delta.clone() if mean is None else m * mean + (1 - m) * delta
-            rho[g] = rho_max * float(torch.sigmoid(torch.tensor(self.cfg.w1 * omega[g] - self.cfg.w2 * deviation
-                                                                 - self.cfg.w3 * vol[g], device="cpu")))
+            rho[g] = rho_max * float(
+                torch.sigmoid(
+                    torch.tensor(self.cfg.w1 * omega[g] - self.cfg.w2 * deviation - self.cfg.w3 * vol[g], device="cpu")
+                )
+            )
         bpa_update(t_params, s_params, self.groups, rho, {"sem": gate, "act": omega["act"]}, self.token_params)
         for tb, sb in zip(self.teacher.buffers(), self.student.buffers()):
             tb.copy_(sb)
-        return {"bpa/skipped": 0.0, "bpa/rho_sem": rho["sem"], "bpa/rho_act": rho["act"], "bpa/deviation": deviation, "bpa/distance": raw,
-                "bpa/omega_sem": omega["sem"], "bpa/omega_act": omega["act"], "bpa/r_ib": float(r_ib.mean()),
-                "bpa/volatility_sem": vol["sem"], "bpa/volatility_act": vol["act"], "bpa/gate_mean": float(gate.mean())}
+        return {
+            "bpa/skipped": 0.0,
+            "bpa/rho_sem": rho["sem"],
+            "bpa/rho_act": rho["act"],
+            "bpa/deviation": deviation,
+            "bpa/distance": raw,
+            "bpa/omega_sem": omega["sem"],
+            "bpa/omega_act": omega["act"],
+            "bpa/r_ib": float(r_ib.mean()),
+            "bpa/volatility_sem": vol["sem"],
+            "bpa/volatility_act": vol["act"],
+            "bpa/gate_mean": float(gate.mean()),
+        }
 
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         if self.teacher is None:

@@ -1,4 +1,5 @@
 """Machinery shared by the semi-supervised methods: ramp-ups, EMA, thresholds, stages."""
+
 from __future__ import annotations
 
 import math
@@ -27,8 +28,9 @@ def ema_update(teacher: nn.Module, student: nn.Module, decay: float) -> None:
             t.copy_(s)  # normalisation statistics follow the student exactly
 
 
-def confidence_mask(confidence: torch.Tensor | None, threshold: float, n: int,
-                    device: torch.device | str = "cpu") -> torch.Tensor:
+def confidence_mask(
+    confidence: torch.Tensor | None, threshold: float, n: int, device: torch.device | str = "cpu"
+) -> torch.Tensor:
     """1 where the confidence reaches the threshold; all ones (on ``device``) when the head has no confidence."""
     if confidence is None:
         return torch.ones(n, device=device)

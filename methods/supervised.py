@@ -1,4 +1,5 @@
 """Supervised fine-tuning on the labelled trajectories only."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -5,6 +5,7 @@ jitter, camera noise, a small viewpoint disturbance (rotation + translation) and
 jitter (the next frame of the same trajectory). Every strength is a config value; each view
 draws from a ``torch.Generator`` owned by the method, so runs are reproducible and resumable.
 """
+
 from __future__ import annotations
 
 import math
@@ -66,8 +67,9 @@ def weak_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator) -> torc
     return _to_uint8(_affine(x, theta), shape)
 
 
-def strong_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator, next_images: torch.Tensor | None = None
-                ) -> torch.Tensor:
+def strong_view(
+    images: torch.Tensor, cfg: ViewConfig, g: torch.Generator, next_images: torch.Tensor | None = None
+) -> torch.Tensor:
     """Temporal jitter, then crop + viewpoint affine, colour jitter and camera noise."""
     if next_images is not None and cfg.temporal_jitter > 0:
         pick = _draw(torch.rand, images.shape[0], g=g, to=images) < cfg.temporal_jitter
@@ -77,7 +79,8 @@ def strong_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator, next_
     scale = torch.sqrt(cfg.strong_crop + (1 - cfg.strong_crop) * _draw(torch.rand, n, g=g, to=x))
     angle = (_draw(torch.rand, n, g=g, to=x) * 2 - 1) * math.radians(cfg.strong_rotate_deg)
     move = (_draw(torch.rand, n, 2, g=g, to=x) * 2 - 1) * (1 - scale).unsqueeze(1) + (
-        _draw(torch.rand, n, 2, g=g, to=x) * 2 - 1) * cfg.strong_translate * 2
+        _draw(torch.rand, n, 2, g=g, to=x) * 2 - 1
+    ) * cfg.strong_translate * 2
     theta = torch.zeros(n, 2, 3, device=x.device)
     theta[:, 0, 0] = scale * torch.cos(angle)
     theta[:, 0, 1] = -scale * torch.sin(angle)
@@ -87,7 +90,7 @@ def strong_view(images: torch.Tensor, cfg: ViewConfig, g: torch.Generator, next_
     x = _affine(x, theta)
 
     def factor(strength: float) -> torch.Tensor:
-        return (1 + (_draw(torch.rand, n, 1, 1, 1, g=g, to=x) * 2 - 1) * strength)
+        return 1 + (_draw(torch.rand, n, 1, 1, 1, g=g, to=x) * 2 - 1) * strength
 
     if cfg.strong_brightness:
         x = x * factor(cfg.strong_brightness)
@@ -130,8 +133,10 @@ def cat_observations(a: dict, b: dict) -> dict:
 
 def take(batch: dict, keep: torch.Tensor) -> dict:
     """The rows of a batch where ``keep`` (B,) is True, every tensor with the batch first."""
-    return {k: v[keep] if torch.is_tensor(v) and v.dim() >= 1 and v.shape[0] == keep.shape[0] else v
-            for k, v in batch.items()}
+    return {
+        k: v[keep] if torch.is_tensor(v) and v.dim() >= 1 and v.shape[0] == keep.shape[0] else v
+        for k, v in batch.items()
+    }
 
 
 def cat_batches(a: dict, b: dict) -> dict:

@@ -1,4 +1,5 @@
 """Zero-shot: the pretrained backbone, evaluated on the target tasks without adaptation."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

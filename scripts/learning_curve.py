@@ -7,11 +7,11 @@ labelled by what differs between them (label ratio, demos per task, steps, any `
 
 Run: .venv/bin/python scripts/learning_curve.py SUITE [--out docs/learning/SUITE.png]
 """
+
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
-
 
 # Run parameters that are bookkeeping, not settings: never used to tell runs apart.
 _BOOKKEEPING = ("protocol.", "model.", "data.demo_file", "data.train_tasks", "eval.tasks", "peft.selected_layers")
@@ -54,8 +54,17 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     varying = _varying(runs)
     common = {k: v for k, v in _settings(runs[0]).items() if k not in varying}
-    shown = ("method.name", "backbone.name", "data.label_ratio", "data.demos_per_task", "train.steps",
-             "train.schedule", "suite.cameras", "suite.arrangements", "eval.split")
+    shown = (
+        "method.name",
+        "backbone.name",
+        "data.label_ratio",
+        "data.demos_per_task",
+        "train.steps",
+        "train.schedule",
+        "suite.cameras",
+        "suite.arrangements",
+        "eval.split",
+    )
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 5.2))
     fig.suptitle(f"{args.suite}; all runs: " + ", ".join(f"{k}={common[k]}" for k in shown if k in common), fontsize=8)
     lines = []
@@ -73,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     for run in runs:
         p = run.data.params
         by_regime.setdefault(_label(run, others), []).append(
-            (int(p.get("data.demos_per_task", 0)), run.data.metrics.get("success_mean", 0.0)))
+            (int(p.get("data.demos_per_task", 0)), run.data.metrics.get("success_mean", 0.0))
+        )
     for key, pts in sorted(by_regime.items()):
         pts.sort()
         ax2.plot([d for d, _ in pts], [100 * v for _, v in pts], marker="s", label=key)

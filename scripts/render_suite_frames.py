@@ -2,6 +2,7 @@
 
 Run: MUJOCO_GL=egl .venv/bin/python scripts/render_suite_frames.py [size]
 """
+
 from __future__ import annotations
 
 import sys
@@ -44,7 +45,7 @@ def mosaic(frames: dict[str, np.ndarray], size: int, per_row: int = 5) -> np.nda
         tiles.append(np.array(canvas))
     while len(tiles) % per_row:
         tiles.append(np.full_like(tiles[0], 255))
-    return np.concatenate([np.concatenate(tiles[i:i + per_row], 1) for i in range(0, len(tiles), per_row)], 0)
+    return np.concatenate([np.concatenate(tiles[i : i + per_row], 1) for i in range(0, len(tiles), per_row)], 0)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
 """The suite contract: tasks, environments, experts. Suites know nothing about models."""
+
 from __future__ import annotations
 
 import hashlib
@@ -49,7 +50,7 @@ class ActionMap:
     signs: tuple[float, ...]
 
     @classmethod
-    def identity(cls, dim: int) -> "ActionMap":
+    def identity(cls, dim: int) -> ActionMap:
         return cls(tuple(range(dim)), (1.0,) * dim)
 
     @property
@@ -163,7 +164,7 @@ class Suite(ABC):
         """Tasks the ``unseen-task`` variant keeps out of training and evaluates: the last quarter
         (at least one), so each held-out instruction recombines words the training tasks use."""
         tasks = self.tasks()
-        return tasks[len(tasks) - max(1, len(tasks) // 4):]
+        return tasks[len(tasks) - max(1, len(tasks) // 4) :]
 
     def all_instructions(self) -> tuple[str, ...]:
         """Every instruction a policy of this suite may see: targets first, then sources."""
@@ -192,7 +193,9 @@ class Suite(ABC):
                 return t
         from harness.errors import UsageError
 
-        raise UsageError(f"unknown task {task_id!r} in suite {self.name}; valid: {', '.join(t.id for t in self.tasks())}")
+        raise UsageError(
+            f"unknown task {task_id!r} in suite {self.name}; valid: {', '.join(t.id for t in self.tasks())}"
+        )
 
     def protocol(self) -> dict[str, Any]:
         """Protocol constants recorded with every result."""

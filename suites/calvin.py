@@ -14,6 +14,7 @@ of sub-tasks the scripted expert can do (put a cube on a plate, stack a cube on 
 - Demonstrations are the expert's chains cut into one trajectory per sub-task, each with that
   sub-task's instruction (CALVIN's language-annotated windows).
 """
+
 from __future__ import annotations
 
 import itertools
@@ -27,7 +28,9 @@ from suites.libero import _LiberoSuite, _obj
 CUBES = ("red", "green", "blue")
 PLATES = ("yellow", "pink")
 CHAIN_LENGTH = 5
-SUBTASK_STEPS = 200  # steps a sub-task may take (the funnel expert needs 90-130, its retreat from the last one included)
+SUBTASK_STEPS = (
+    200  # steps a sub-task may take (the funnel expert needs 90-130, its retreat from the last one included)
+)
 
 
 def _scene() -> list[dict]:
@@ -38,10 +41,15 @@ def _scene() -> list[dict]:
 
 def subtask_pool() -> list[dict]:
     """Every sub-task: put a cube on a plate, stack a cube on another (instruction and goal)."""
-    pool = [{"instruction": f"put the {c} cube on the {p} plate", "goal": ("on", f"{c}_cube", f"{p}_plate")}
-            for c in CUBES for p in PLATES]
-    pool += [{"instruction": f"stack the {a} cube on the {b} cube", "goal": ("on", f"{a}_cube", f"{b}_cube")}
-             for a, b in itertools.permutations(CUBES, 2)]
+    pool = [
+        {"instruction": f"put the {c} cube on the {p} plate", "goal": ("on", f"{c}_cube", f"{p}_plate")}
+        for c in CUBES
+        for p in PLATES
+    ]
+    pool += [
+        {"instruction": f"stack the {a} cube on the {b} cube", "goal": ("on", f"{a}_cube", f"{b}_cube")}
+        for a, b in itertools.permutations(CUBES, 2)
+    ]
     return pool
 
 
@@ -81,21 +89,37 @@ class CalvinStyle(_LiberoSuite):
     n_chains = 6
     # libero-spatial's recipe (the same robot, objects and expert); 10 chains per task are 50
     # sub-task demonstrations each.
-    defaults = {"train.steps": 6000, "train.schedule": "cosine", "data.demos_per_task": 10,
-                "suite.expert": "funnel", "suite.object_yaw": 0.0}
+    defaults = {
+        "train.steps": 6000,
+        "train.schedule": "cosine",
+        "data.demos_per_task": 10,
+        "suite.expert": "funnel",
+        "suite.object_yaw": 0.0,
+    }
 
     def _chain_task(self, k: int, chain: list[dict]) -> Task:
         instruction = "; then ".join(s["instruction"] for s in chain)
-        return Task(f"chain-{k}", instruction, self.max_steps,
-                    {"scene": _scene(), "chain": chain, "subtask_steps": SUBTASK_STEPS},
-                    subtasks=tuple(s["instruction"] for s in chain))
+        return Task(
+            f"chain-{k}",
+            instruction,
+            self.max_steps,
+            {"scene": _scene(), "chain": chain, "subtask_steps": SUBTASK_STEPS},
+            subtasks=tuple(s["instruction"] for s in chain),
+        )
 
     def tasks(self) -> list[Task]:
         return [self._chain_task(k, c) for k, c in enumerate(sample_chains(self.n_chains))]
 
     def source_tasks(self) -> list[Task]:
-        return [Task("single-" + s["instruction"].replace(" the ", " ").replace(" ", "-"), s["instruction"],
-                     SUBTASK_STEPS, {"scene": _scene(), "goals": [s["goal"]]}) for s in subtask_pool()]
+        return [
+            Task(
+                "single-" + s["instruction"].replace(" the ", " ").replace(" ", "-"),
+                s["instruction"],
+                SUBTASK_STEPS,
+                {"scene": _scene(), "goals": [s["goal"]]},
+            )
+            for s in subtask_pool()
+        ]
 
     def all_instructions(self) -> tuple[str, ...]:
         subs = [s["instruction"] for s in subtask_pool()]
@@ -110,6 +134,13 @@ class CalvinStyle(_LiberoSuite):
         for k, sub in enumerate(task.params["chain"]):
             idx = np.flatnonzero(done == k)
             if len(idx):
-                out.append((sub["instruction"], {key: ({c: v[idx] for c, v in val.items()} if key == "images" else val[idx])
-                                                 for key, val in traj.items()}))
+                out.append(
+                    (
+                        sub["instruction"],
+                        {
+                            key: ({c: v[idx] for c, v in val.items()} if key == "images" else val[idx])
+                            for key, val in traj.items()
+                        },
+                    )
+                )
         return out

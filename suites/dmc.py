@@ -5,6 +5,7 @@ rather than shimmy's bridge: the harness must place the target per language task
 exact initial states from an index, which the bridged ``dm_env`` interface does not expose.
 Success is the dm_control task's own reward check (finger / mass inside the target).
 """
+
 from __future__ import annotations
 
 import math
@@ -59,7 +60,7 @@ class _DMCEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
     render_mode = "rgb_array"
 
-    def __init__(self, suite: "_DMCSuite", task: Task, image_size: int, variant: str | None = None) -> None:
+    def __init__(self, suite: _DMCSuite, task: Task, image_size: int, variant: str | None = None) -> None:
         ensure_mujoco_gl()
         suite.check_variant(variant)
         self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
@@ -76,10 +77,13 @@ class _DMCEnv(gym.Env):
             model, named = self.physics.model, self.physics.named.model
             ids = lambda names, kind: [model.name2id(n, kind) for n in names]  # noqa: E731
             self.perturb = MujocoVariant(
-                model.ptr, variant, object_geoms=ids(suite.object_geoms, "geom"),
+                model.ptr,
+                variant,
+                object_geoms=ids(suite.object_geoms, "geom"),
                 cameras=ids(self.cameras, "camera"),
                 distractor_geoms=[model.name2id(f"distractor_{i}", "geom") for i in range(suite.distractors)]
-                if variant == "distractor" else [],
+                if variant == "distractor"
+                else [],
                 distractor_region=suite.distractor_region,
             )
             del named
@@ -100,9 +104,7 @@ class _DMCEnv(gym.Env):
         self._held = 0  # consecutive steps the success condition has held
 
     def _obs(self) -> dict[str, Any]:
-        images = {
-            c: self.physics.render(self.image_size, self.image_size, camera_id=c) for c in self.cameras
-        }
+        images = {c: self.physics.render(self.image_size, self.image_size, camera_id=c) for c in self.cameras}
         return {"images": images, "state": self.suite._state(self.physics).astype(np.float32)}
 
     def is_success(self) -> bool:
@@ -179,8 +181,11 @@ class _DMCSuite(Suite):
         return self.rewiring
 
     def protocol(self) -> dict[str, Any]:
-        return {**super().protocol(), "embodiment": self.cfg.embodiment,
-                "rewiring": None if self.rewiring is None else {"perm": self.rewiring.perm, "signs": self.rewiring.signs}}
+        return {
+            **super().protocol(),
+            "embodiment": self.cfg.embodiment,
+            "rewiring": None if self.rewiring is None else {"perm": self.rewiring.perm, "signs": self.rewiring.signs},
+        }
 
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         return _DMCEnv(self, task, image_size, variant)
@@ -221,6 +226,7 @@ class ReacherConfig(DMCConfig):
 
     target_size: float = 0.05
 
+
 _L1, _L2 = 0.12, 0.12  # shoulder->wrist and wrist->finger lengths in reacher.xml
 
 
@@ -242,8 +248,14 @@ class ReacherSuite(_DMCSuite):
         for direction, angles in directions.items():
             for distance, (r0, r1) in self.distances.items():
                 tid = f"{prefix}{direction.replace(' ', '-')}-{distance.split()[0]}"
-                out.append(Task(tid, f"reach the target at the {direction}, {distance}", self.max_steps,
-                                {"angle_deg": angles, "radius": (r0, r1)}))
+                out.append(
+                    Task(
+                        tid,
+                        f"reach the target at the {direction}, {distance}",
+                        self.max_steps,
+                        {"angle_deg": angles, "radius": (r0, r1)},
+                    )
+                )
         return out
 
     def tasks(self) -> list[Task]:
@@ -293,7 +305,7 @@ class ReacherSuite(_DMCSuite):
     def _success(self, physics, dmc_task, task: Task) -> bool:
         return dmc_task.get_reward(physics) >= 1.0
 
-    def expert(self, task: Task) -> "ReacherExpert":
+    def expert(self, task: Task) -> ReacherExpert:
         return ReacherExpert()
 
 
@@ -376,8 +388,12 @@ _POINT_TARGETS = {
 }
 
 
-_SOURCE_POINT_TARGETS = {"top edge": (0.0, 0.2), "bottom edge": (0.0, -0.2), "left edge": (-0.2, 0.0),
-                         "right edge": (0.2, 0.0)}
+_SOURCE_POINT_TARGETS = {
+    "top edge": (0.0, 0.2),
+    "bottom edge": (0.0, -0.2),
+    "left edge": (-0.2, 0.0),
+    "right edge": (0.2, 0.0),
+}
 
 
 @SUITES.register("dmc-point-mass")
@@ -392,15 +408,23 @@ class PointMassSuite(_DMCSuite):
 
     def tasks(self) -> list[Task]:
         return [
-            Task(place.replace(" corner", "").replace(" ", "-"), f"move the ball to the target in the {place}",
-                 self.max_steps, {"target": xy})
+            Task(
+                place.replace(" corner", "").replace(" ", "-"),
+                f"move the ball to the target in the {place}",
+                self.max_steps,
+                {"target": xy},
+            )
             for place, xy in _POINT_TARGETS.items()
         ]
 
     def source_tasks(self) -> list[Task]:
         return [
-            Task(f"source-{place.replace(' ', '-')}", f"move the ball to the target at the {place}",
-                 self.max_steps, {"target": xy})
+            Task(
+                f"source-{place.replace(' ', '-')}",
+                f"move the ball to the target at the {place}",
+                self.max_steps,
+                {"target": xy},
+            )
             for place, xy in _SOURCE_POINT_TARGETS.items()
         ]
 
@@ -436,7 +460,7 @@ class PointMassSuite(_DMCSuite):
     def _success(self, physics, dmc_task, task: Task) -> bool:
         return physics.mass_to_target_dist() <= physics.named.model.geom_size["target", 0]
 
-    def expert(self, task: Task) -> "PointMassExpert":
+    def expert(self, task: Task) -> PointMassExpert:
         return PointMassExpert()
 
 
@@ -459,8 +483,12 @@ class PointMassExpert:
 # ----------------------------------------------------------------------------------------------
 # Cartpole
 _CART_TARGETS = {"far left": -1.0, "left": -0.5, "centre": 0.0, "right": 0.5, "far right": 1.0}
-_SOURCE_CART_TARGETS = {"slightly to the left": -0.25, "slightly to the right": 0.25,
-                        "near the left end": -1.4, "near the right end": 1.4}
+_SOURCE_CART_TARGETS = {
+    "slightly to the left": -0.25,
+    "slightly to the right": 0.25,
+    "near the left end": -1.4,
+    "near the right end": 1.4,
+}
 
 
 @SUITES.register("dmc-cartpole")
@@ -474,8 +502,10 @@ class CartpoleSuite(_DMCSuite):
     success_hold = 25  # dm_control's sparse balance reward, held for a quarter second
 
     def _tasks(self, targets: dict[str, float], prefix: str, template: str) -> list[Task]:
-        return [Task(f"{prefix}{place.replace(' ', '-')}", template.format(place), self.max_steps, {"x": x})
-                for place, x in targets.items()]
+        return [
+            Task(f"{prefix}{place.replace(' ', '-')}", template.format(place), self.max_steps, {"x": x})
+            for place, x in targets.items()
+        ]
 
     def tasks(self) -> list[Task]:
         return self._tasks(_CART_TARGETS, "", "balance the pole with the cart at the {}")
@@ -504,7 +534,9 @@ class CartpoleSuite(_DMCSuite):
 
     def _state(self, physics) -> np.ndarray:
         # Cart position, pole angle as cos/sin, both velocities: where to go must be read from words.
-        return np.concatenate([[physics.cart_position()], physics.named.data.xmat[2, ["zz", "xz"]], physics.data.qvel[:2]])
+        return np.concatenate(
+            [[physics.cart_position()], physics.named.data.xmat[2, ["zz", "xz"]], physics.data.qvel[:2]]
+        )
 
     def _initialize(self, physics, dmc_task, task: Task, rng: np.random.Generator) -> None:
         while True:  # start at least 0.45 m from the target: the cart must travel
@@ -520,7 +552,7 @@ class CartpoleSuite(_DMCSuite):
         cart_ok = abs(physics.cart_position() - task.params["x"]) < 0.25
         return bool(cart_ok and physics.pole_angle_cosine()[0] > 0.995)
 
-    def expert(self, task: Task) -> "CartpoleExpert":
+    def expert(self, task: Task) -> CartpoleExpert:
         return CartpoleExpert(task.params["x"])
 
 
@@ -551,10 +583,10 @@ class CartpoleExpert:
 
 
 def _cartpole_lqr(physics) -> np.ndarray:
+    import copy
+
     import mujoco
     from scipy.linalg import solve_discrete_are
-
-    import copy
 
     model = copy.copy(physics.model.ptr)
     model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER  # finite differences do not support RK4

@@ -4,6 +4,7 @@ Draw order is part of the reproducibility contract: shuffles first (one permutat
 then per object its jitter or its free-spot draws, in scene order, interleaved with whatever the
 caller draws for that object right after (its yaw).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -11,8 +12,9 @@ from typing import Any
 import numpy as np
 
 
-def shuffled_slots(objects: list[dict[str, Any]], shuffle: list[list[str]], rng: np.random.Generator,
-                   arrangements: str = "all") -> dict[str, np.ndarray]:
+def shuffled_slots(
+    objects: list[dict[str, Any]], shuffle: list[list[str]], rng: np.random.Generator, arrangements: str = "all"
+) -> dict[str, np.ndarray]:
     """Each object's slot ``xy``, after the objects of each ``shuffle`` group trade places.
 
     ``arrangements``: "all" draws any permutation of a group; "cyclic" one of its n rotations, so a
@@ -35,8 +37,15 @@ def shuffled_slots(objects: list[dict[str, Any]], shuffle: list[list[str]], rng:
 ARRANGEMENTS = ("all", "cyclic", "fixed")
 
 
-def place(name: str, slots: dict[str, np.ndarray], rng: np.random.Generator, jitter: float,
-          region: tuple[list[float], list[float]], taken: list[np.ndarray], gap: float) -> np.ndarray:
+def place(
+    name: str,
+    slots: dict[str, np.ndarray],
+    rng: np.random.Generator,
+    jitter: float,
+    region: tuple[list[float], list[float]],
+    taken: list[np.ndarray],
+    gap: float,
+) -> np.ndarray:
     """The xy of one object: its slot plus jitter, or (an object without a slot, a distractor) a
     spot in ``region`` at least ``gap`` from everything in ``taken``. Appends it to ``taken``."""
     if name in slots:

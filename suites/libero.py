@@ -13,6 +13,7 @@ Places are named as the agent-view camera sees the table ("left" is the image's 
 "front" is nearer the camera, the "back" nearer the robot). Task specs here are plain data;
 the simulator side lives in :mod:`suites.robosuite_sim` and is imported only to make envs.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -23,7 +24,6 @@ import gymnasium as gym
 from harness.registry import SUITES
 from harness.specs import ActionSpec, ObsSpec, Task
 from suites.base import Suite, SuiteConfig
-
 
 # The colours robosuite_sim.COLOURS defines (kept here as names so no simulator is imported to validate).
 PLATE_COLOURS = ("white", "red", "green", "blue", "yellow", "black", "purple", "orange", "pink", "cyan", "brown")
@@ -43,7 +43,9 @@ class LiberoConfig(SuiteConfig):
     # How the expert moves (see TabletopExpert): "waypoints" stops above each grasp and release
     # point and then goes straight down; "funnel" descends while it closes in.
     expert: str = "waypoints"
-    plate_colour: str = "white"  # a colour of suites.robosuite_sim.COLOURS ("white" on the white table is faint at 64 px)
+    plate_colour: str = (
+        "white"  # a colour of suites.robosuite_sim.COLOURS ("white" on the white table is faint at 64 px)
+    )
 
     def validate(self) -> None:
         from harness.errors import UsageError
@@ -51,9 +53,13 @@ class LiberoConfig(SuiteConfig):
         if self.expert not in ("funnel", "waypoints"):
             raise UsageError(f"suite.expert {self.expert!r} is not an expert approach; valid: funnel, waypoints")
         if self.plate_colour not in PLATE_COLOURS:
-            raise UsageError(f"suite.plate_colour {self.plate_colour!r} is not a colour; valid: {', '.join(PLATE_COLOURS)}")
+            raise UsageError(
+                f"suite.plate_colour {self.plate_colour!r} is not a colour; valid: {', '.join(PLATE_COLOURS)}"
+            )
         if not 0.0 <= self.object_yaw <= 0.785:
-            raise UsageError(f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)")
+            raise UsageError(
+                f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)"
+            )
 
 
 def _obj(name: str, kind: str, xy: tuple[float, float], colour: str = "white", **extra: Any) -> dict[str, Any]:
@@ -125,14 +131,30 @@ class _LiberoSuite(Suite):
         bcyl = _obj("black_cylinder", "cylinder", (0.05, -0.1), "black", size=(0.02, 0.03))
         scene = [yc, pc, oc, self._plate((0.12, 0.1))]
         return [
-            self._task("source-yellow-plate", "put the yellow cube on the plate", scene, [("on", "yellow_cube", "plate")]),
-            self._task("source-purple-plate", "put the purple cube on the plate", scene, [("on", "purple_cube", "plate")]),
-            self._task("source-orange-plate", "put the orange cube on the plate", scene, [("on", "orange_cube", "plate")]),
-            self._task("source-stack-yellow-purple", "stack the yellow cube on the purple cube", scene,
-                       [("on", "yellow_cube", "purple_cube")]),
-            self._task("source-lift-orange", "pick up the orange cube and hold it up", scene, [("lift", "orange_cube")]),
-            self._task("source-lift-cylinder", "pick up the black cylinder and hold it up",
-                       [bcyl, yc, self._plate((0.12, 0.1))], [("lift", "black_cylinder")]),
+            self._task(
+                "source-yellow-plate", "put the yellow cube on the plate", scene, [("on", "yellow_cube", "plate")]
+            ),
+            self._task(
+                "source-purple-plate", "put the purple cube on the plate", scene, [("on", "purple_cube", "plate")]
+            ),
+            self._task(
+                "source-orange-plate", "put the orange cube on the plate", scene, [("on", "orange_cube", "plate")]
+            ),
+            self._task(
+                "source-stack-yellow-purple",
+                "stack the yellow cube on the purple cube",
+                scene,
+                [("on", "yellow_cube", "purple_cube")],
+            ),
+            self._task(
+                "source-lift-orange", "pick up the orange cube and hold it up", scene, [("lift", "orange_cube")]
+            ),
+            self._task(
+                "source-lift-cylinder",
+                "pick up the black cylinder and hold it up",
+                [bcyl, yc, self._plate((0.12, 0.1))],
+                [("lift", "black_cylinder")],
+            ),
         ]
 
 
@@ -147,8 +169,14 @@ class LiberoSpatial(_LiberoSuite):
     """
 
     default_max_steps = 160
-    defaults = {"train.steps": 6000, "train.schedule": "cosine", "data.demos_per_task": 20,
-                "suite.expert": "funnel", "suite.plate_colour": "brown", "suite.object_yaw": 0.0}
+    defaults = {
+        "train.steps": 6000,
+        "train.schedule": "cosine",
+        "data.demos_per_task": 20,
+        "suite.expert": "funnel",
+        "suite.plate_colour": "brown",
+        "suite.object_yaw": 0.0,
+    }
 
     def tasks(self) -> list[Task]:
         def two(a: tuple, b: tuple, plate: tuple) -> list[dict]:
@@ -193,8 +221,14 @@ class LiberoObject(_LiberoSuite):
         scene.append(self._plate((0.12, -0.03)))
         shuffle = [list(_OBJECTS)]  # which object stands where changes with the initial state
         return [
-            self._task(n.replace("_", "-"), f"pick up {phrase} and place it on the plate", scene,
-                       [("on", n, "plate")], shuffle=shuffle, jitter=0.015)
+            self._task(
+                n.replace("_", "-"),
+                f"pick up {phrase} and place it on the plate",
+                scene,
+                [("on", n, "plate")],
+                shuffle=shuffle,
+                jitter=0.015,
+            )
             for n, (_, _, phrase) in _OBJECTS.items()
         ]
 
@@ -214,10 +248,15 @@ class LiberoGoal(_LiberoSuite):
         return [
             self._task("red-on-plate", "put the red cube on the plate", scene, [("on", "red_cube", "plate")]),
             self._task("green-on-plate", "put the green cube on the plate", scene, [("on", "green_cube", "plate")]),
-            self._task("stack-red-on-green", "stack the red cube on the green cube", scene,
-                       [("on", "red_cube", "green_cube")]),
-            self._task("stack-green-on-blue", "stack the green cube on the blue cube", scene,
-                       [("on", "green_cube", "blue_cube")]),
+            self._task(
+                "stack-red-on-green", "stack the red cube on the green cube", scene, [("on", "red_cube", "green_cube")]
+            ),
+            self._task(
+                "stack-green-on-blue",
+                "stack the green cube on the blue cube",
+                scene,
+                [("on", "green_cube", "blue_cube")],
+            ),
             self._task("lift-blue", "pick up the blue cube and hold it up", scene, [("lift", "blue_cube")]),
         ]
 
@@ -232,18 +271,34 @@ class LiberoLong(_LiberoSuite):
     def tasks(self) -> list[Task]:
         scene = [*_cubes("red", "green", "blue"), self._plate((0.1, 0.1))]
         return [
-            self._task("red-plate-green-on-red", "put the red cube on the plate and then stack the green cube on it",
-                       scene, [("on", "red_cube", "plate"), ("on", "green_cube", "red_cube")]),
-            self._task("blue-plate-red-on-green",
-                       "put the blue cube on the plate and then stack the red cube on the green cube",
-                       scene, [("on", "blue_cube", "plate"), ("on", "red_cube", "green_cube")]),
-            self._task("green-plate-blue-on-red",
-                       "put the green cube on the plate and then stack the blue cube on the red cube",
-                       scene, [("on", "green_cube", "plate"), ("on", "blue_cube", "red_cube")]),
-            self._task("tower-red-green-blue",
-                       "stack the red cube on the green cube and then the blue cube on the red cube",
-                       scene, [("on", "red_cube", "green_cube"), ("on", "blue_cube", "red_cube")]),
-            self._task("green-on-blue-red-plate",
-                       "stack the green cube on the blue cube and then put the red cube on the plate",
-                       scene, [("on", "green_cube", "blue_cube"), ("on", "red_cube", "plate")]),
+            self._task(
+                "red-plate-green-on-red",
+                "put the red cube on the plate and then stack the green cube on it",
+                scene,
+                [("on", "red_cube", "plate"), ("on", "green_cube", "red_cube")],
+            ),
+            self._task(
+                "blue-plate-red-on-green",
+                "put the blue cube on the plate and then stack the red cube on the green cube",
+                scene,
+                [("on", "blue_cube", "plate"), ("on", "red_cube", "green_cube")],
+            ),
+            self._task(
+                "green-plate-blue-on-red",
+                "put the green cube on the plate and then stack the blue cube on the red cube",
+                scene,
+                [("on", "green_cube", "plate"), ("on", "blue_cube", "red_cube")],
+            ),
+            self._task(
+                "tower-red-green-blue",
+                "stack the red cube on the green cube and then the blue cube on the red cube",
+                scene,
+                [("on", "red_cube", "green_cube"), ("on", "blue_cube", "red_cube")],
+            ),
+            self._task(
+                "green-on-blue-red-plate",
+                "stack the green cube on the blue cube and then put the red cube on the plate",
+                scene,
+                [("on", "green_cube", "blue_cube"), ("on", "red_cube", "plate")],
+            ),
         ]

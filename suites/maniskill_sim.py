@@ -6,6 +6,7 @@ table (ManiSkill's TableSceneBuilder), coloured cubes and cylinders, and a two-d
 of boxes as a SAPIEN articulation with prismatic joints. Physics runs on the CPU backend; images
 render through Mesa's lavapipe Vulkan driver (see :func:`ensure_vulkan`).
 """
+
 from __future__ import annotations
 
 import math
@@ -27,7 +28,10 @@ def ensure_vulkan() -> None:
     """Select the project's lavapipe ICD when the user chose none (SAPIEN needs Vulkan even on a CPU)."""
     if os.environ.get("VK_ICD_FILENAMES"):
         return
-    candidates = [Path(sys.prefix) / "lavapipe" / "lvp_icd.json", Path(__file__).resolve().parent.parent / ".venv" / "lavapipe" / "lvp_icd.json"]
+    candidates = [
+        Path(sys.prefix) / "lavapipe" / "lvp_icd.json",
+        Path(__file__).resolve().parent.parent / ".venv" / "lavapipe" / "lvp_icd.json",
+    ]
     for icd in candidates:
         if icd.exists():
             os.environ["VK_ICD_FILENAMES"] = str(icd)
@@ -118,10 +122,13 @@ def _build_cabinet(scene, name: str):
         drawer.add_box_visual(sapien.Pose([kx, 0, 0]), [0.012, 0.012, 0.015], material=knob)
         drawer.set_joint_name(f"{side}_joint")
         drawer.set_joint_properties(
-            type="prismatic", limits=[[0.0, DRAWER_TRAVEL]],
+            type="prismatic",
+            limits=[[0.0, DRAWER_TRAVEL]],
             # Turned half a circle about z: the joint's +x (opening) points at the robot (-x).
-            pose_in_parent=sapien.Pose([0, y, DRAWER_Z], [0, 0, 0, 1]), pose_in_child=sapien.Pose(q=[0, 0, 0, 1]),
-            friction=0.05, damping=5.0,
+            pose_in_parent=sapien.Pose([0, y, DRAWER_Z], [0, 0, 0, 1]),
+            pose_in_child=sapien.Pose(q=[0, 0, 0, 1]),
+            friction=0.05,
+            damping=5.0,
         )
     return b.build(name, fix_root_link=True)
 
@@ -141,8 +148,14 @@ class SimplerSceneEnv(BaseEnv):
 
     SUPPORTED_ROBOTS = ["panda"]
 
-    def __init__(self, *args, scene_spec: dict[str, Any], camera_size: int = 64,
-                 cameras: tuple[str, ...] = ("base_camera",), **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *args,
+        scene_spec: dict[str, Any],
+        camera_size: int = 64,
+        cameras: tuple[str, ...] = ("base_camera",),
+        **kwargs: Any,
+    ) -> None:
         self.spec = scene_spec
         self.camera_size = camera_size
         unknown = set(cameras) - set(CAMERAS)
@@ -159,9 +172,18 @@ class SimplerSceneEnv(BaseEnv):
         out = [CameraConfig("base_camera", pose, self.camera_size, self.camera_size, np.pi / 3.2, 0.01, 100)]
         if "hand_camera" in self.camera_names:
             # Where panda_wristcam's RealSense sits on the hand, looking along the fingers.
-            out.append(CameraConfig("hand_camera", sapien.Pose(HAND_CAMERA_P, HAND_CAMERA_Q), self.camera_size,
-                                    self.camera_size, np.pi / 2, 0.01, 100,
-                                    mount=self.agent.robot.links_map["panda_hand"]))
+            out.append(
+                CameraConfig(
+                    "hand_camera",
+                    sapien.Pose(HAND_CAMERA_P, HAND_CAMERA_Q),
+                    self.camera_size,
+                    self.camera_size,
+                    np.pi / 2,
+                    0.01,
+                    100,
+                    mount=self.agent.robot.links_map["panda_hand"],
+                )
+            )
         return [c for c in out if c.uid in self.camera_names]
 
     @property
@@ -177,8 +199,11 @@ class SimplerSceneEnv(BaseEnv):
         # Kept for the lighting variant, which rescales them per episode.
         self.lights = [
             (comp, np.array(comp.color, np.float64))
-            for sub in self.scene.sub_scenes for e in sub.entities if e.name == "directional_light"
-            for comp in [e.find_component_by_type(sapien.render.RenderDirectionalLightComponent)] if comp is not None
+            for sub in self.scene.sub_scenes
+            for e in sub.entities
+            if e.name == "directional_light"
+            for comp in [e.find_component_by_type(sapien.render.RenderDirectionalLightComponent)]
+            if comp is not None
         ]
 
     def _materials(self, name: str) -> list:
@@ -226,15 +251,22 @@ class SimplerSceneEnv(BaseEnv):
             colour = COLOURS[o["colour"]]
             if o["kind"] == "cube":
                 hs = o.get("size", 0.02)
-                actor = actors.build_cube(self.scene, half_size=hs, color=colour, name=o["name"],
-                                          initial_pose=sapien.Pose(p=[0, 0, hs]))
+                actor = actors.build_cube(
+                    self.scene, half_size=hs, color=colour, name=o["name"], initial_pose=sapien.Pose(p=[0, 0, hs])
+                )
                 self.half_height[o["name"]] = hs
                 self.grasp_width[o["name"]] = 2 * hs
             elif o["kind"] == "cylinder":
                 r, hl = o.get("size", (0.018, 0.035))
                 # ManiSkill's cylinder axis is x: stand it up with a quarter turn about y.
-                actor = actors.build_cylinder(self.scene, radius=r, half_length=hl, color=colour, name=o["name"],
-                                              initial_pose=sapien.Pose(p=[0, 0, hl], q=[0.7071068, 0, 0.7071068, 0]))
+                actor = actors.build_cylinder(
+                    self.scene,
+                    radius=r,
+                    half_length=hl,
+                    color=colour,
+                    name=o["name"],
+                    initial_pose=sapien.Pose(p=[0, 0, hl], q=[0.7071068, 0, 0.7071068, 0]),
+                )
                 self.half_height[o["name"]] = hl
                 self.grasp_width[o["name"]] = 2 * r
             else:
@@ -317,13 +349,19 @@ class ManiSkillTaskEnv(gym.Env):
         self.cameras = suite.cameras()
         self.max_episode_steps = task.max_episode_steps
         objects = [*task.params["objects"], *(DISTRACTORS if variant == "distractor" else [])]
-        spec = {"objects": objects, "goals": task.params["goals"],
-                "cabinet": task.params.get("cabinet", False)}
+        spec = {"objects": objects, "goals": task.params["goals"], "cabinet": task.params.get("cabinet", False)}
         if "camera" in task.params:
             spec["camera"] = task.params["camera"]
         self.ms = SimplerSceneEnv(
-            scene_spec=spec, camera_size=image_size, cameras=self.cameras, obs_mode="rgb", control_mode="pd_ee_delta_pose",
-            sim_backend="physx_cpu", render_backend="sapien_cpu", num_envs=1, render_mode=None,
+            scene_spec=spec,
+            camera_size=image_size,
+            cameras=self.cameras,
+            obs_mode="rgb",
+            control_mode="pd_ee_delta_pose",
+            sim_backend="physx_cpu",
+            render_backend="sapien_cpu",
+            num_envs=1,
+            render_mode=None,
         )
         self.observation_space = gym.spaces.Dict(
             {
@@ -381,7 +419,13 @@ class ManiSkillTaskEnv(gym.Env):
         self._t += 1
         success = bool(info["success"][0])
         truncated = self._t >= self.max_episode_steps and not success
-        return self._obs(raw), float(success), success, truncated, {"is_success": success, "instruction": self.instruction}
+        return (
+            self._obs(raw),
+            float(success),
+            success,
+            truncated,
+            {"is_success": success, "instruction": self.instruction},
+        )
 
     def close(self) -> None:
         ms = getattr(self, "ms", None)
@@ -435,8 +479,11 @@ class SimplerExpert:
         target, grip, until, value = plan[self.phase]
         action, dist = self._towards(genv, target, grip)
         width = float(np.sum(obs["state"][-2:]))  # the two finger joints: the gripper's opening
-        done = (until == "reach" and dist < value) or (until == "closed" and width <= value) or (
-            until == "opened" and width >= value)
+        done = (
+            (until == "reach" and dist < value)
+            or (until == "closed" and width <= value)
+            or (until == "opened" and width >= value)
+        )
         if done or self.count > self.patience:
             i = order.index(self.phase)
             if i + 1 < len(order):
@@ -464,12 +511,14 @@ class SimplerExpert:
                 side = np.sign(self.grasp_xy[0] - b[0]) or -1.0
                 self.dest = b[:2] + np.array([0.05 * side, 0.0])  # fixed once carrying starts
             dest, h = self.dest, ms.half_height[a]
-            plan.update({
-                "carry": (np.array([*dest, 0.16]), -1.0, "reach", 0.015),
-                "lower": (np.array([*dest, h + 0.006]), -1.0, "reach", 0.008),
-                "open": (np.array([*dest, h + 0.006]), 1.0, "opened", self.open_width),
-                "retreat": (np.array([*dest, 0.16]), 1.0, "end", None),
-            })
+            plan.update(
+                {
+                    "carry": (np.array([*dest, 0.16]), -1.0, "reach", 0.015),
+                    "lower": (np.array([*dest, h + 0.006]), -1.0, "reach", 0.008),
+                    "open": (np.array([*dest, h + 0.006]), 1.0, "opened", self.open_width),
+                    "retreat": (np.array([*dest, 0.16]), 1.0, "end", None),
+                }
+            )
         else:
             plan["hold"] = (np.array([*self.grasp_xy, 0.16]), -1.0, "end", None)
         return plan

@@ -1,4 +1,5 @@
 """Rendering set-up shared by the MuJoCo-based suites (dm-control, robosuite)."""
+
 from __future__ import annotations
 
 import os

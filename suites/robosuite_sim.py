@@ -5,6 +5,7 @@ Imported only when an env is made (robosuite is slow to import). The env is a ro
 whose objects, initial layout and goal come from the harness's task spec; a thin gymnasium
 wrapper adds the suite contract (init index, instruction, ``is_success``).
 """
+
 from __future__ import annotations
 
 import logging
@@ -15,8 +16,8 @@ import gymnasium as gym
 import numpy as np
 
 from suites.base import episode_seed, rate_limited
-from suites.rendering import ensure_mujoco_gl
 from suites.layout import gripper_orientation, place, shuffled_slots
+from suites.rendering import ensure_mujoco_gl
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
 ensure_mujoco_gl()
@@ -24,17 +25,9 @@ ensure_mujoco_gl()
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 
 import mujoco  # noqa: E402
-import robosuite  # noqa: E402
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
 from robosuite.models.arenas import TableArena  # noqa: E402
-from robosuite.models.objects import (  # noqa: E402
-    BoxObject,
-    BreadObject,
-    CanObject,
-    CylinderObject,
-    LemonObject,
-    MilkObject,
-)
+from robosuite.models.objects import BoxObject, BreadObject, CanObject, CylinderObject, LemonObject, MilkObject  # noqa: E402
 from robosuite.models.tasks import ManipulationTask  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
@@ -233,9 +226,16 @@ class RobosuiteTaskEnv(gym.Env):
         geoms = lambda obj: [sim.model.geom_name2id(g) for g in [*obj.contact_geoms, *obj.visual_geoms]]  # noqa: E731
         task_objects = task.params["scene"]
         shaded = [g for o in task_objects for g in geoms(self.rs.objects[o["name"]])]
-        resizable = [g for o in task_objects if o["kind"] in ("cube", "cylinder") for g in geoms(self.rs.objects[o["name"]])]
-        return MujocoVariant(sim.model._model, self.variant, object_geoms=shaded, resizable_geoms=resizable,
-                             cameras=[sim.model.camera_name2id(c) for c in self.cameras])
+        resizable = [
+            g for o in task_objects if o["kind"] in ("cube", "cylinder") for g in geoms(self.rs.objects[o["name"]])
+        ]
+        return MujocoVariant(
+            sim.model._model,
+            self.variant,
+            object_geoms=shaded,
+            resizable_geoms=resizable,
+            cameras=[sim.model.camera_name2id(c) for c in self.cameras],
+        )
 
     def _make_current(self) -> None:
         # robosuite renders into whichever GL context is current; with several envs in a process
@@ -282,8 +282,12 @@ class RobosuiteTaskEnv(gym.Env):
         self._t = self._sub_t = self.completed = 0
         self._set_instruction()
         self._velocity, self._last_pos = np.zeros(3), np.array(raw["robot0_eef_pos"], np.float64)
-        return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s,
-                                "completed": self.completed}
+        return self._obs(raw), {
+            "is_success": self.is_success(),
+            "instruction": self.instruction,
+            "init_seed": s,
+            "completed": self.completed,
+        }
 
     def _set_instruction(self) -> None:
         if self.chain:  # CALVIN's protocol: the instruction of the sub-task in progress
@@ -318,8 +322,13 @@ class RobosuiteTaskEnv(gym.Env):
         # A chain ends at the first sub-task that runs out of its steps (CALVIN); any episode at its limit.
         out_of_steps = self.chain and self._sub_t >= self.task.params["subtask_steps"]
         truncated = (self._t >= self.max_episode_steps or bool(out_of_steps)) and not success
-        return self._obs(raw), float(success), success, truncated, {
-            "is_success": success, "instruction": self.instruction, "completed": self.completed}
+        return (
+            self._obs(raw),
+            float(success),
+            success,
+            truncated,
+            {"is_success": success, "instruction": self.instruction, "completed": self.completed},
+        )
 
     def render(self) -> np.ndarray:
         return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs else None
@@ -393,7 +402,11 @@ class TabletopExpert:
             return self._funnel(eef, np.array([p[0], p[1], grasp_z]), 0.12), -1.0
         if self.phase in ("above", "down", "close"):
             xy = self.grasp_xy if self.phase != "above" else p[:2]
-            z = {"above": p[2] + 0.12, "down": grasp_z, "close": self.grasp_z if self.approach == "funnel" else grasp_z}[self.phase]
+            z = {
+                "above": p[2] + 0.12,
+                "down": grasp_z,
+                "close": self.grasp_z if self.approach == "funnel" else grasp_z,
+            }[self.phase]
             return np.array([xy[0], xy[1], z]), (-1.0 if self.phase != "close" else 1.0)
         if self.phase == "lift":
             return np.array([self.grasp_xy[0], self.grasp_xy[1], TABLE_TOP_Z + 0.2]), 1.0
@@ -449,8 +462,9 @@ class TabletopExpert:
             done = width >= self.open_width or self.count > self.grip_patience
         else:  # a stuck waypoint moves on after 80 steps; the demo is discarded if the task fails
             # A reach closes only centred on the object (an off-centre grasp drops it on the diagonal lift).
-            aligned = self.phase != "reach" or (float(np.linalg.norm(rot_err)) < 0.05
-                                                and float(np.linalg.norm(err[:2])) < self.grasp_xy_tol)
+            aligned = self.phase != "reach" or (
+                float(np.linalg.norm(rot_err)) < 0.05 and float(np.linalg.norm(err[:2])) < self.grasp_xy_tol
+            )
             done = bool(np.linalg.norm(err) < tol) and aligned or self.count > 80
         if done:
             self._advance(rs, goal, eef)

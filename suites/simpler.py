@@ -7,6 +7,7 @@ cube near the blue cube"), **drawer** (open or close the left or right drawer of
 from boxes). Instructions come from the task parameters. SIMPLER's visual-matching idea becomes
 the suites' robustness variants. Places are named as the camera sees the table.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -37,7 +38,9 @@ class SimplerConfig(SuiteConfig):
         if self.arrangements not in ARRANGEMENTS:
             raise UsageError(f"unknown suite.arrangements {self.arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
         if not 0.0 <= self.object_yaw <= 0.785:
-            raise UsageError(f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)")
+            raise UsageError(
+                f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)"
+            )
 
 
 def _obj(name: str, kind: str, colour: str, xy: tuple[float, float]) -> dict[str, Any]:
@@ -87,14 +90,23 @@ class _SimplerSuite(Suite):
 
     def source_tasks(self) -> list[Task]:
         # Shared by the three suites: the same skills on colours no target task uses.
-        objs = [_obj("orange_cube", "cube", "orange", (-0.05, -0.12)), _obj("purple_cube", "cube", "purple", (-0.05, 0.12)),
-                _obj("orange_cylinder", "cylinder", "orange", (0.08, 0.0))]
+        objs = [
+            _obj("orange_cube", "cube", "orange", (-0.05, -0.12)),
+            _obj("purple_cube", "cube", "purple", (-0.05, 0.12)),
+            _obj("orange_cylinder", "cylinder", "orange", (0.08, 0.0)),
+        ]
         return [
             self._task("source-pick-orange-cube", "pick up the orange cube", objs, [("lift", "orange_cube")]),
             self._task("source-pick-purple-cube", "pick up the purple cube", objs, [("lift", "purple_cube")]),
-            self._task("source-pick-orange-cylinder", "pick up the orange cylinder", objs, [("lift", "orange_cylinder")]),
-            self._task("source-move-orange-purple", "move the orange cube near the purple cube", objs,
-                       [("near", "orange_cube", "purple_cube")]),
+            self._task(
+                "source-pick-orange-cylinder", "pick up the orange cylinder", objs, [("lift", "orange_cylinder")]
+            ),
+            self._task(
+                "source-move-orange-purple",
+                "move the orange cube near the purple cube",
+                objs,
+                [("near", "orange_cube", "purple_cube")],
+            ),
         ]
 
 
@@ -118,14 +130,26 @@ class SimplerPick(_SimplerSuite):
     """
 
     default_max_steps = 70
-    defaults = {"train.steps": 3000, "train.schedule": "cosine", "data.demos_per_task": 20,
-                "suite.cameras": ("base_camera", "hand_camera"), "suite.arrangements": "fixed", "suite.object_yaw": 0.0}
+    defaults = {
+        "train.steps": 3000,
+        "train.schedule": "cosine",
+        "data.demos_per_task": 20,
+        "suite.cameras": ("base_camera", "hand_camera"),
+        "suite.arrangements": "fixed",
+        "suite.object_yaw": 0.0,
+    }
 
     def tasks(self) -> list[Task]:
         names = [o["name"] for o in _PICK_OBJECTS]
         return [
-            self._task(f"pick-{o['name'].replace('_', '-')}", f"pick up the {o['colour']} {o['kind']}", _PICK_OBJECTS,
-                       [("lift", o["name"])], shuffle=[names], arrangements=self.cfg.arrangements)
+            self._task(
+                f"pick-{o['name'].replace('_', '-')}",
+                f"pick up the {o['colour']} {o['kind']}",
+                _PICK_OBJECTS,
+                [("lift", o["name"])],
+                shuffle=[names],
+                arrangements=self.cfg.arrangements,
+            )
             for o in _PICK_OBJECTS
         ]
 
@@ -137,14 +161,22 @@ class SimplerMove(_SimplerSuite):
     default_max_steps = 110
 
     def tasks(self) -> list[Task]:
-        objs = [_obj("red_cube", "cube", "red", (-0.07, -0.13)), _obj("blue_cube", "cube", "blue", (-0.07, 0.13)),
-                _obj("green_cube", "cube", "green", (0.09, 0.0))]
+        objs = [
+            _obj("red_cube", "cube", "red", (-0.07, -0.13)),
+            _obj("blue_cube", "cube", "blue", (-0.07, 0.13)),
+            _obj("green_cube", "cube", "green", (0.09, 0.0)),
+        ]
         names = [o["name"] for o in objs]
         pairs = [("red", "blue"), ("blue", "green"), ("green", "red"), ("red", "green"), ("blue", "red")]
         return [
-            self._task(f"move-{a}-near-{b}", f"move the {a} cube near the {b} cube", objs,
-                       [("near", f"{a}_cube", f"{b}_cube")], shuffle=[names],
-                       arrangements=self.cfg.arrangements)
+            self._task(
+                f"move-{a}-near-{b}",
+                f"move the {a} cube near the {b} cube",
+                objs,
+                [("near", f"{a}_cube", f"{b}_cube")],
+                shuffle=[names],
+                arrangements=self.cfg.arrangements,
+            )
             for a, b in pairs
         ]
 
@@ -166,7 +198,15 @@ class SimplerDrawer(_SimplerSuite):
             other = "right" if side == "left" else "left"
             for how in ("open", "close"):
                 start = {side: closed if how == "open" else opened, other: closed if how == "close" else opened}
-                out.append(self._task(f"{how}-{side}-drawer", f"{how} the {side} drawer", [],
-                                      [("drawer", side, how)], cabinet=True, start_opening=start,
-                                      camera=_DRAWER_CAMERA))
+                out.append(
+                    self._task(
+                        f"{how}-{side}-drawer",
+                        f"{how} the {side} drawer",
+                        [],
+                        [("drawer", side, how)],
+                        cabinet=True,
+                        start_opening=start,
+                        camera=_DRAWER_CAMERA,
+                    )
+                )
         return out

@@ -7,9 +7,10 @@ check allows, size of the task objects), ``distractor`` (extra objects that play
 task), ``camera`` (a small shift and turn of the policy's cameras). The MuJoCo helpers here act
 on a compiled ``mujoco.MjModel`` and restore its original values before each new draw.
 """
+
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -32,12 +33,14 @@ def _small_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 class MujocoVariant:
@@ -47,9 +50,17 @@ class MujocoVariant:
     change too (never a geom that defines success, such as a target); ``cameras``: camera ids.
     """
 
-    def __init__(self, model, variant: str, *, object_geoms: Iterable[int] = (), resizable_geoms: Iterable[int] = (),
-                 cameras: Iterable[int] = (), distractor_geoms: Iterable[int] = (),
-                 distractor_region: tuple[tuple[float, float], ...] = ((-0.2, 0.2), (-0.2, 0.2), (0.02, 0.02))) -> None:
+    def __init__(
+        self,
+        model,
+        variant: str,
+        *,
+        object_geoms: Iterable[int] = (),
+        resizable_geoms: Iterable[int] = (),
+        cameras: Iterable[int] = (),
+        distractor_geoms: Iterable[int] = (),
+        distractor_region: tuple[tuple[float, float], ...] = ((-0.2, 0.2), (-0.2, 0.2), (0.02, 0.02)),
+    ) -> None:
         if variant not in PERTURBATIONS:
             raise ValueError(f"unknown perturbation {variant!r}; valid: {', '.join(PERTURBATIONS)}")
         self.model, self.variant = model, variant
@@ -57,10 +68,16 @@ class MujocoVariant:
         self.cameras, self.distractors, self.region = list(cameras), list(distractor_geoms), distractor_region
         m = model
         self._orig = {
-            "light_diffuse": m.light_diffuse.copy(), "light_ambient": m.light_ambient.copy(),
-            "head_diffuse": np.array(m.vis.headlight.diffuse), "head_ambient": np.array(m.vis.headlight.ambient),
-            "geom_rgba": m.geom_rgba.copy(), "mat_rgba": m.mat_rgba.copy(), "geom_size": m.geom_size.copy(),
-            "geom_rbound": m.geom_rbound.copy(), "cam_pos": m.cam_pos.copy(), "cam_quat": m.cam_quat.copy(),
+            "light_diffuse": m.light_diffuse.copy(),
+            "light_ambient": m.light_ambient.copy(),
+            "head_diffuse": np.array(m.vis.headlight.diffuse),
+            "head_ambient": np.array(m.vis.headlight.ambient),
+            "geom_rgba": m.geom_rgba.copy(),
+            "mat_rgba": m.mat_rgba.copy(),
+            "geom_size": m.geom_size.copy(),
+            "geom_rbound": m.geom_rbound.copy(),
+            "cam_pos": m.cam_pos.copy(),
+            "cam_quat": m.cam_quat.copy(),
             "geom_pos": m.geom_pos.copy(),
         }
 
@@ -69,7 +86,11 @@ class MujocoVariant:
         m.light_diffuse[:], m.light_ambient[:] = o["light_diffuse"], o["light_ambient"]
         m.vis.headlight.diffuse[:], m.vis.headlight.ambient[:] = o["head_diffuse"], o["head_ambient"]
         m.geom_rgba[:], m.mat_rgba[:], m.geom_size[:], m.geom_rbound[:] = (
-            o["geom_rgba"], o["mat_rgba"], o["geom_size"], o["geom_rbound"])
+            o["geom_rgba"],
+            o["mat_rgba"],
+            o["geom_size"],
+            o["geom_rbound"],
+        )
         m.cam_pos[:], m.cam_quat[:], m.geom_pos[:] = o["cam_pos"], o["cam_quat"], o["geom_pos"]
 
     def apply(self, rng: np.random.Generator) -> dict[str, float]:

@@ -1,4 +1,5 @@
 """Shared fixtures: every test gets its own HARNESS_HOME; smoke demos are generated once and copied in."""
+
 from __future__ import annotations
 
 import os
@@ -89,8 +90,9 @@ def run_cli(*args: str) -> int:
 
 def harness_subprocess(*args: str, env_extra: dict | None = None, **kw) -> subprocess.CompletedProcess:
     env = dict(os.environ, **(env_extra or {}))
-    return subprocess.run([sys.executable, "-m", "harness.cli", *args], capture_output=True, text=True, env=env,
-                          cwd=REPO, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "harness.cli", *args], capture_output=True, text=True, env=env, cwd=REPO, **kw
+    )
 
 
 def tracker():
@@ -118,8 +120,14 @@ def interrupt_cell(home: Path, args: list[str], at_step: int, sig: int, after_s:
     later exists (and ``after_s`` more seconds passed); return its exit code and stderr."""
     import time
 
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=dict(os.environ),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", *args],
+        cwd=REPO,
+        env=dict(os.environ),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 240
     while checkpoint_step(home) < at_step and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)

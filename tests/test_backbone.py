@@ -4,8 +4,11 @@ import torch
 from adapters.openvla import OpenVLABackbone, OpenVLAConfig
 from harness.specs import ActionSpec, ObsSpec, PolicySpec
 
-SPEC = PolicySpec(ObsSpec(("fixed",), 32, 4), ActionSpec(3, (-1.0, -2.0, 0.0), (1.0, 2.0, 5.0)),
-                  ("reach the red target", "reach the blue target"))
+SPEC = PolicySpec(
+    ObsSpec(("fixed",), 32, 4),
+    ActionSpec(3, (-1.0, -2.0, 0.0), (1.0, 2.0, 5.0)),
+    ("reach the red target", "reach the blue target"),
+)
 
 
 def _model(**kw):

@@ -1,5 +1,6 @@
 """A tiny run of every benchmark, so none of them rots (the figures themselves are not checked:
 speed targets live in the benchmarks' own output, not in timed tests)."""
+
 import sys
 from pathlib import Path
 

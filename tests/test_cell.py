@@ -1,10 +1,9 @@
 """End-to-end cells on the real dm-control simulator, logged to a real MLflow store."""
-import json
+
 import signal
 from pathlib import Path
 
 import pytest
-
 from conftest import SMOKE, checkpoint_step, interrupt_cell, run_cli, tracker
 
 pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
@@ -37,8 +36,20 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     t = tracker()
     for r in runs:
         tags, metrics, params = r.data.tags, r.data.metrics, r.data.params
-        for key in ("method", "backbone", "suite", "labels", "seed", "config_hash", "git_commit",
-                    "version.torch", "version.mujoco", "version.robosuite", "version.dm-control", "version.mani-skill"):
+        for key in (
+            "method",
+            "backbone",
+            "suite",
+            "labels",
+            "seed",
+            "config_hash",
+            "git_commit",
+            "version.torch",
+            "version.mujoco",
+            "version.robosuite",
+            "version.dm-control",
+            "version.mani-skill",
+        ):
             assert key in tags, key
         assert tags["suite"] == "dmc-reacher" and tags["labels"] == "ratio=0.5"
         assert params["train.steps"] == "40" and params["backbone.name"] == "openvla"
@@ -65,8 +76,10 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     assert "pseudoaction" in table and "supervised" in table and "dmc-reacher" in table
     assert run_cli("leaderboard", "--format", "csv") == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[0].startswith("method,peft,backbone,suite,variant,eval_split,labels,profile,overrides,config,seeds,"
-                               "success_mean,ci_low,ci_high")
+    assert lines[0].startswith(
+        "method,peft,backbone,suite,variant,eval_split,labels,profile,overrides,config,seeds,"
+        "success_mean,ci_low,ci_high"
+    )
     assert len(lines) == 3
     methods = {line.split(",")[0] for line in lines[1:]}  # plain registered names, the profile a column
     assert methods == {"supervised", "pseudoaction"} and all(line.split(",")[7] == "smoke" for line in lines[1:])
@@ -90,8 +103,18 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
 
 
 def test_killed_cell_resumes_to_the_same_metrics(home):
-    args = ["run", *SMOKE, "--method", "pseudoaction", "--set", "train.steps=240", "--set", "train.checkpoint_every=40",
-            "--set", "eval.episodes_per_task=1"]
+    args = [
+        "run",
+        *SMOKE,
+        "--method",
+        "pseudoaction",
+        "--set",
+        "train.steps=240",
+        "--set",
+        "train.checkpoint_every=40",
+        "--set",
+        "eval.episodes_per_task=1",
+    ]
     code, err = interrupt_cell(home, args, 80, signal.SIGTERM)
     at_kill = checkpoint_step(home)
     assert code == 130, err[-2000:]
@@ -122,10 +145,19 @@ def test_failures_end_failed_and_bad_input_logs_nothing(home, monkeypatch, capsy
     monkeypatch.undo()
     monkeypatch.setenv("HARNESS_HOME", str(home))
 
-    for bad in (["--label-ratio", "0"], ["--label-ratio", "1.5"], ["--shots", "0"], ["--set", "train.steps=-1"],
-                ["--set", "eval.episodes_per_task=0"], ["--set", "nonsense"], ["--shots", "99"],
-                ["--method", "nope"], ["--label-ratio", "0.5", "--shots", "2"], ["--variant", "fog"],
-                ["--set", "data.tasks=nowhere"]):
+    for bad in (
+        ["--label-ratio", "0"],
+        ["--label-ratio", "1.5"],
+        ["--shots", "0"],
+        ["--set", "train.steps=-1"],
+        ["--set", "eval.episodes_per_task=0"],
+        ["--set", "nonsense"],
+        ["--shots", "99"],
+        ["--method", "nope"],
+        ["--label-ratio", "0.5", "--shots", "2"],
+        ["--variant", "fog"],
+        ["--set", "data.tasks=nowhere"],
+    ):
         capsys.readouterr()
         code = run_cli("run", *SMOKE, *bad)
         err = capsys.readouterr().err.strip().splitlines()
@@ -144,8 +176,12 @@ def test_unwritable_data_directory(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.parametrize("method", ["meanteacher", "fixmatch", "semivla", "idm-pseudo", "lam-pseudo", "lara-align"])
 def test_semi_supervised_methods_run_a_smoke_cell(home, method):
-    assert run_cli("run", *SMOKE, "--method", method, "--set", "eval.episodes_per_task=1",
-                   "--set", "eval.videos_per_task=0") == 0
+    assert (
+        run_cli(
+            "run", *SMOKE, "--method", method, "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0"
+        )
+        == 0
+    )
     (run,) = _runs("FINISHED")
     m = run.data.metrics
     assert run.data.tags["method"] == method and 0.0 <= m["success_mean"] <= 1.0
@@ -154,8 +190,15 @@ def test_semi_supervised_methods_run_a_smoke_cell(home, method):
     else:
         assert 0.0 <= m["pseudo/accept_ratio"] <= 1.0 and m["pseudo/action_error"] >= 0.0
     if method == "semivla":
-        for key in ("reliability/vl", "reliability/act", "reliability/temp", "bpa/rho_sem", "bpa/rho_act",
-                    "bpa/deviation", "reliability/action_sensitivity"):
+        for key in (
+            "reliability/vl",
+            "reliability/act",
+            "reliability/temp",
+            "bpa/rho_sem",
+            "bpa/rho_act",
+            "bpa/deviation",
+            "reliability/action_sensitivity",
+        ):
             assert key in m, key
     if method in ("fixmatch", "semivla"):  # they filter by a per-frame score: its selection quality is logged
         for key in ("pseudo/selection_spearman", "pseudo/selection_auroc"):
@@ -165,15 +208,26 @@ def test_semi_supervised_methods_run_a_smoke_cell(home, method):
 
 @pytest.mark.parametrize("backbone", ["openvla-oft", "octo", "pi0", "pi0-fast", "gr00t"])
 def test_every_backbone_runs_a_supervised_smoke_cell(home, backbone):
-    assert run_cli("run", *SMOKE, "--backbone", backbone, "--set", "eval.episodes_per_task=1",
-                   "--set", "eval.videos_per_task=0") == 0
+    assert (
+        run_cli(
+            "run",
+            *SMOKE,
+            "--backbone",
+            backbone,
+            "--set",
+            "eval.episodes_per_task=1",
+            "--set",
+            "eval.videos_per_task=0",
+        )
+        == 0
+    )
     (run,) = _runs("FINISHED")
     assert run.data.tags["backbone"] == backbone and 0.0 <= run.data.metrics["success_mean"] <= 1.0
 
 
 def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys):
-    from harness.tracking import Tracker
     from harness.paths import data_dir
+    from harness.tracking import Tracker
 
     args = ["run", *SMOKE, "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0"]
     assert run_cli(*args, "--method", "zero-shot") == 0
@@ -199,8 +253,10 @@ def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys
 
 @pytest.mark.parametrize("peft", ["linear-probe", "adapter", "lora", "qlora", "selective-lora"])
 def test_every_peft_strategy_runs_a_smoke_cell(home, peft):
-    assert run_cli("run", *SMOKE, "--peft", peft, "--set", "eval.episodes_per_task=1",
-                   "--set", "eval.videos_per_task=0") == 0
+    assert (
+        run_cli("run", *SMOKE, "--peft", peft, "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0")
+        == 0
+    )
     (run,) = _runs("FINISHED")
     m = run.data.metrics
     assert run.data.tags["peft"] == peft and 0 < m["trainable_ratio"] < 1 and m["peak_rss_mb"] > 0
@@ -209,10 +265,27 @@ def test_every_peft_strategy_runs_a_smoke_cell(home, peft):
 
 def test_trunk_options_run_a_smoke_cell_together(home):
     """ImageNet MobileNetV2, MiniLM instructions, a 2-frame window and temporal ensembling, end to end."""
-    assert run_cli("run", *SMOKE, "--backbone", "octo", "--set", "backbone.vision=mobilenet-v2",
-                   "--set", "backbone.language=minilm", "--set", "backbone.obs_window=2",
-                   "--set", "backbone.temporal_ensemble=true", "--set", "eval.episodes_per_task=1",
-                   "--set", "eval.videos_per_task=0") == 0
+    assert (
+        run_cli(
+            "run",
+            *SMOKE,
+            "--backbone",
+            "octo",
+            "--set",
+            "backbone.vision=mobilenet-v2",
+            "--set",
+            "backbone.language=minilm",
+            "--set",
+            "backbone.obs_window=2",
+            "--set",
+            "backbone.temporal_ensemble=true",
+            "--set",
+            "eval.episodes_per_task=1",
+            "--set",
+            "eval.videos_per_task=0",
+        )
+        == 0
+    )
     (run,) = _runs("FINISHED")
     p = run.data.params
     assert (p["backbone.vision"], p["backbone.language"], p["backbone.obs_window"]) == ("mobilenet-v2", "minilm", "2")
@@ -224,13 +297,30 @@ def test_a_calvin_style_smoke_cell_logs_the_average_length(home, capsys):
     # roll the expert 24 more times): the metrics a chain suite adds, and the episodes' counts.
     import csv
 
-    assert run_cli("run", *SMOKE, "--suite", "calvin-style", "--set", "data.tasks=chain-0", "--set", "pretrain.use=false",
-                   "--set", "data.demos_per_task=2", "--set", "eval.videos_per_task=0") == 0
+    assert (
+        run_cli(
+            "run",
+            *SMOKE,
+            "--suite",
+            "calvin-style",
+            "--set",
+            "data.tasks=chain-0",
+            "--set",
+            "pretrain.use=false",
+            "--set",
+            "data.demos_per_task=2",
+            "--set",
+            "eval.videos_per_task=0",
+        )
+        == 0
+    )
     assert "average length" in capsys.readouterr().out
     (run,) = _runs("FINISHED")
     m = run.data.metrics
     assert 0.0 <= m["avg_len"] <= 5.0 and m["avg_len_ci_low"] <= m["avg_len"] <= m["avg_len_ci_high"]
-    assert [m[f"chain_success/{k}"] for k in range(1, 6)] == sorted((m[f"chain_success/{k}"] for k in range(1, 6)), reverse=True)
+    assert [m[f"chain_success/{k}"] for k in range(1, 6)] == sorted(
+        (m[f"chain_success/{k}"] for k in range(1, 6)), reverse=True
+    )
     assert sum(m[f"completed/chain-0/{k}"] for k in range(6)) == m["episodes/chain-0"]
     path = tracker().artifact(run, "episodes.csv", str(home))
     with open(path) as f:

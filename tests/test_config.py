@@ -17,8 +17,10 @@ def test_resolution_order_default_profile_set_flag():
 
 
 def test_flag_beats_set_for_plugin_names_and_values():
-    cfg = resolve(overrides=parse_set(["method.name=supervised", "data.label_ratio=0.3"]),
-                  flags={"method.name": "pseudoaction", "data.label_ratio": 0.1})
+    cfg = resolve(
+        overrides=parse_set(["method.name=supervised", "data.label_ratio=0.3"]),
+        flags={"method.name": "pseudoaction", "data.label_ratio": 0.1},
+    )
     assert cfg.method == "pseudoaction" and cfg.data.label_ratio == 0.1
 
 
@@ -94,8 +96,9 @@ def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretrain
             return []
 
     try:
-        with pytest.raises(UsageError, match="suite test-no-sources defines no source tasks to pretrain on; "
-                                             "set pretrain.use=false"):
+        with pytest.raises(
+            UsageError, match="suite test-no-sources defines no source tasks to pretrain on; set pretrain.use=false"
+        ):
             resolve(flags={"suite.name": "test-no-sources"})
         cfg = resolve(flags={"suite.name": "test-no-sources"}, overrides=parse_set(["pretrain.use=false"]))
         assert cfg.suite == "test-no-sources" and not cfg.pretrain.use
@@ -118,8 +121,11 @@ def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_on
     try:
         assert NoTrunk.supported_peft() == ("full", "linear-probe")
         assert set(BACKBONES.get("openvla").cls.supported_peft()) == set(PEFT.names())
-        with pytest.raises(UsageError, match="peft lora needs a backbone built on the shared trunk; backbone "
-                                             "test-no-trunk supports: full, linear-probe"):
+        with pytest.raises(
+            UsageError,
+            match="peft lora needs a backbone built on the shared trunk; backbone "
+            "test-no-trunk supports: full, linear-probe",
+        ):
             resolve(flags={"backbone.name": "test-no-trunk", "peft.name": "lora"})
         assert resolve(flags={"backbone.name": "test-no-trunk", "peft.name": "linear-probe"}).peft == "linear-probe"
     finally:

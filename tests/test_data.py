@@ -17,9 +17,17 @@ def _trajs(n_tasks=3, per_task=10, T=5, A=2):
     out = []
     for k in range(n_tasks):
         for i in range(per_task):
-            out.append(Trajectory(f"task{k}", f"do thing {k}", {"fixed": rng.integers(0, 255, (T, 8, 8, 3), np.uint8)},
-                                  rng.normal(size=(T, 4)).astype(np.float32),
-                                  rng.normal(size=(T, A)).astype(np.float32), i, 1000 + i))
+            out.append(
+                Trajectory(
+                    f"task{k}",
+                    f"do thing {k}",
+                    {"fixed": rng.integers(0, 255, (T, 8, 8, 3), np.uint8)},
+                    rng.normal(size=(T, 4)).astype(np.float32),
+                    rng.normal(size=(T, A)).astype(np.float32),
+                    i,
+                    1000 + i,
+                )
+            )
     return out
 
 
@@ -80,7 +88,7 @@ def test_unlabeled_data_physically_holds_no_actions():
             flat = arr.reshape(-1)
             for h in secret:
                 # no array contains any hidden action row as a contiguous run of values
-                assert not any(np.array_equal(flat[i:i + h.shape[1]], h[0]) for i in range(0, len(flat) - 1))
+                assert not any(np.array_equal(flat[i : i + h.shape[1]], h[0]) for i in range(0, len(flat) - 1))
     # the harness still holds them, for diagnostics
     np.testing.assert_array_equal(s.hidden.lookup(np.array([0]), np.array([1])), secret[0][1:2])
     with pytest.raises(ValueError):

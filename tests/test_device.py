@@ -5,12 +5,13 @@ tensor made without ``device=`` (or a random draw whose device follows the defau
 and the next operation with the model's CPU tensors fails. On a GPU the same code would otherwise
 mix CPU and CUDA tensors.
 """
+
 import pytest
 import torch
+from test_heads import HEADS, _method, _model
 
 from harness.registry import METHODS, load_plugins
 from methods.base import OptimConfig
-from test_heads import HEADS, _method, _model
 
 load_plugins()
 

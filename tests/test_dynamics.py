@@ -1,4 +1,5 @@
 """Inverse dynamics and the latent action model on toy sequences with known motion."""
+
 import torch
 
 from methods.dynamics import InverseDynamics, LatentActionModel
@@ -14,8 +15,8 @@ def _toy(n: int, g: torch.Generator, size: int = 16):
     img = torch.zeros(n, 1, size, size, 3, dtype=torch.uint8)
     img2 = torch.zeros_like(img)
     for i in range(n):
-        img[i, 0, pos[i, 0]:pos[i, 0] + 2, pos[i, 1]:pos[i, 1] + 2] = 255
-        img2[i, 0, nxt[i, 0]:nxt[i, 0] + 2, nxt[i, 1]:nxt[i, 1] + 2] = 255
+        img[i, 0, pos[i, 0] : pos[i, 0] + 2, pos[i, 1] : pos[i, 1] + 2] = 255
+        img2[i, 0, nxt[i, 0] : nxt[i, 0] + 2, nxt[i, 1] : nxt[i, 1] + 2] = 255
     return {"images": img, "next_images": img2, "state": torch.zeros(n, 2), "next_state": torch.zeros(n, 2)}, which
 
 

@@ -1,10 +1,11 @@
 """Trunk options: pretrained encoders (ImageNet MobileNetV2, MiniLM) and the observation window."""
+
 import pytest
 import torch
+from test_heads import SPEC, _batch
 
 from harness.errors import UsageError
 from harness.registry import BACKBONES, PEFT, load_plugins
-from test_heads import SPEC, _batch
 
 load_plugins()
 
@@ -103,9 +104,13 @@ def test_observation_window_reads_the_history(name):
 def test_next_frame_shifts_the_window_and_uses_the_next_state():
     from methods.views import next_frame
 
-    b = {"images": torch.full((2, 1, 4, 4, 3), 3, dtype=torch.uint8), "next_images": torch.full((2, 1, 4, 4, 3), 4, dtype=torch.uint8),
-         "history": torch.stack([torch.full((2, 1, 4, 4, 3), v, dtype=torch.uint8) for v in (1, 2)], 1),
-         "state": torch.zeros(2, 2), "next_state": torch.ones(2, 2)}
+    b = {
+        "images": torch.full((2, 1, 4, 4, 3), 3, dtype=torch.uint8),
+        "next_images": torch.full((2, 1, 4, 4, 3), 4, dtype=torch.uint8),
+        "history": torch.stack([torch.full((2, 1, 4, 4, 3), v, dtype=torch.uint8) for v in (1, 2)], 1),
+        "state": torch.zeros(2, 2),
+        "next_state": torch.ones(2, 2),
+    }
     n = next_frame(b)
     assert n["images"].eq(4).all() and n["state"].eq(1).all()
     assert n["history"][:, 0].eq(2).all() and n["history"][:, 1].eq(3).all()

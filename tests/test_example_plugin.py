@@ -1,11 +1,11 @@
 """The example plug-in package under examples/ (a method and a suite), installed with pip as a user
 would, listed, and run end to end at the smoke profile."""
+
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import REPO, harness_subprocess, tracker
 
 EXAMPLE = REPO / "examples" / "harness-plugin-example"
@@ -14,8 +14,23 @@ EXAMPLE = REPO / "examples" / "harness-plugin-example"
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory) -> Path:
     target = tmp_path_factory.mktemp("site")
-    done = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                           "--no-index", "--target", str(target), str(EXAMPLE)], capture_output=True, text=True)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "--target",
+            str(target),
+            str(EXAMPLE),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     return target
 
@@ -42,18 +57,35 @@ def test_dots_expert_reaches_its_dot_and_the_image_shows_the_scene(installed):
         "        ok += info['is_success']\n"
         "img = obs['images']['top']\n"
         "assert img.shape == (32, 32, 3) and len(np.unique(img.reshape(-1, 3), axis=0)) >= 4\n"
-        "print(ok)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
-                         env={**__import__("os").environ, "PYTHONPATH": f"{installed}:{REPO}"})
+        "print(ok)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env={**__import__("os").environ, "PYTHONPATH": f"{installed}:{REPO}"},
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert int(out.stdout.strip()) == 15
 
 
 @pytest.mark.slow
 def test_example_plugin_cell_runs_end_to_end(installed, empty_home):
-    ran = harness_subprocess("run", "--profile", "smoke", "--method", "topk-pseudo", "--suite", "dots",
-                             "--set", "method.keep_fraction=0.5", "--set", "eval.episodes_per_task=2",
-                             env_extra={"PYTHONPATH": str(installed)})
+    ran = harness_subprocess(
+        "run",
+        "--profile",
+        "smoke",
+        "--method",
+        "topk-pseudo",
+        "--suite",
+        "dots",
+        "--set",
+        "method.keep_fraction=0.5",
+        "--set",
+        "eval.episodes_per_task=2",
+        env_extra={"PYTHONPATH": str(installed)},
+    )
     assert ran.returncode == 0, ran.stderr[-3000:]
     runs = tracker().finished_runs()
     assert len(runs) == 1

@@ -1,5 +1,6 @@
 """How predicted chunks become actions (open-loop queue, temporal ensembling), and what the
 closed-loop evaluation feeds a policy with an observation window."""
+
 import numpy as np
 import pytest
 import torch
@@ -53,12 +54,15 @@ def test_evaluation_feeds_the_observation_window_and_predicts_every_step_when_en
     task = suite.tasks()[0]
     spec = PolicySpec(suite.obs_spec(16), suite.action_spec(), suite.all_instructions())
     policy = _Recorder(spec.action.dim)
-    recs = evaluate(policy, suite, [task], spec, episodes_per_task=1, parallel_envs=1, workers=0, image_size=16,
-                    max_episode_steps=6)
+    recs = evaluate(
+        policy, suite, [task], spec, episodes_per_task=1, parallel_envs=1, workers=0, image_size=16, max_episode_steps=6
+    )
     assert recs[0].steps == 6 and len(policy.batches) == 6  # ensembling: a prediction every step
     frames = [b["images"][0] for b in policy.batches]
     hist = [b["history"][0] for b in policy.batches]
     assert hist[0].shape == (2, *frames[0].shape)
     assert torch.equal(hist[0][0], frames[0]) and torch.equal(hist[0][1], frames[0])  # start: the first frame
-    assert torch.equal(hist[1][1], frames[0]) and torch.equal(hist[3][0], frames[1]) and torch.equal(hist[3][1], frames[2])
+    assert (
+        torch.equal(hist[1][1], frames[0]) and torch.equal(hist[3][0], frames[1]) and torch.equal(hist[3][1], frames[2])
+    )
     assert not torch.equal(frames[0], frames[5])  # the episode moved

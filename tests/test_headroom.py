@@ -1,14 +1,15 @@
 """The headroom verdict: paired differences on the same seeds and initial states, the four rules,
 and headroom.csv with its exact columns at the top of the report."""
+
 import csv
 
 import pytest
+from test_report import _fake_runs
 
 from harness.headroom import COLUMNS, headroom_table, judge
 from harness.presets import Options, expand
 from harness.registry import load_plugins
 from harness.report import CellRun
-from test_report import _fake_runs
 
 load_plugins()
 
@@ -17,8 +18,11 @@ def _run(method, ratio, seed, success_of):
     from harness.presets import CellSpec
 
     spec = CellSpec(method, "openvla", "dmc-reacher", label_ratio=ratio, seed=seed)
-    eps = [{"task": t, "init_index": i, "seed": 0, "success": float(success_of(seed, t, i))}
-           for t in ("a", "b") for i in range(20)]
+    eps = [
+        {"task": t, "init_index": i, "seed": 0, "success": float(success_of(seed, t, i))}
+        for t in ("a", "b")
+        for i in range(20)
+    ]
     return CellRun(spec, f"{method}{ratio}{seed}", "h", {}, {}, {}, eps)
 
 
@@ -35,7 +39,11 @@ def test_paired_differences_and_verdict():
     # a pretrained policy that already solves the suite: no headroom, and the note says why
     zero_high = [_run("zero-shot", 0.1, 0, lambda s, t, i: i < 14)]  # 70%
     h = judge("dmc-reacher", zero_high, low, full)
-    assert h.verdict == "no" and any("zero_shot" in r for r in h.reasons) and any("few labels hurt" in r for r in h.reasons)
+    assert (
+        h.verdict == "no"
+        and any("zero_shot" in r for r in h.reasons)
+        and any("few labels hurt" in r for r in h.reasons)
+    )
     # labels that stop helping: full - low below 15 points
     h = judge("dmc-reacher", zero, low, [_run("supervised", 1.0, s, lambda s, t, i: i < 10) for s in range(3)])
     assert h.verdict == "no" and any("full_minus_low" in r for r in h.reasons)

@@ -1,5 +1,6 @@
 """Every backbone head: the loss falls on a tiny fixed batch, predict has the right shape and bounds,
 sampling is seeded."""
+
 import pytest
 import torch
 
@@ -7,8 +8,11 @@ from harness.registry import BACKBONES, load_plugins
 from harness.specs import ActionSpec, ObsSpec, PolicySpec
 
 load_plugins()
-SPEC = PolicySpec(ObsSpec(("fixed",), 32, 4), ActionSpec(3, (-1.0, -2.0, 0.0), (1.0, 2.0, 5.0)),
-                  ("reach the red target", "reach the blue target"))
+SPEC = PolicySpec(
+    ObsSpec(("fixed",), 32, 4),
+    ActionSpec(3, (-1.0, -2.0, 0.0), (1.0, 2.0, 5.0)),
+    ("reach the red target", "reach the blue target"),
+)
 HEADS = ["openvla", "openvla-oft", "octo", "pi0", "pi0-fast", "gr00t"]
 
 
@@ -43,10 +47,15 @@ def _batch(model, n=8):
     low, high = torch.tensor(SPEC.action.low), torch.tensor(SPEC.action.high)
     images = torch.randint(0, 255, (n, 1, 32, 32, 3), dtype=torch.uint8, generator=g)
     state = torch.randn(n, 4, generator=g)
-    return {"images": images, "next_images": images, "state": state, "next_state": state,
-            "instruction": torch.randint(0, 2, (n,), generator=g),
-            "actions": torch.rand(n, h, 3, generator=g) * (high - low) + low,
-            "action_mask": torch.ones(n, h, dtype=torch.bool)}
+    return {
+        "images": images,
+        "next_images": images,
+        "state": state,
+        "next_state": state,
+        "instruction": torch.randint(0, 2, (n,), generator=g),
+        "actions": torch.rand(n, h, 3, generator=g) * (high - low) + low,
+        "action_mask": torch.ones(n, h, dtype=torch.bool),
+    }
 
 
 @pytest.mark.parametrize("name", HEADS)

@@ -1,21 +1,38 @@
 """The leaderboard pools seeds of one configuration only, and counts each cell once."""
+
 from types import SimpleNamespace
 
 from harness.leaderboard import collect
 
 
 def _run(run_id, seed, group, config, rate, overrides="-", start=0, method="supervised", profile="default"):
-    tags = {"method": method, "backbone": "openvla", "suite": "s", "labels": "ratio=0.1", "peft": "full",
-            "seed": str(seed), "config_hash": config, "group_hash": group, "overrides": overrides, "profile": profile}
-    return SimpleNamespace(info=SimpleNamespace(run_id=run_id, start_time=start),
-                           data=SimpleNamespace(tags=tags, metrics={"success/t": rate, "episodes/t": 10.0}))
+    tags = {
+        "method": method,
+        "backbone": "openvla",
+        "suite": "s",
+        "labels": "ratio=0.1",
+        "peft": "full",
+        "seed": str(seed),
+        "config_hash": config,
+        "group_hash": group,
+        "overrides": overrides,
+        "profile": profile,
+    }
+    return SimpleNamespace(
+        info=SimpleNamespace(run_id=run_id, start_time=start),
+        data=SimpleNamespace(tags=tags, metrics={"success/t": rate, "episodes/t": 10.0}),
+    )
 
 
 def test_other_settings_are_other_rows_not_seeds_and_reruns_count_once():
-    runs = [_run("a", 0, "g1", "c1", 0.2), _run("b", 1, "g1", "c2", 0.4),
-            _run("c", 0, "g2", "c3", 0.9, overrides="backbone.vision=mobilenet-v2"),
-            _run("d", 1, "g1", "c2", 0.6, start=5),  # a rerun of cell c2: replaces b
-            _run("e", 0, "g3", "c4", 0.5, method="zero-shot"), _run("f", 0, "g4", "c5", 0.1, profile="smoke")]
+    runs = [
+        _run("a", 0, "g1", "c1", 0.2),
+        _run("b", 1, "g1", "c2", 0.4),
+        _run("c", 0, "g2", "c3", 0.9, overrides="backbone.vision=mobilenet-v2"),
+        _run("d", 1, "g1", "c2", 0.6, start=5),  # a rerun of cell c2: replaces b
+        _run("e", 0, "g3", "c4", 0.5, method="zero-shot"),
+        _run("f", 0, "g4", "c5", 0.1, profile="smoke"),
+    ]
     rows = {r.method: r for r in collect(runs)}
     assert set(rows) == {"supervised", "supervised [backbone.vision=mobilenet-v2]", "zero-shot", "supervised (smoke)"}
     assert rows["supervised"].seeds == [0, 1] and sorted(rows["supervised"].run_ids) == ["a", "d"]
@@ -29,8 +46,11 @@ def test_the_csv_is_tidy_plain_method_names_and_settings_in_their_own_columns():
 
     from harness.leaderboard import CSV_COLUMNS, render
 
-    runs = [_run("a", 0, "g1", "c1", 0.2), _run("f", 0, "g4", "c5", 0.1, profile="smoke"),
-            _run("c", 0, "g2", "c3", 0.9, overrides="backbone.vision=mobilenet-v2")]
+    runs = [
+        _run("a", 0, "g1", "c1", 0.2),
+        _run("f", 0, "g4", "c5", 0.1, profile="smoke"),
+        _run("c", 0, "g2", "c3", 0.9, overrides="backbone.vision=mobilenet-v2"),
+    ]
     table = list(csv.DictReader(io.StringIO(render(collect(runs), "csv"))))
     assert list(table[0]) == CSV_COLUMNS
     assert {r["method"] for r in table} == {"supervised"}  # a filter on the registered name finds all three
@@ -62,4 +82,5 @@ def test_latex_escapes_every_special_character_once():
     from harness.tables import latex_escape
 
     assert latex_escape(r"a_b & 50% \x {y} #1 $ ~^") == (
-        r"a\_b \& 50\% \textbackslash{}x \{y\} \#1 \$ \textasciitilde{}\textasciicircum{}")
+        r"a\_b \& 50\% \textbackslash{}x \{y\} \#1 \$ \textasciitilde{}\textasciicircum{}"
+    )

@@ -1,4 +1,5 @@
 """The LIBERO-style goal checks: placed and chained goals on top of robosuite's contact and grasp checks."""
+
 import numpy as np
 import pytest
 
@@ -189,7 +190,7 @@ def test_calvin_chain_gives_the_next_instruction_only_after_the_current_subtask_
             _, _, _, _, info = env.step(np.array([0, 0, 0.3, 0, 0, 0, -1.0]))
         assert info["completed"] == 1 and info["instruction"] == second["instruction"]
         truncated = False
-        for step in range(25):  # nothing moves the red cube on: the sub-task runs out of its 20 steps
+        for step in range(25):  # noqa: B007 - read after the loop: nothing moves the red cube, the sub-task runs out of its 20 steps
             _, _, terminated, truncated, info = env.step(np.zeros(7))
             if truncated:
                 break
@@ -215,8 +216,12 @@ def test_calvin_chains_are_feasible_and_demonstrations_cut_per_subtask():
     suite = SUITES.get("calvin-style").cls()
     task = suite.tasks()[0]
     done = np.array([0, 0, 0, 1, 1, 2, 3, 3, 4, 4])
-    traj = {"images": {"agentview": np.arange(10)[:, None]}, "state": np.arange(10), "actions": np.arange(10),
-            "completed": done}
+    traj = {
+        "images": {"agentview": np.arange(10)[:, None]},
+        "state": np.arange(10),
+        "actions": np.arange(10),
+        "completed": done,
+    }
     parts = suite.segments(task, traj)
     assert [p[0] for p in parts] == list(task.subtasks)
     assert [list(p[1]["actions"]) for p in parts] == [[0, 1, 2], [3, 4], [5], [6, 7], [8, 9]]
@@ -228,10 +233,12 @@ def test_average_length_counts_the_subtasks_before_the_first_failure():
     from harness.cell import success_metrics
     from harness.evaluate import EpisodeRecord
 
-    records = [EpisodeRecord("chain-0", 0, 0, 400, False, completed=2),  # failed at sub-task 3: counts 2
-               EpisodeRecord("chain-0", 1, 1, 600, True, completed=5),
-               EpisodeRecord("chain-1", 0, 2, 100, False, completed=0),
-               EpisodeRecord("chain-1", 1, 3, 300, False, completed=1)]
+    records = [
+        EpisodeRecord("chain-0", 0, 0, 400, False, completed=2),  # failed at sub-task 3: counts 2
+        EpisodeRecord("chain-0", 1, 1, 600, True, completed=5),
+        EpisodeRecord("chain-1", 0, 2, 100, False, completed=0),
+        EpisodeRecord("chain-1", 1, 3, 300, False, completed=1),
+    ]
     m = success_metrics(records, chain_length=5)
     assert abs(m["avg_len"] - ((2 + 5) / 2 + (0 + 1) / 2) / 2) < 1e-9  # mean over chains of the tasks
     assert m["avg_len_ci_low"] <= m["avg_len"] <= m["avg_len_ci_high"]

@@ -1,11 +1,12 @@
 """Every method trains on every backbone kind (token, chunk regression, diffusion, flow) for a few
 steps through all its stages, on tiny hand-made batches (the simulator cells are in test_cell)."""
+
 import math
 
 import pytest
+from test_heads import _method, _model
 
 from harness.registry import METHODS, load_plugins
-from test_heads import _method, _model
 
 load_plugins()
 

@@ -2,12 +2,12 @@ import copy
 
 import numpy as np
 import torch
+from test_backbone import SPEC, _batch
 
 from adapters.openvla import OpenVLABackbone, OpenVLAConfig
 from methods.base import OptimConfig
 from methods.pseudoaction import PseudoAction, PseudoActionConfig
 from methods.supervised import Supervised
-from test_backbone import SPEC, _batch
 
 
 def _student():

@@ -1,4 +1,5 @@
 """Evaluation in env subprocesses and parallel demo generation give what the in-process path gives."""
+
 import numpy as np
 import torch
 
@@ -25,8 +26,19 @@ def test_evaluation_results_do_not_depend_on_workers_or_batch(tmp_path):
     policy, spec = _policy(suite, 16)
     runs, videos = {}, {}
     for workers, parallel in ((0, 1), (0, 3), (2, 4)):
-        recs = evaluate(policy, suite, tasks, spec, episodes_per_task=3, parallel_envs=parallel, workers=workers,
-                        image_size=16, max_episode_steps=25, videos_per_task=1, video_dir=tmp_path / f"v{workers}{parallel}")
+        recs = evaluate(
+            policy,
+            suite,
+            tasks,
+            spec,
+            episodes_per_task=3,
+            parallel_envs=parallel,
+            workers=workers,
+            image_size=16,
+            max_episode_steps=25,
+            videos_per_task=1,
+            video_dir=tmp_path / f"v{workers}{parallel}",
+        )
         runs[(workers, parallel)] = [(r.task, r.init_index, r.steps, r.success) for r in recs]
         files = sorted((tmp_path / f"v{workers}{parallel}").glob("*.mp4"))
         assert len(files) == 2  # one per task

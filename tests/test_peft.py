@@ -1,9 +1,10 @@
 """PEFT strategies: trainable counts as claimed, LoRA really changes outputs in eval, merge exact."""
+
 import pytest
 import torch
+from test_heads import _batch, _model
 
 from harness.registry import PEFT, load_plugins
-from test_heads import _batch, _model
 
 load_plugins()
 
@@ -43,7 +44,8 @@ def test_trainable_counts_match_each_claim(backbone):
     sel, _, strategy = _apply("selective-lora", backbone, rank=2, fraction=0.5)
     lora_layers = {n.split(".lora_A")[0] for n in _trainable(sel) if "lora_A" in n}
     assert lora_layers == set(strategy.selected) and 0 < len(lora_layers) < len(
-        {n.split(".lora_A")[0] for n in names if "lora_A" in n})
+        {n.split(".lora_A")[0] for n in names if "lora_A" in n}
+    )
 
 
 def test_lora_and_adapter_act_at_evaluation_and_merge_is_exact():
@@ -103,8 +105,11 @@ def test_qlora_base_is_really_4bit_and_trains_like_lora(backbone):
 
     lora, b, _ = _apply("lora", backbone, rank=2)
     q, _, _ = _apply("qlora", backbone, rank=2)
-    wanted = {n for n, m in lora.named_modules() if isinstance(m, torch.nn.Linear)
-              and re.fullmatch(QUANTIZED_LINEARS, n.removesuffix(".base_layer"))}
+    wanted = {
+        n
+        for n, m in lora.named_modules()
+        if isinstance(m, torch.nn.Linear) and re.fullmatch(QUANTIZED_LINEARS, n.removesuffix(".base_layer"))
+    }
     wanted = {n.removesuffix(".base_layer") for n in wanted}
     quantized = {n.removesuffix(".base_layer") for n in quantized_modules(q)}
     assert quantized == wanted and len(quantized) >= 4

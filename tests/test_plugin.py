@@ -1,4 +1,5 @@
 """An out-of-tree plug-in, installed as a (fake) distribution with a `harness.plugins` entry point."""
+
 import textwrap
 
 from conftest import harness_subprocess, tracker
@@ -48,8 +49,20 @@ def test_plugin_appears_in_list_and_runs(tmp_path, home):
     assert listed.returncode == 0, listed.stderr
     assert "halfscale" in listed.stdout and "plug-in test" in listed.stdout
 
-    ran = harness_subprocess("run", "--profile", "smoke", "--method", "halfscale", "--set", "method.scale=0.25",
-                             "--set", "train.steps=6", "--set", "eval.episodes_per_task=1", env_extra=env)
+    ran = harness_subprocess(
+        "run",
+        "--profile",
+        "smoke",
+        "--method",
+        "halfscale",
+        "--set",
+        "method.scale=0.25",
+        "--set",
+        "train.steps=6",
+        "--set",
+        "eval.episodes_per_task=1",
+        env_extra=env,
+    )
     assert ran.returncode == 0, ran.stderr[-2000:]
     runs = tracker().finished_runs()
     assert [r.data.tags["method"] for r in runs] == ["halfscale"]

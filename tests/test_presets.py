@@ -1,4 +1,5 @@
 """Presets: one per table of the paper; every cell resolves; keys are distinct and stable."""
+
 import pytest
 
 from harness.errors import UsageError
@@ -7,8 +8,19 @@ from harness.registry import load_plugins
 
 load_plugins()
 
-TABLES = {"headroom", "main", "cross-benchmark", "many-model", "label-ratio", "few-shot", "efficiency", "ablation-components",
-          "ablation-reliability", "ablation-teacher", "robustness"}
+TABLES = {
+    "headroom",
+    "main",
+    "cross-benchmark",
+    "many-model",
+    "label-ratio",
+    "few-shot",
+    "efficiency",
+    "ablation-components",
+    "ablation-reliability",
+    "ablation-teacher",
+    "robustness",
+}
 
 
 def test_every_table_has_a_preset_whose_cells_resolve_to_distinct_keys():
@@ -27,7 +39,8 @@ def test_preset_shapes_follow_the_paper():
     main = expand("main", Options())
     assert {c.suite for c in main} == {"libero-spatial", "libero-object", "libero-goal", "libero-long"}
     assert {(c.method, c.peft) for c in main if c.method == "semivla"} == {
-        ("semivla", p) for p in ("adapter", "lora", "qlora", "selective-lora", "full")}
+        ("semivla", p) for p in ("adapter", "lora", "qlora", "selective-lora", "full")
+    }
     ratios = {c.label_ratio for c in expand("label-ratio", Options())}
     assert ratios == {0.01, 0.05, 0.1, 0.2, 1.0}
     shots = expand("few-shot", Options())
@@ -59,8 +72,15 @@ def test_cli_arguments_reproduce_the_cell():
 
     for cell in expand("ablation-components", Options(suites=("dmc-reacher",), seeds=2)):
         args = build_parser().parse_args(cell.cli_args("smoke"))
-        flags = {"method.name": args.method, "backbone.name": args.backbone, "suite.name": args.suite,
-                 "peft.name": args.peft, "data.label_ratio": args.label_ratio, "data.shots": args.shots,
-                 "seed": args.seed, "eval.variant": args.variant}
+        flags = {
+            "method.name": args.method,
+            "backbone.name": args.backbone,
+            "suite.name": args.suite,
+            "peft.name": args.peft,
+            "data.label_ratio": args.label_ratio,
+            "data.shots": args.shots,
+            "seed": args.seed,
+            "eval.variant": args.variant,
+        }
         cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)
         assert cfg.config_hash() == cell.resolve("smoke").config_hash()

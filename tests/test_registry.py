@@ -2,8 +2,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import REPO, harness_subprocess, run_cli
+
 from harness.errors import HarnessError, UsageError
 from harness.registry import METHODS, Registry, load_plugins
 
@@ -32,6 +32,7 @@ def test_duplicate_registration_refused():
         """An A."""
 
     with pytest.raises(HarnessError):
+
         @reg.register("a")
         class B:
             """Another."""

@@ -1,4 +1,5 @@
 """Many cells on one store, checkpoints that cannot run code, nothing that fails silently."""
+
 import os
 import shutil
 import signal
@@ -8,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import REPO, SMOKE, checkpoint_step, harness_subprocess, interrupt_cell, run_cli, tracker
 
 sys.path.insert(0, str(REPO / "benchmarks"))
@@ -80,7 +80,9 @@ def test_a_corrupt_last_checkpoint_falls_back_saying_so_and_two_corrupt_ones_sto
     (d / "last.pt").write_bytes(b"\x00garbage")
     lines = []
     assert checkpoint.load(d, lines.append)["step"] == 20
-    assert any("skipping" in s and "last.pt" in s for s in lines) and any("using" in s and "last_bak.pt" in s for s in lines)
+    assert any("skipping" in s and "last.pt" in s for s in lines) and any(
+        "using" in s and "last_bak.pt" in s for s in lines
+    )
     (d / "last_bak.pt").write_bytes(b"also garbage")
     with pytest.raises(checkpoint.CheckpointError, match="no usable checkpoint"):
         checkpoint.load(d, lambda s: None)
@@ -103,8 +105,16 @@ def test_resume_with_every_checkpoint_corrupt_stops_with_one_line(home, capsys):
 
 
 def test_sigint_then_resume_logs_every_step_once(home):
-    args = ["run", *SMOKE, "--set", "train.steps=200", "--set", "train.checkpoint_every=40",
-            "--set", "eval.episodes_per_task=1"]
+    args = [
+        "run",
+        *SMOKE,
+        "--set",
+        "train.steps=200",
+        "--set",
+        "train.checkpoint_every=40",
+        "--set",
+        "eval.episodes_per_task=1",
+    ]
     code, err = interrupt_cell(home, args, 40, signal.SIGINT, after_s=0.3)  # some steps past the checkpoint
     assert code == 130, err[-2000:]
     t = tracker()

@@ -1,11 +1,11 @@
 """The report: paper-shaped table from per-episode records, statistics, plots, and the HTML as
 headless Chromium renders it."""
+
 import csv
 import shutil
 import subprocess
 
 import numpy as np
-import pytest
 
 from harness.presets import Options, expand
 from harness.registry import load_plugins
@@ -25,12 +25,31 @@ def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["meth
     for cell in cells:
         cfg = cell.resolve("smoke")
         rate = rate_of(cell)
-        tracker.start({"method": cell.method, "backbone": cell.backbone, "suite": cell.suite, "peft": cell.peft,
-                       "seed": str(cell.seed), "config_hash": cfg.config_hash(), "profile": "smoke",
-                       "labels": cfg.label_regime, "version.torch": "2.13.0", "git_commit": "abc"}, "fake")
+        tracker.start(
+            {
+                "method": cell.method,
+                "backbone": cell.backbone,
+                "suite": cell.suite,
+                "peft": cell.peft,
+                "seed": str(cell.seed),
+                "config_hash": cfg.config_hash(),
+                "profile": "smoke",
+                "labels": cfg.label_regime,
+                "version.torch": "2.13.0",
+                "git_commit": "abc",
+            },
+            "fake",
+        )
         tracker.log_params({"protocol.control_hz": 50, "data.image_size": 32, "eval.episodes_per_task": 8})
-        tracker.log_metrics({"pseudo/accept_ratio": rate / 2, "pseudo/action_error": 1 - rate,
-                             "trainable_params": 1000.0, "train_time_s": 10.0}, 1)
+        tracker.log_metrics(
+            {
+                "pseudo/accept_ratio": rate / 2,
+                "pseudo/action_error": 1 - rate,
+                "trainable_params": 1000.0,
+                "train_time_s": 10.0,
+            },
+            1,
+        )
         path = tmp_path / "episodes.csv"
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
@@ -55,10 +74,15 @@ def test_report_table_statistics_plots_and_appendix(empty_home, tmp_path):
     md = (out / "report.md").read_text()
     assert "| Frozen teacher | 10% | 25.0 [25.0, 25.0] |" in md
     assert "**75.0**" in md and md.count("<u>50.0</u>") == 2  # ties share the second place
-    assert "| Frozen teacher | 2 | 4 | 25.0 [25.0, 25.0] | 25.0 [25.0, 25.0] | - |" in md  # no supervised row to pair with
+    assert (
+        "| Frozen teacher | 2 | 4 | 25.0 [25.0, 25.0] | 25.0 [25.0, 25.0] | - |" in md
+    )  # no supervised row to pair with
     assert "Cells of the preset with no finished run yet (1)" in md and "bpa" in md.split("no finished run yet")[1]
     rows = {r["row"]: r for r in csv.DictReader(open(out / "cells.csv"))}
-    assert float(rows["Bottleneck-projected update"]["mean"]) == 0.75 and rows["Bottleneck-projected update"]["seeds"] == "1"
+    assert (
+        float(rows["Bottleneck-projected update"]["mean"]) == 0.75
+        and rows["Bottleneck-projected update"]["seeds"] == "1"
+    )
     assert float(rows["Standard EMA"]["iqm"]) == 0.5
     tex = (out / "table.tex").read_text()
     assert r"\textbf{75.0}" in tex and tex.count(r"\underline{50.0}") == 2 and r"\toprule" in tex
@@ -79,19 +103,30 @@ def test_html_report_renders_table_and_plots_in_headless_chromium(empty_home, tm
     _fake_runs(tmp_path, cells)
     out = tmp_path / "report"
     write_report("ablation-teacher", cells, "smoke", {}, out, empty_home)
-    flags = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars",
-             f"--user-data-dir={tmp_path / 'chromium'}", "--window-size=1280,2600"]
+    flags = [
+        chromium,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--hide-scrollbars",
+        f"--user-data-dir={tmp_path / 'chromium'}",
+        "--window-size=1280,2600",
+    ]
     url = (out / "report.html").as_uri()
     dom = subprocess.run([*flags, "--dump-dom", url], capture_output=True, text=True, timeout=120, check=True).stdout
-    assert dom.count("<img id=\"plot-") >= 3 and "id=\"main-table\"" in dom and "Reliability-aware EMA" in dom
+    assert dom.count('<img id="plot-') >= 3 and 'id="main-table"' in dom and "Reliability-aware EMA" in dom
     shot = tmp_path / "shot.png"
     subprocess.run([*flags, f"--screenshot={shot}", url], capture_output=True, timeout=120, check=True)
     img = iio.imread(shot)[..., :3].astype(int)
     assert img.shape[:2] == (2600, 1280)
 
     def near(rgb, tol=12):
-        return (np.abs(img - np.array(rgb)).max(-1) <= tol)
+        return np.abs(img - np.array(rgb)).max(-1) <= tol
 
     header = np.argwhere(near((0xDD, 0xE8, 0xF5), 3))  # the table's header cells
     bars = near((0x1F, 0x77, 0xB4))  # matplotlib's first colour: the bar chart's bars
@@ -107,14 +142,17 @@ def test_paired_difference_and_gap_to_full_labels(empty_home, tmp_path):
 
     from harness.report import write_report
 
-    cells = [c for c in expand("main", Options(suites=("dmc-reacher",), methods=("supervised", "semivla"), seeds=2))
-             if c.peft == "lora"]
+    cells = [
+        c
+        for c in expand("main", Options(suites=("dmc-reacher",), methods=("supervised", "semivla"), seeds=2))
+        if c.peft == "lora"
+    ]
     full = [replace(c, label_ratio=1.0) for c in cells if c.method == "supervised"]
     rates = lambda c: 0.75 if c.label_ratio == 1.0 else 0.25 if c.method == "supervised" else 0.5  # noqa: E731
     _fake_runs(tmp_path, cells + full, rates)
     write_report("main", cells, "smoke", {}, tmp_path / "r", empty_home)
     md = (tmp_path / "r" / "report.md").read_text()
-    line = next(l for l in md.splitlines() if l.startswith("| SemiVLA + LoRA | 2 |"))
+    line = next(ln for ln in md.splitlines() if ln.startswith("| SemiVLA + LoRA | 2 |"))
     # 2 seeds x 4 tasks x 8 initial states; per pair the difference is 1 on a quarter of them, else 0
     assert "| +25.0 [+1" in line and "] vs openvla + LoRA (64 pairs)" in line
     assert "0.50 (to openvla + LoRA (all labels))" in line  # (50 - 25) / (75 - 25)
@@ -127,11 +165,16 @@ def test_the_average_length_table_covers_chain_suites_only():
     from harness.report import chain_summary
 
     def run(suite, row, completed):
-        return SimpleNamespace(spec=SimpleNamespace(suite=suite, row=row),
-                               episodes=[{"task": "chain-0", "completed": c} for c in completed])
+        return SimpleNamespace(
+            spec=SimpleNamespace(suite=suite, row=row),
+            episodes=[{"task": "chain-0", "completed": c} for c in completed],
+        )
 
-    runs = [run("calvin-style", "supervised", [0, 2, 5, 5]), run("calvin-style", "supervised", [1, 1, 1, 1]),
-            run("dmc-reacher", "supervised", [0, 0])]
+    runs = [
+        run("calvin-style", "supervised", [0, 2, 5, 5]),
+        run("calvin-style", "supervised", [1, 1, 1, 1]),
+        run("dmc-reacher", "supervised", [0, 0]),
+    ]
     summary = chain_summary(runs)
     (row,) = summary["rows"]
     assert row[:2] == ["supervised", "calvin-style"] and row[2] == f"{(3.0 + 1.0) / 2:.2f}"

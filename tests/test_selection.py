@@ -1,4 +1,5 @@
 """The harness's selection diagnostics: does a method's per-frame score pick good pseudo-actions?"""
+
 import math
 
 import numpy as np

@@ -1,19 +1,31 @@
 """SemiVLA's pieces on hand-made tensors, and the method's schedule on a tiny backbone."""
+
 import copy
 
 import pytest
 import torch
+from test_backbone import _batch
+from test_methods import _student, _unlabeled
 from torch import nn
 
 from methods.base import OptimConfig
 from methods.fixmatch import FixMatch, FixMatchConfig
 from methods.meanteacher import MeanTeacher, MeanTeacherConfig
+from methods.semivla import (
+    SemiVLA,
+    SemiVLAConfig,
+    TransitionPredictor,
+    bottleneck_gate,
+    bpa_update,
+    distill_pass,
+    r_act,
+    r_temp,
+    r_vl,
+    token_channel_params,
+    transition_error,
+)
 from methods.ssl import pseudo_batch, weighted_mean
 from methods.views import cat_batches
-from methods.semivla import (SemiVLA, SemiVLAConfig, TransitionPredictor, bottleneck_gate, bpa_update, distill_pass, r_act,
-                             r_temp, r_vl, token_channel_params, transition_error)
-from test_backbone import _batch
-from test_methods import _student, _unlabeled
 
 torch.manual_seed(0)
 
@@ -34,7 +46,9 @@ def test_reliability_terms_lie_in_unit_interval():
     for k in (2, 8, 32):
         z = torch.randn(1, 16).repeat(k, 1)
         assert torch.allclose(r_vl(z[:1].repeat(4, 1), z, torch.zeros(4), 0.2), torch.full((4,), 0.5))
-    assert torch.allclose(r_vl(g, z_all[:1], torch.zeros(64), 0.2), torch.ones(64))  # one instruction: nothing to contrast
+    assert torch.allclose(
+        r_vl(g, z_all[:1], torch.zeros(64), 0.2), torch.ones(64)
+    )  # one instruction: nothing to contrast
     a, b = torch.rand(64, 1, 3) * 2 - 1, torch.rand(64, 1, 3) * 2 - 1
     ra = r_act(a, b, 0.5, 1.0, entropy=torch.rand(64))
     assert ((ra >= 0) & (ra <= 1)).all()
@@ -127,8 +141,11 @@ def test_token_channel_gating_skips_convolutions_with_matching_channels():
 
 def _params():
     torch.manual_seed(1)
-    s = {"sem.w": nn.Parameter(torch.randn(16, 8)), "sem.b": nn.Parameter(torch.randn(16)),
-         "act.w": nn.Parameter(torch.randn(4, 16))}
+    s = {
+        "sem.w": nn.Parameter(torch.randn(16, 8)),
+        "sem.b": nn.Parameter(torch.randn(16)),
+        "act.w": nn.Parameter(torch.randn(4, 16)),
+    }
     t = {k: nn.Parameter(torch.randn_like(v)) for k, v in s.items()}
     return s, t, {"sem": ["sem.w", "sem.b"], "act": ["act.w"]}
 
@@ -203,11 +220,16 @@ def _task_images(n, seed):
 
 
 def test_r_vl_tells_the_own_instruction_from_another_with_alignment_on():
-    m = SemiVLA(_student(), SemiVLAConfig(warmup_fraction=0.0, bpa_start_fraction=1.0, lambda_align=5.0, tau_r=0.0),
-                OptimConfig(lr=3e-3, total_steps=60))
+    m = SemiVLA(
+        _student(),
+        SemiVLAConfig(warmup_fraction=0.0, bpa_start_fraction=1.0, lambda_align=5.0, tau_r=0.0),
+        OptimConfig(lr=3e-3, total_steps=60),
+    )
     for step in range(60):
         unl = _task_images(16, 100 + step)
-        m.train_step(_task_images(16, step), {k: v for k, v in unl.items() if k not in ("actions", "action_mask")}, step)
+        m.train_step(
+            _task_images(16, step), {k: v for k, v in unl.items() if k not in ("actions", "action_mask")}, step
+        )
     test = _task_images(32, 999)
     with torch.no_grad():
         h = m._h(test["images"])

@@ -1,5 +1,6 @@
 """The sweep engine for real: a smoke sweep killed half-way and restarted repeats no finished cell;
 the Ray executor runs the same cells; estimates come from measured runs; the tracking server."""
+
 import os
 import signal
 import socket
@@ -9,15 +10,30 @@ import time
 import urllib.request
 
 import pytest
-
 from conftest import REPO, run_cli
+
 from harness.registry import load_plugins
 
 pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
 
 load_plugins()
-SWEEP = ["sweep", "--preset", "many-model", "--suites", "dmc-reacher", "--backbones", "openvla", "--profile", "smoke",
-         "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0", "--workers", "1"]
+SWEEP = [
+    "sweep",
+    "--preset",
+    "many-model",
+    "--suites",
+    "dmc-reacher",
+    "--backbones",
+    "openvla",
+    "--profile",
+    "smoke",
+    "--set",
+    "eval.episodes_per_task=1",
+    "--set",
+    "eval.videos_per_task=0",
+    "--workers",
+    "1",
+]
 
 
 def _runs(home):
@@ -37,8 +53,14 @@ def _finished_by_key(home):
 
 def _sweep_process(home, *extra):
     env = dict(os.environ, HARNESS_HOME=str(home))
-    return subprocess.Popen([sys.executable, "-m", "harness.cli", *SWEEP, *extra], cwd=REPO, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", *SWEEP, *extra],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def test_local_sweep_killed_half_way_resumes_without_repeating_finished_cells(home):
@@ -86,12 +108,25 @@ def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys
     t = Tracker(empty_home)
     cell = expand("main", Options(suites=("dmc-reacher",), methods=("supervised",)))[0]
     cfg = cell.resolve("smoke")
-    run = t.client.create_run(t.experiment_id, start_time=1_000_000, tags={
-        "method": "supervised", "backbone": "openvla", "peft": cell.peft, "suite": "dmc-reacher", "profile": "smoke",
-        "config_hash": cfg.config_hash()})
+    run = t.client.create_run(
+        t.experiment_id,
+        start_time=1_000_000,
+        tags={
+            "method": "supervised",
+            "backbone": "openvla",
+            "peft": cell.peft,
+            "suite": "dmc-reacher",
+            "profile": "smoke",
+            "config_hash": cfg.config_hash(),
+        },
+    )
     t.client.set_terminated(run.info.run_id, "FINISHED", end_time=1_000_000 + 120_000)  # 2 minutes
-    assert run_cli("sweep", "--preset", "main", "--suites", "dmc-reacher", "--profile", "smoke", "--dry-run",
-                   "--workers", "1") == 0
+    assert (
+        run_cli(
+            "sweep", "--preset", "main", "--suites", "dmc-reacher", "--profile", "smoke", "--dry-run", "--workers", "1"
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "11 cells (1 finished, 10 new); 10 to run on 1 worker(s)" in out
     assert "estimated 20m00s" in out  # 10 cells x the measured 2 minutes of the same profile and suite
@@ -109,8 +144,14 @@ def _free_port() -> int:
 def test_tracking_server_serves_this_data_directory(empty_home, monkeypatch):
     port = _free_port()
     env = dict(os.environ, HARNESS_HOME=str(empty_home))
-    server = subprocess.Popen([sys.executable, "-m", "harness.cli", "server", "--port", str(port)], cwd=REPO, env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", "server", "--port", str(port)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         deadline = time.time() + 90
         while time.time() < deadline:
@@ -168,4 +209,4 @@ def test_a_failed_cell_is_retried_once_and_finished_cells_are_skipped(empty_home
     assert counts == {"finished": 2, "failed": 1, "skipped": 1}
     assert keys[0] not in ex.calls and ex.calls.count(keys[1]) == 2 and ex.calls.count(keys[2]) == 2
     assert ex.calls.count(keys[3]) == 1
-    assert any("retrying 2 failed cell(s) once" in l for l in lines) and any("FAILED" in l for l in lines)
+    assert any("retrying 2 failed cell(s) once" in ln for ln in lines) and any("FAILED" in ln for ln in lines)

@@ -7,6 +7,7 @@ gradient) would end with supervised's weights, and the smoke matrix could not te
 A second run of the same method with no unlabelled batches shows the difference comes from the
 unlabelled data, not from the method's own labelled-side changes.
 """
+
 import numpy as np
 import pytest
 import torch
@@ -19,10 +20,17 @@ from harness.specs import ActionSpec, ObsSpec, PolicySpec
 from methods.base import OptimConfig
 
 load_plugins()
-SPEC = PolicySpec(ObsSpec(("fixed",), 32, 4), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
-                  ("reach the red target", "reach the blue target"))
-TINY = {"backbone.d_model": "32", "backbone.n_heads": "2", "backbone.fusion_layers": "1",
-        "backbone.vision_channels": "8,16"}
+SPEC = PolicySpec(
+    ObsSpec(("fixed",), 32, 4),
+    ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
+    ("reach the red target", "reach the blue target"),
+)
+TINY = {
+    "backbone.d_model": "32",
+    "backbone.n_heads": "2",
+    "backbone.fusion_layers": "1",
+    "backbone.vision_channels": "8,16",
+}
 SEMI = sorted(e.name for e in METHODS if e.cls.uses_unlabeled)
 
 
@@ -48,13 +56,18 @@ def _train(method_name: str, with_unlabeled: bool) -> dict[str, torch.Tensor]:
     backbone = BACKBONES.get(cfg.backbone).cls(SPEC, cfg.backbone_cfg)
     backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
     cams = SPEC.obs.cameras
-    lab = BatchSampler(LabeledDataset(parts.labeled, SPEC.instructions, cams, backbone.action_horizon),
-                       cfg.train.batch_size, seed=1)
-    unl = BatchSampler(UnlabeledDataset(parts.unlabeled, SPEC.instructions, cams, backbone.action_horizon),
-                       cfg.train.unlabeled_batch_size, seed=2)
+    lab = BatchSampler(
+        LabeledDataset(parts.labeled, SPEC.instructions, cams, backbone.action_horizon), cfg.train.batch_size, seed=1
+    )
+    unl = BatchSampler(
+        UnlabeledDataset(parts.unlabeled, SPEC.instructions, cams, backbone.action_horizon),
+        cfg.train.unlabeled_batch_size,
+        seed=2,
+    )
     t = cfg.train
-    method = METHODS.get(method_name).cls(backbone, cfg.method_cfg,
-                                          OptimConfig(t.lr, t.weight_decay, t.grad_clip, t.steps, cfg.seed))
+    method = METHODS.get(method_name).cls(
+        backbone, cfg.method_cfg, OptimConfig(t.lr, t.weight_decay, t.grad_clip, t.steps, cfg.seed)
+    )
     for step in range(t.steps):
         method.train_step(lab.next(), unl.next() if with_unlabeled and method.uses_unlabeled else None, step)
     return {k: v.detach().clone() for k, v in method.policy().state_dict().items()}

@@ -1,8 +1,9 @@
 """Robustness variants: every suite offers them; each perturbs evaluation only, reproducibly."""
+
 import numpy as np
 import pytest
-
 from conftest import SMOKE, run_cli, tracker
+
 from harness.registry import SUITES, load_plugins
 from suites.variants import PERTURBATIONS, VARIANTS
 
@@ -54,10 +55,12 @@ def test_unseen_task_cell_trains_without_and_evaluates_only_held_out_tasks(home)
     t = tracker()
     (run,) = t.client.search_runs([t.experiment_id])
     held = {tk.id for tk in SUITES.get("dmc-reacher").cls().heldout_tasks()}
-    evaluated = {k[len("success/"):] for k in run.data.metrics if k.startswith("success/")}
+    evaluated = {k[len("success/") :] for k in run.data.metrics if k.startswith("success/")}
     assert run.data.tags["variant"] == "unseen-task" and evaluated == held
     trained = set(run.data.params["data.train_tasks"].split(","))
-    assert trained and not trained & held and trained | held == {tk.id for tk in SUITES.get("dmc-reacher").cls().tasks()}
+    assert (
+        trained and not trained & held and trained | held == {tk.id for tk in SUITES.get("dmc-reacher").cls().tasks()}
+    )
     assert run.data.params["eval.variant"] == "unseen-task"
     local = t.client.download_artifacts(run.info.run_id, "episodes.csv")
     tasks_in_csv = {line.split(",")[0] for line in open(local).read().strip().splitlines()[1:]}

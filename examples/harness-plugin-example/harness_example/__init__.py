@@ -3,4 +3,5 @@
 The harness imports this module through the ``harness.plugins`` entry point (see pyproject.toml),
 so ``harness list`` shows ``topk-pseudo`` under methods and ``dots`` under suites.
 """
+
 from harness_example import dots, topk  # noqa: F401  (registration happens on import)

@@ -4,6 +4,7 @@ dot to reach. Physics and rendering are numpy: a plug-in suite needs no engine o
 Targets are the colours red, green and blue; the source tasks (pretraining) are yellow and cyan,
 so a pretrained policy has seen the skill but not the target colours.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,8 +18,13 @@ from harness.registry import SUITES
 from harness.specs import ActionSpec, ObsSpec, Task
 from suites.base import Suite, SuiteConfig, episode_seed
 
-COLOURS = {"red": (220, 40, 40), "green": (40, 190, 60), "blue": (50, 80, 230), "yellow": (230, 210, 40),
-           "cyan": (40, 200, 210)}
+COLOURS = {
+    "red": (220, 40, 40),
+    "green": (40, 190, 60),
+    "blue": (50, 80, 230),
+    "yellow": (230, 210, 40),
+    "cyan": (40, 200, 210),
+}
 TARGETS, SOURCES = ("red", "green", "blue"), ("yellow", "cyan")
 
 
@@ -42,13 +48,16 @@ class DotsEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
     render_mode = "rgb_array"
 
-    def __init__(self, suite: "DotsSuite", task: Task, image_size: int) -> None:
+    def __init__(self, suite: DotsSuite, task: Task, image_size: int) -> None:
         self.suite, self.task, self.size = suite, task, image_size
         self.instruction = task.instruction
         self.max_episode_steps = task.max_episode_steps
-        self.observation_space = gym.spaces.Dict({
-            "images": gym.spaces.Dict({"top": gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)}),
-            "state": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)})
+        self.observation_space = gym.spaces.Dict(
+            {
+                "images": gym.spaces.Dict({"top": gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)}),
+                "state": gym.spaces.Box(-np.inf, np.inf, (2,), np.float32),
+            }
+        )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
 
     def _colours(self) -> list[str]:
@@ -60,7 +69,7 @@ class DotsEnv(gym.Env):
         n = self.size
         img = np.full((n, n, 3), 235, np.uint8)
         ys, xs = np.mgrid[0:n, 0:n]
-        to_px = lambda p: ((p + 1) / 2 * (n - 1))  # noqa: E731  table [-1, 1] -> pixels
+        to_px = lambda p: (p + 1) / 2 * (n - 1)  # noqa: E731  table [-1, 1] -> pixels
         for colour, pos in zip(self.colours, self.dots):
             cx, cy = to_px(pos)
             img[(xs - cx) ** 2 + (ys - cy) ** 2 <= (0.09 * n) ** 2] = COLOURS[colour]

@@ -1,6 +1,7 @@
 """Top-k pseudo-actions: a frozen teacher labels the unlabelled frames and the student trains on
 the most confident fraction of each batch (a quantile threshold instead of a fixed one, so the
 share of frames used stays the same however confident the head is)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
