@@ -10,6 +10,7 @@ import torch
 from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels
+from methods.ssl import confidence_mask, pseudo_batch, weighted_mean
 
 
 @dataclass
@@ -41,12 +42,12 @@ class PseudoAction(Method):
 
     def _label(self, unlabeled: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         pred = self.teacher.predict(unlabeled)
-        conf = (
-            pred.confidence
-            if pred.confidence is not None
-            else torch.ones(pred.actions.shape[0], device=pred.actions.device)
+        n = pred.actions.shape[0]
+        return (
+            pred.actions,
+            confidence_mask(pred.confidence, self.cfg.confidence_threshold, n, pred.actions.device),
+            pred.confidence,
         )
-        return pred.actions, (conf >= self.cfg.confidence_threshold).float(), pred.confidence
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         if step >= self.warmup_steps and self.teacher is None:
@@ -57,13 +58,9 @@ class PseudoAction(Method):
         loss = loss_sup
         if self.teacher is not None and unlabeled is not None:
             actions, keep, _ = self._label(unlabeled)
-            pseudo = dict(
-                unlabeled,
-                actions=actions,
-                action_mask=torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device),
-            )
-            per_sample = self.student.loss(pseudo)
-            loss_u = (per_sample * keep).sum() / keep.sum().clamp(min=1)
+            # weighted_mean: a rejected frame counts in the denominator, as in fixmatch and semivla
+            # (with the default threshold 0 every frame is kept and this is the plain mean).
+            loss_u = weighted_mean(self.student.loss(pseudo_batch(unlabeled, actions)), keep)
             loss = loss + self.cfg.lambda_u * loss_u
             out.update(loss_unsup=float(loss_u.detach()), accept_ratio=float(keep.mean()))
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
