@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from adapters.openvla import OpenVLABackbone, OpenVLAConfig
-from harness.specs import PolicySpec
+from harness.build import policy_spec
 from suites.dmc import ReacherConfig, ReacherSuite
 
 
@@ -31,7 +31,7 @@ def steps_per_second(fast: bool, image_size: int = 64, steps: int = 300) -> floa
 
 def predictions_per_second(batch: int, calls: int = 30) -> float:
     suite = ReacherSuite()
-    spec = PolicySpec(suite.obs_spec(64), suite.action_spec(), tuple(t.instruction for t in suite.tasks()))
+    spec = policy_spec(suite, 64)
     model = OpenVLABackbone(spec, OpenVLAConfig()).eval()
     b = {
         "images": torch.zeros(batch, 1, 64, 64, 3, dtype=torch.uint8),

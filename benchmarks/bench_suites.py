@@ -21,9 +21,9 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
+from harness.build import policy_spec
 from harness.evaluate import evaluate
 from harness.registry import SUITES, load_plugins
-from harness.specs import PolicySpec
 
 IMAGE = 64
 REPEATS = 3
@@ -76,7 +76,7 @@ def default_config(suite):
 
 
 def eval_steps_per_cpu_s(suite, steps: int) -> float:
-    spec = PolicySpec(suite.obs_spec(IMAGE), suite.action_spec(), suite.all_instructions())
+    spec = policy_spec(suite, IMAGE)
     t = time.process_time()
     records = evaluate(
         ConstantPolicy(spec.action.dim),

@@ -19,19 +19,17 @@ import numpy as np
 import torch
 
 from harness import checkpoint, demos
+from harness.build import apply_peft, make_method, make_policy, make_suite, policy_spec
 from harness.config import RunConfig, cell_tasks
 from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
 from harness.device import autocast, model_device, resolve_device, resolve_precision, to_device
 from harness.evaluate import EpisodeRecord, evaluate
 from harness.paths import data_dir, sub
-from harness.pretrain import ensure_pretrained, load_pretrained
 from harness.progress import progress
 from harness.provenance import git_commit, package_versions
-from harness.registry import BACKBONES, METHODS, PEFT, SUITES
-from harness.specs import PolicySpec
 from harness.stats import wilson
 from harness.tracking import Tracker
-from methods.base import Method, OptimConfig
+from methods.base import Method
 
 
 @dataclass
@@ -61,7 +59,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     tracker = Tracker(home)  # a store that cannot be opened stops the cell before any expensive work
     set_determinism(cfg.seed, cfg.train.threads)
 
-    suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
+    suite = make_suite(cfg)
     variant = cfg.eval.variant
     tasks, eval_tasks = cell_tasks(cfg, suite)
     trajs, expert_rates, demo_path = demos.build_or_load(
@@ -74,37 +72,15 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     expert_change = demos.action_change(trajs)
     parts = split(trajs, seed=cfg.seed, label_ratio=cfg.data.label_ratio, shots=cfg.data.shots)
     del trajs  # from here on the harness holds the hidden actions only inside `parts.hidden`
-    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
+    spec = policy_spec(suite, cfg.data.image_size)
     log(f"split: {len(parts.labeled)} labelled / {len(parts.unlabeled)} unlabelled trajectories ({cfg.label_regime})")
 
-    method_cls = METHODS.get(cfg.method).cls
-    backbone_cls = BACKBONES.get(cfg.backbone).cls
-    pretrained_key = "none"
-    torch.manual_seed(cfg.seed)
-    backbone = backbone_cls(spec, cfg.backbone_cfg)
-    if cfg.pretrain.use:
-        path, pretrained_key = ensure_pretrained(cfg, suite, spec, lambda: backbone_cls(spec, cfg.backbone_cfg), log)
-        load_pretrained(backbone, path)
-    else:
-        # From scratch: q01/q99 from the labelled target actions. A pretrained backbone keeps the
-        # statistics of its (fully labelled) source data: same robot, same action space, and its
-        # head's bins keep their meaning.
-        backbone.set_action_stats(np.concatenate([tr.actions for tr in parts.labeled]))
+    backbone, pretrained_key = make_policy(cfg, suite, spec, parts.labeled, log)
     cams = spec.obs.cameras
     labeled = LabeledDataset(parts.labeled, spec.instructions, cams, backbone.action_horizon, backbone.obs_window)
     set_determinism(cfg.seed, cfg.train.threads)  # pretraining (when it ran) must not shift this cell's randomness
-    strategy = PEFT.get(cfg.peft).cls(cfg.peft_cfg)
-    strategy.apply(backbone, BatchSampler(labeled, cfg.train.batch_size, seed=cfg.seed * 1000 + 3).next)
-    optim = OptimConfig(
-        cfg.train.lr,
-        cfg.train.weight_decay,
-        cfg.train.grad_clip,
-        cfg.train.steps,
-        cfg.seed,
-        cfg.train.schedule,
-        cfg.train.warmup_steps,
-    )
-    method: Method = method_cls(backbone, cfg.method_cfg, optim)
+    strategy = apply_peft(cfg, backbone, labeled)
+    method: Method = make_method(cfg, backbone)
     device = resolve_device(cfg.train.device)
     method.to(device)
     log(f"device: {device} ({resolve_precision(cfg.train.precision, device)})")

@@ -343,19 +343,16 @@ def cmd_run(args) -> int:
 
 
 def cmd_pretrain(args) -> int:
+    from harness.build import make_suite, policy_spec, pretrained
     from harness.config import parse_set, resolve
-    from harness.pretrain import ensure_pretrained
-    from harness.registry import BACKBONES, SUITES
-    from harness.specs import PolicySpec
 
     cfg = resolve(
         profile=args.profile,
         overrides=parse_set(args.set),
         flags={"backbone.name": args.backbone, "suite.name": args.suite},
     )
-    suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)
-    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
-    path, key = ensure_pretrained(cfg, suite, spec, lambda: BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg))
+    suite = make_suite(cfg)
+    path, key = pretrained(cfg, suite, policy_spec(suite, cfg.data.image_size))
     print(f"pretrained {cfg.backbone} on {cfg.suite} source tasks: key {key}, weights {path}")
     return 0
 

@@ -31,17 +31,14 @@ def smoke_demo_cache(tmp_path_factory) -> Path:
 _GEN = """
 from harness.registry import load_plugins; load_plugins()
 from harness.config import resolve
-from harness.registry import BACKBONES, SUITES
 from harness import demos
+from harness.build import make_suite, policy_spec, pretrained
 from harness.paths import sub
-from harness.pretrain import ensure_pretrained
-from harness.specs import PolicySpec
 for suite_name in ("dmc-reacher",):
     cfg = resolve(profile="smoke", flags={"suite.name": suite_name})
-    suite = SUITES.get(suite_name).cls(cfg.suite_cfg)
+    suite = make_suite(cfg)
     demos.build_or_load(suite, suite.tasks(), cfg.data.demos_per_task, cfg.data.image_size, sub("demos"))
-    spec = PolicySpec(suite.obs_spec(cfg.data.image_size), suite.action_spec(), suite.all_instructions())
-    ensure_pretrained(cfg, suite, spec, lambda: BACKBONES.get(cfg.backbone).cls(spec, cfg.backbone_cfg))
+    pretrained(cfg, suite, policy_spec(suite, cfg.data.image_size))
 """
 
 
