@@ -11,9 +11,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,12 +24,13 @@ from adapters.base import Backbone
 from harness import demos
 from harness.config import RunConfig
 from harness.data import BatchSampler, LabeledDataset
-from harness.device import autocast, resolve_device, resolve_precision, to_device
+from harness.device import resolve_device, resolve_precision
 from harness.errors import UsageError
 from harness.paths import data_dir, sub
-from harness.progress import progress
 from harness.specs import PolicySpec
 from harness.tracking import Tracker
+from harness.training import train
+from methods.base import OptimConfig
 
 EXPERIMENT = "vla-harness-pretrain"
 PRETRAIN_SEED = 0
@@ -111,11 +113,25 @@ def _pretrain(
     model = build()
     model.set_action_stats(np.concatenate([tr.actions for tr in trajs]))
     device = resolve_device(cfg.train.device)
-    precision = resolve_precision(cfg.train.precision, device)
-    model.to(device)
     data = LabeledDataset(trajs, spec.instructions, spec.obs.cameras, model.action_horizon, model.obs_window)
     sampler = BatchSampler(data, cfg.pretrain.batch_size, seed=PRETRAIN_SEED)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.pretrain.lr, weight_decay=cfg.train.weight_decay)
+    # Pretraining is `supervised` with every label, at the pretraining sizes, through the cells'
+    # training loop: it logs and checkpoints the same way, and an interrupted pretraining resumes.
+    tc = replace(
+        cfg.train,
+        steps=cfg.pretrain.steps,
+        batch_size=cfg.pretrain.batch_size,
+        lr=cfg.pretrain.lr,
+        schedule="constant",
+        warmup_steps=0,
+        augment_shift=0,
+        val_every=None,
+    )
+    from methods.supervised import Supervised
+
+    optim = OptimConfig(tc.lr, tc.weight_decay, tc.grad_clip, tc.steps, PRETRAIN_SEED)
+    method = Supervised(model, Supervised.Config(), optim).to(device)
+    ckpt_dir = sub("checkpoints") / "pretrain" / cfg.backbone / suite.name / key
     tracker = Tracker(data_dir(), experiment=EXPERIMENT)
     tracker.start(
         {"backbone": cfg.backbone, "suite": suite.name, "pretrain_key": key}, f"pretrain-{cfg.backbone}-{suite.name}"
@@ -125,21 +141,8 @@ def _pretrain(
             {f"pretrain.{k}": v for k, v in asdict(cfg.pretrain).items()}
             | {"source_tasks": ",".join(t.id for t in sources), "demo_file": str(demo_path)}
         )
-        t0, losses = time.time(), []
-        model.train()
-        with progress(total=cfg.pretrain.steps, desc=f"pretrain {cfg.backbone}") as bar:
-            for step in range(1, cfg.pretrain.steps + 1):
-                with autocast(device, precision):
-                    loss = model.loss(to_device(sampler.next(), device)).mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
-                opt.step()
-                losses.append(float(loss.detach()))
-                bar.update(1)
-                if step % cfg.train.log_every == 0 or step == cfg.pretrain.steps:
-                    tracker.log_metrics({"pretrain/loss": float(np.mean(losses))}, step)
-                    losses = []
+        t0 = time.time()
+        train(method, sampler, None, tc, tracker, ckpt_dir, log, desc=f"pretrain {cfg.backbone}")
         tracker.log_metrics(
             {"pretrain_time_s": time.time() - t0} | {f"expert_success/{k}": v for k, v in rates.items()},
             cfg.pretrain.steps,
@@ -150,6 +153,7 @@ def _pretrain(
         save_file({k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
         tmp.replace(path)
         tracker.log_artifacts([(path, None)])
+    shutil.rmtree(ckpt_dir, ignore_errors=True)  # the weights are cached: nothing left to resume
 
 
 def load_pretrained(model: Backbone, path: Path) -> None:

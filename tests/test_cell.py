@@ -242,7 +242,7 @@ def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys
     pre = Tracker(data_dir(), experiment="vla-harness-pretrain")
     pre_runs = pre.finished_runs()
     assert [r.data.tags["backbone"] for r in pre_runs] == ["pi0-fast"]
-    assert "pretrain/loss" in pre_runs[0].data.metrics
+    assert "train/loss" in pre_runs[0].data.metrics  # pretraining logs through the cells' training loop
     capsys.readouterr()
     assert run_cli("pretrain", *SMOKE, "--backbone", "pi0-fast") == 0  # the subcommand finds the same key
     assert "pretrained pi0-fast on dmc-reacher" in capsys.readouterr().out

@@ -202,3 +202,61 @@ def _probe_many(_: int) -> bool:
     except HarnessError:
         return False
     return True
+
+
+def _pretrain_checkpoint_step(home: Path) -> int:
+    steps = []
+    for p in home.glob("checkpoints/pretrain/*/*/*/last.pt"):
+        try:
+            steps.append(torch.load(p, weights_only=True)["step"])
+        except Exception:  # being written
+            pass
+    return max(steps, default=0)
+
+
+def test_killed_pretraining_resumes_to_the_same_weights(home, tmp_path, monkeypatch):
+    import subprocess
+    import time
+
+    from safetensors.torch import load_file
+
+    args = [
+        "pretrain",
+        *SMOKE,
+        "--backbone",
+        "pi0",
+        "--set",
+        "pretrain.steps=160",
+        "--set",
+        "train.checkpoint_every=20",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", *args],
+        cwd=REPO,
+        env=dict(os.environ),
+        stderr=subprocess.PIPE,
+        text=True,
+        stdout=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 240
+    while _pretrain_checkpoint_step(home) < 40 and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    at_kill = _pretrain_checkpoint_step(home)
+    assert 40 <= at_kill < 160 and not list(home.glob("pretrained/pi0/*/*.safetensors"))
+
+    resumed = harness_subprocess(*args)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"resume: continuing from the checkpoint at step {at_kill}" in resumed.stdout
+    assert not list(home.glob("checkpoints/pretrain/*/*/*/last.pt"))  # done: nothing left to resume
+    (weights,) = home.glob("pretrained/pi0/*/*.safetensors")
+
+    fresh = tmp_path / "fresh"
+    shutil.copytree(home / "demos", fresh / "demos")
+    monkeypatch.setenv("HARNESS_HOME", str(fresh))
+    uninterrupted = harness_subprocess(*args, env_extra={"HARNESS_HOME": str(fresh)})
+    assert uninterrupted.returncode == 0, uninterrupted.stderr[-2000:]
+    (again,) = fresh.glob("pretrained/pi0/*/*.safetensors")
+    a, b = load_file(str(weights)), load_file(str(again))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
