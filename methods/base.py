@@ -121,16 +121,26 @@ class Method(ABC):
 
     # -- helpers shared by methods --------------------------------------------------------------
     def supervised_plus_pseudo(
-        self, labeled: dict, pseudo: dict | None, weight: float, out: dict[str, float] | None = None
+        self,
+        labeled: dict,
+        pseudo: dict | None,
+        weight: float,
+        out: dict[str, float] | None = None,
+        frame_weights: torch.Tensor | None = None,
     ) -> dict[str, float]:
-        """One update on L_sup + weight * L_pseudo (the pseudo-labelled batch may be None)."""
+        """One update on L_sup + weight * L_pseudo (the pseudo-labelled batch may be None). With
+        ``frame_weights`` (B,) (a mask or per-frame weights), L_pseudo is ``weighted_mean``: a frame
+        of weight 0 still counts in the denominator, the one masked average every method uses."""
+        from methods.ssl import weighted_mean
+
         out = dict(out or {})
         self.student.train()
         loss_sup = self.student.loss(labeled).mean()
         loss = loss_sup
         out["loss_sup"] = float(loss_sup.detach())
         if pseudo is not None:
-            loss_u = self.student.loss(pseudo).mean()
+            per_frame = self.student.loss(pseudo)
+            loss_u = per_frame.mean() if frame_weights is None else weighted_mean(per_frame, frame_weights)
             loss = loss + weight * loss_u
             out["loss_unsup"] = float(loss_u.detach())
         out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))

@@ -10,7 +10,7 @@ import torch
 from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels
-from methods.ssl import confidence_mask, pseudo_batch, weighted_mean
+from methods.ssl import confidence_mask, pseudo_batch
 from methods.views import ViewConfig, strong_view, weak_view, with_images
 
 
@@ -57,20 +57,16 @@ class FixMatch(Method):
         )
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
-        self.student.train()
-        loss_sup = self.student.loss(labeled).mean()
-        loss, out = loss_sup, {"loss_sup": float(loss_sup.detach())}
-        if unlabeled is not None and step >= self.warmup_steps:
-            weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, self.generator))
-            strong = with_images(
-                unlabeled, strong_view(unlabeled["images"], self.cfg, self.generator, unlabeled.get("next_images"))
-            )
-            actions, mask, _ = self.label(weak)
-            loss_u = weighted_mean(self.student.loss(pseudo_batch(strong, actions)), mask)
-            loss = loss + self.cfg.lambda_u * loss_u
-            out.update(loss_unsup=float(loss_u.detach()), accept_ratio=float(mask.mean()))
-        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
-        return out
+        if unlabeled is None or step < self.warmup_steps:
+            return self.supervised_plus_pseudo(labeled, None, 0.0)
+        self.student.train()  # the weak view is labelled in eval mode and the student put back as it was
+        weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, self.generator))
+        strong = with_images(
+            unlabeled, strong_view(unlabeled["images"], self.cfg, self.generator, unlabeled.get("next_images"))
+        )
+        actions, mask, _ = self.label(weak)
+        out = {"accept_ratio": float(mask.mean())}
+        return self.supervised_plus_pseudo(labeled, pseudo_batch(strong, actions), self.cfg.lambda_u, out, mask)
 
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         actions, mask, confidence = self.label(unlabeled)

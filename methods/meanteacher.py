@@ -45,18 +45,14 @@ class MeanTeacher(Method):
         self.rampup_steps = int(cfg.rampup_fraction * optim.total_steps)
 
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
-        self.student.train()
-        loss_sup = self.student.loss(labeled).mean()
-        loss, out = loss_sup, {"loss_sup": float(loss_sup.detach())}
+        pseudo, weight, out = None, 0.0, {}
         if unlabeled is not None:
             teacher_view = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, self.generator))
             student_view = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, self.generator))
-            target = self.teacher.predict(teacher_view).actions
-            loss_u = self.student.loss(pseudo_batch(student_view, target)).mean()
+            pseudo = pseudo_batch(student_view, self.teacher.predict(teacher_view).actions)
             weight = self.cfg.lambda_u * sigmoid_rampup(step, self.rampup_steps)
-            loss = loss + weight * loss_u
-            out.update(loss_unsup=float(loss_u.detach()), unsup_weight=weight)
-        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
+            out["unsup_weight"] = weight
+        out = self.supervised_plus_pseudo(labeled, pseudo, weight, out)
         ema_update(self.teacher, self.student, self.cfg.ema_decay)
         return out
 

@@ -10,7 +10,7 @@ import torch
 from harness.errors import UsageError
 from harness.registry import METHODS
 from methods.base import Method, PseudoLabels
-from methods.ssl import confidence_mask, pseudo_batch, weighted_mean
+from methods.ssl import confidence_mask, pseudo_batch
 
 
 @dataclass
@@ -52,19 +52,13 @@ class PseudoAction(Method):
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         if step >= self.warmup_steps and self.teacher is None:
             self.teacher = self.frozen_copy(self.student)  # the fixed teacher: copied once, never updated
-        self.student.train()
-        loss_sup = self.student.loss(labeled).mean()
-        out = {"loss_sup": float(loss_sup.detach())}
-        loss = loss_sup
-        if self.teacher is not None and unlabeled is not None:
-            actions, keep, _ = self._label(unlabeled)
-            # weighted_mean: a rejected frame counts in the denominator, as in fixmatch and semivla
-            # (with the default threshold 0 every frame is kept and this is the plain mean).
-            loss_u = weighted_mean(self.student.loss(pseudo_batch(unlabeled, actions)), keep)
-            loss = loss + self.cfg.lambda_u * loss_u
-            out.update(loss_unsup=float(loss_u.detach()), accept_ratio=float(keep.mean()))
-        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
-        return out
+        if self.teacher is None or unlabeled is None:
+            return self.supervised_plus_pseudo(labeled, None, 0.0)
+        actions, keep, _ = self._label(unlabeled)
+        # a rejected frame counts in the denominator, as in fixmatch and semivla (with the default
+        # threshold 0 every frame is kept and this is the plain mean)
+        out = {"accept_ratio": float(keep.mean())}
+        return self.supervised_plus_pseudo(labeled, pseudo_batch(unlabeled, actions), self.cfg.lambda_u, out, keep)
 
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         if self.teacher is None:
