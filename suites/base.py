@@ -90,6 +90,7 @@ class SuiteConfig:
     """Config every suite shares."""
 
     cameras: tuple[str, ...] = ()  # empty: the suite's default cameras
+    max_episode_steps: int | None = None  # None: the suite's own limit (Suite.default_max_steps)
 
 
 class Suite(ABC):
@@ -114,6 +115,10 @@ class Suite(ABC):
     # 0: success rate only.
     chain_length: int = 0
     primary_metric: str = "success"  # what ranks methods on this suite: "success" or "avg_len" (chains)
+    default_max_steps: int = 100  # episode limit unless suite.max_episode_steps says otherwise
+    default_cameras: tuple[str, ...] = ()  # cameras unless suite.cameras says otherwise
+    # Robustness perturbations the suite's envs apply to themselves (see suites.variants.PERTURBATIONS).
+    perturbations: tuple[str, ...] = ()
 
     def config_key(self, tasks: list[Task]) -> dict[str, Any]:
         """The suite's config as it bears on ``tasks`` (a cache key part): fields that change
@@ -148,11 +153,20 @@ class Suite(ABC):
         episode by default; a chain suite cuts it per sub-task."""
         return [(task.instruction, traj)]
 
+    @property
+    def max_steps(self) -> int:
+        """The episode limit of this suite's tasks."""
+        return self.cfg.max_episode_steps or self.default_max_steps
+
+    def cameras(self) -> tuple[str, ...]:
+        """The cameras observations hold, in order."""
+        return tuple(self.cfg.cameras) or self.default_cameras
+
     def variants(self) -> tuple[str, ...]:
         """Robustness variants this suite supports (see :mod:`suites.variants`): ``unseen-task``
         needs nothing of the env (the harness holds tasks out); a suite whose envs perturb
-        themselves lists the perturbations it implements as well."""
-        return ("unseen-task",)
+        themselves lists the perturbations it implements in ``perturbations``."""
+        return ("unseen-task", *self.perturbations)
 
     def check_variant(self, variant: str | None) -> None:
         if variant is not None and variant not in self.variants():

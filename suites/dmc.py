@@ -41,7 +41,6 @@ _SOURCE_DIRECTIONS = {  # pretraining tasks, between the target quadrants
 class DMCConfig(SuiteConfig):
     """Settings of the dm-control suites."""
 
-    max_episode_steps: int | None = None  # None: the suite's own limit (about 2x its expert's longest demo)
     fast_render: bool = True  # offscreen buffer sized to the image and small shadow map
     # The robot the target tasks run on: "rewired" (its actuators read the action dimensions in
     # another order and sign: see the suite's ``rewiring``) or "source" (the pretraining robot).
@@ -151,7 +150,9 @@ class _DMCEnv(gym.Env):
 class _DMCSuite(Suite):
     Config = DMCConfig
     control_hz = 50.0  # both tasks step physics at 0.02 s per action
-    default_max_steps = 100
+    default_max_steps = 100  # about 2x its expert's longest demonstration
+    default_cameras = ("fixed",)
+    perturbations = PERTURBATIONS  # its env implements them all
     success_hold = 1  # steps the task's success condition must hold in a row
     # The adaptation recipe chosen on validation states with supervised cells (README: Headroom):
     # every method adapts 3000 steps with a cosine-decayed learning rate.
@@ -160,18 +161,6 @@ class _DMCSuite(Suite):
     # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
     rewiring: ActionMap | None = None
     target_only_fields = ("embodiment",)
-
-    def variants(self) -> tuple[str, ...]:
-        from suites.variants import VARIANTS
-
-        return VARIANTS  # every perturbation: its env implements them all
-
-    @property
-    def max_steps(self) -> int:
-        return self.cfg.max_episode_steps or self.default_max_steps
-
-    def cameras(self) -> tuple[str, ...]:
-        return tuple(self.cfg.cameras) or ("fixed",)
 
     def action_map(self, task: Task) -> ActionMap:
         """The actuator interface ``task`` runs on: source tasks always on the pretraining robot."""
@@ -512,9 +501,6 @@ class CartpoleSuite(_DMCSuite):
 
     def source_tasks(self) -> list[Task]:
         return self._tasks(_SOURCE_CART_TARGETS, "source-", "balance the pole with the cart {}")
-
-    def cameras(self) -> tuple[str, ...]:
-        return tuple(self.cfg.cameras) or ("fixed",)
 
     def action_spec(self) -> ActionSpec:
         return ActionSpec(1, (-1.0,), (1.0,))

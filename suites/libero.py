@@ -22,20 +22,18 @@ from typing import Any
 import gymnasium as gym
 
 from harness.registry import SUITES
-from harness.specs import ActionSpec, ObsSpec, Task
-from suites.base import Suite, SuiteConfig
+from harness.specs import Task
+from suites.tabletop import TabletopConfig, TabletopSuite
 
 # The colours robosuite_sim.COLOURS defines (kept here as names so no simulator is imported to validate).
 PLATE_COLOURS = ("white", "red", "green", "blue", "yellow", "black", "purple", "orange", "pink", "cyan", "brown")
 
 
 @dataclass
-class LiberoConfig(SuiteConfig):
+class LiberoConfig(TabletopConfig):
     """Settings of the LIBERO-style suites (cameras default to agentview + eye-in-hand)."""
 
-    max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
     fast_render: bool = True  # reflections off, offscreen buffer sized to the image, 512 shadow map
-    object_yaw: float = 0.4  # initial yaw of each object (plates excepted) drawn in [-object_yaw, object_yaw] rad
     # Also the end effector's linear velocity over the last control step (3 more state values): a
     # single frame and pose do not say whether the arm is moving, which a smooth expert's next
     # command depends on.
@@ -50,15 +48,12 @@ class LiberoConfig(SuiteConfig):
     def validate(self) -> None:
         from harness.errors import UsageError
 
+        super().validate()
         if self.expert not in ("funnel", "waypoints"):
             raise UsageError(f"suite.expert {self.expert!r} is not an expert approach; valid: funnel, waypoints")
         if self.plate_colour not in PLATE_COLOURS:
             raise UsageError(
                 f"suite.plate_colour {self.plate_colour!r} is not a colour; valid: {', '.join(PLATE_COLOURS)}"
-            )
-        if not 0.0 <= self.object_yaw <= 0.785:
-            raise UsageError(
-                f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)"
             )
 
 
@@ -70,16 +65,12 @@ def _plate(xy: tuple[float, float], colour: str = "white") -> dict[str, Any]:
     return _obj("plate", "plate", xy, colour)
 
 
-class _LiberoSuite(Suite):
+class _LiberoSuite(TabletopSuite):
     Config = LiberoConfig
-    control_hz = 20.0  # OSC_POSE at robosuite's default 20 Hz
-    default_max_steps = 200
-    observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
-
-    def variants(self) -> tuple[str, ...]:
-        from suites.variants import VARIANTS
-
-        return VARIANTS  # every perturbation: its env implements them all
+    # OSC_POSE at robosuite's default 20 Hz: position (1 = 5 cm), rotation vector (1 = 0.5 rad),
+    # gripper (-1 open, 1 close)
+    default_max_steps = 200  # about 1.5x its expert's longest demonstration
+    default_cameras = ("agentview", "robot0_eye_in_hand")
 
     @property
     def expert_version(self) -> str:
@@ -89,23 +80,8 @@ class _LiberoSuite(Suite):
 
     @property
     def state_dim(self) -> int:
-        # end-effector position, orientation (rotation vector from the downward gripper), two fingers
-        # (+ end-effector linear velocity with suite.proprio_velocity)
-        return 8 + (3 if self.cfg.proprio_velocity else 0)
-
-    @property
-    def max_steps(self) -> int:
-        return self.cfg.max_episode_steps or self.default_max_steps
-
-    def cameras(self) -> tuple[str, ...]:
-        return tuple(self.cfg.cameras) or ("agentview", "robot0_eye_in_hand")
-
-    def action_spec(self) -> ActionSpec:
-        # OSC_POSE deltas: position (1 = 5 cm), rotation vector (1 = 0.5 rad), gripper (-1 open, 1 close).
-        return ActionSpec(7, (-1.0,) * 7, (1.0,) * 7)
-
-    def obs_spec(self, image_size: int) -> ObsSpec:
-        return ObsSpec(self.cameras(), image_size, self.state_dim)
+        # + the end-effector's linear velocity with suite.proprio_velocity
+        return super().state_dim + (3 if self.cfg.proprio_velocity else 0)
 
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         from suites.robosuite_sim import RobosuiteTaskEnv
@@ -119,9 +95,6 @@ class _LiberoSuite(Suite):
 
     def _plate(self, xy: tuple[float, float]) -> dict[str, Any]:
         return _plate(xy, self.cfg.plate_colour)
-
-    def _task(self, tid: str, instruction: str, scene: list[dict], goals: list[tuple], **params: Any) -> Task:
-        return Task(tid, instruction, self.max_steps, {"scene": scene, "goals": goals, **params})
 
     def source_tasks(self) -> list[Task]:
         # Pretraining tasks shared by the four suites: the same skills (place on a plate, stack,

@@ -16,64 +16,42 @@ from typing import Any
 import gymnasium as gym
 
 from harness.registry import SUITES
-from harness.specs import ActionSpec, ObsSpec, Task
-from suites.base import Suite, SuiteConfig
+from harness.specs import Task
+from suites.tabletop import TabletopConfig, TabletopSuite
 
 
 @dataclass
-class SimplerConfig(SuiteConfig):
+class SimplerConfig(TabletopConfig):
     """Settings of the SIMPLER-style suites (one static camera, as SIMPLER's policies see)."""
 
-    max_episode_steps: int | None = None  # None: the suite's own limit (about 1.5x its expert's longest demo)
     # Layouts of the shuffled scenes (pick, move): "all" permutations of the objects over their
     # slots, "cyclic": the n rotations only, a fixed set of configurations as SIMPLER's scenes have,
     # or "fixed": one layout (every object in its own slot, jitter only).
     arrangements: str = "all"
-    object_yaw: float = 0.3  # initial yaw of each object drawn in [-object_yaw, object_yaw] rad
+    object_yaw: float = 0.3
 
     def validate(self) -> None:
         from harness.errors import UsageError
         from suites.layout import ARRANGEMENTS
 
+        super().validate()
         if self.arrangements not in ARRANGEMENTS:
             raise UsageError(f"unknown suite.arrangements {self.arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
-        if not 0.0 <= self.object_yaw <= 0.785:
-            raise UsageError(
-                f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)"
-            )
 
 
 def _obj(name: str, kind: str, colour: str, xy: tuple[float, float]) -> dict[str, Any]:
     return {"name": name, "kind": kind, "colour": colour, "xy": xy}
 
 
-class _SimplerSuite(Suite):
+class _SimplerSuite(TabletopSuite):
     Config = SimplerConfig
-    control_hz = 20.0  # ManiSkill's default control rate for the Panda tabletop tasks
-    default_max_steps = 80
-    observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
+    # ManiSkill's pd_ee_delta_pose at its default 20 Hz: position (1 = 10 cm), rotation (1 = 0.1 rad),
+    # gripper (1 open, -1 closed)
+    default_max_steps = 80  # about 1.5x its expert's longest demonstration
+    default_cameras = ("base_camera",)
     expert_version = "simpler-ee-delta-3"  # 2: arm commands rate-limited; 3: phases end on observed state
-    state_dim = 8  # TCP position, orientation (rotation vector from the downward gripper), two fingers
     target_only_fields = ("arrangements",)  # source scenes are not shuffled
-
-    def variants(self) -> tuple[str, ...]:
-        from suites.variants import VARIANTS
-
-        return VARIANTS  # every perturbation: its env implements them all
-
-    @property
-    def max_steps(self) -> int:
-        return self.cfg.max_episode_steps or self.default_max_steps
-
-    def cameras(self) -> tuple[str, ...]:
-        return tuple(self.cfg.cameras) or ("base_camera",)
-
-    def action_spec(self) -> ActionSpec:
-        # pd_ee_delta_pose: position (1 = 10 cm), rotation (1 = 0.1 rad), gripper (1 open, -1 closed).
-        return ActionSpec(7, (-1.0,) * 7, (1.0,) * 7)
-
-    def obs_spec(self, image_size: int) -> ObsSpec:
-        return ObsSpec(self.cameras(), image_size, self.state_dim)
+    scene_key = "objects"
 
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         from suites.maniskill_sim import ManiSkillTaskEnv
@@ -84,9 +62,6 @@ class _SimplerSuite(Suite):
         from suites.maniskill_sim import SimplerExpert
 
         return SimplerExpert()
-
-    def _task(self, tid: str, instruction: str, objects: list[dict], goals: list[tuple], **params: Any) -> Task:
-        return Task(tid, instruction, self.max_steps, {"objects": objects, "goals": goals, **params})
 
     def source_tasks(self) -> list[Task]:
         # Shared by the three suites: the same skills on colours no target task uses.

@@ -1,3 +1,5 @@
+from types import SimpleNamespace
+
 import pytest
 
 from harness.config import TrainConfig, parse_set, resolve
@@ -107,7 +109,9 @@ def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretrain
     assert NoSources().variants() == ReacherSuite().variants()
     from suites.base import Suite
 
-    assert Suite.variants(NoSources()) == ("unseen-task",)  # the base claims only what needs no env
+    # the base claims only what needs no env; a suite adds the perturbations its envs implement
+    assert Suite.perturbations == () and Suite.variants(SimpleNamespace(perturbations=())) == ("unseen-task",)
+    assert NoSources().variants() == ("unseen-task", *ReacherSuite.perturbations)
 
 
 def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_one_line():
