@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.errors import UsageError
+from harness.results import latest_per_cell
 from harness.stats import Estimate, bootstrap_chain_length, bootstrap_success
 from harness.tables import latex_escape
 
@@ -92,9 +93,7 @@ def _scored_by_length(suite: str) -> bool:
 
 
 def collect(runs: list[Any]) -> list[Row]:
-    latest: dict[str, Any] = {}
-    for run in sorted(runs, key=lambda r: r.info.start_time):
-        latest[run.data.tags.get("config_hash", run.info.run_id)] = run  # later runs replace earlier ones
+    latest = latest_per_cell(runs)
     groups: dict[tuple, list[Any]] = {}
     plain: dict[tuple, dict[str, str]] = {}
     for run in latest.values():

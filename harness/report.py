@@ -25,6 +25,7 @@ import numpy as np
 
 from harness.errors import UsageError
 from harness.presets import SEMI, SUP, ZERO, CellSpec, get_preset
+from harness.results import latest_per_cell
 from harness.stats import Estimate, bootstrap_success, gap_closed, iqm, paired_difference, stratified_bootstrap
 from harness.tables import latex_escape
 
@@ -92,11 +93,7 @@ def gather(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker) 
     wanted: dict[str, CellSpec] = {}
     for spec in cells:
         wanted.setdefault(spec.resolve(profile, extra).config_hash(), spec)
-    latest: dict[str, Any] = {}
-    for run in sorted(tracker.finished_runs(), key=lambda r: r.info.start_time):
-        key = run.data.tags.get("config_hash")
-        if key in wanted:
-            latest[key] = run
+    latest = {k: run for k, run in latest_per_cell(tracker.finished_runs()).items() if k in wanted}
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         for key, run in latest.items():
