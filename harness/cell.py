@@ -152,22 +152,26 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             else None
         )
 
-        def validate(m: Method) -> dict[str, float]:
-            # The training RNG is put back afterwards: a learning curve must not change the run.
-            rng = torch.get_rng_state()
-            records = evaluate(
+        def closed_loop(m: Method, episodes: int, split: str, **extra) -> list[EpisodeRecord]:
+            return evaluate(
                 m.policy(),
                 suite,
                 eval_tasks,
                 spec,
-                episodes_per_task=cfg.train.val_episodes_per_task,
+                episodes_per_task=episodes,
                 parallel_envs=cfg.eval.parallel_envs,
                 workers=cfg.eval.workers,
                 variant=variant,
                 image_size=cfg.data.image_size,
                 max_episode_steps=cfg.eval.max_episode_steps,
-                split="val",
+                split=split,
+                **extra,
             )
+
+        def validate(m: Method) -> dict[str, float]:
+            # The training RNG is put back afterwards: a learning curve must not change the run.
+            rng = torch.get_rng_state()
+            records = closed_loop(m, cfg.train.val_episodes_per_task, "val")
             torch.set_rng_state(rng)
             return {f"val/{k}": v for k, v in success_metrics(records, suite.chain_length).items()}
 
@@ -200,20 +204,12 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp)
             t1 = time.time()
-            records = evaluate(
-                method.policy(),
-                suite,
-                eval_tasks,
-                spec,
-                episodes_per_task=cfg.eval.episodes_per_task,
-                parallel_envs=cfg.eval.parallel_envs,
-                workers=cfg.eval.workers,
-                variant=variant,
-                image_size=cfg.data.image_size,
-                max_episode_steps=cfg.eval.max_episode_steps,
+            records = closed_loop(
+                method,
+                cfg.eval.episodes_per_task,
+                cfg.eval.split,
                 videos_per_task=cfg.eval.videos_per_task,
                 video_dir=out / "videos",
-                split=cfg.eval.split,
             )
             metrics["eval_time_s"] = time.time() - t1
             metrics.update(success_metrics(records, suite.chain_length))

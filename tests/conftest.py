@@ -99,12 +99,13 @@ def tracker():
     return Tracker(data_dir())
 
 
-def checkpoint_step(home: Path) -> int:
-    """The step of the newest readable training checkpoint under ``home`` (0: none yet)."""
+def checkpoint_step(home: Path, pattern: str = "checkpoints/*/*/last.pt") -> int:
+    """The step of the newest readable training checkpoint under ``home`` (0: none yet); a
+    pretraining's are under ``checkpoints/pretrain/*/*/*/last.pt``."""
     import torch
 
     steps = []
-    for p in home.glob("checkpoints/*/*/last.pt"):
+    for p in home.glob(pattern):
         try:
             steps.append(torch.load(p, weights_only=True)["step"])
         except Exception:  # being written

@@ -204,14 +204,7 @@ def _probe_many(_: int) -> bool:
     return True
 
 
-def _pretrain_checkpoint_step(home: Path) -> int:
-    steps = []
-    for p in home.glob("checkpoints/pretrain/*/*/*/last.pt"):
-        try:
-            steps.append(torch.load(p, weights_only=True)["step"])
-        except Exception:  # being written
-            pass
-    return max(steps, default=0)
+PRETRAIN_CKPT = "checkpoints/pretrain/*/*/*/last.pt"
 
 
 def test_killed_pretraining_resumes_to_the_same_weights(home, tmp_path, monkeypatch):
@@ -239,11 +232,11 @@ def test_killed_pretraining_resumes_to_the_same_weights(home, tmp_path, monkeypa
         stdout=subprocess.DEVNULL,
     )
     deadline = time.time() + 240
-    while _pretrain_checkpoint_step(home) < 40 and proc.poll() is None and time.time() < deadline:
+    while checkpoint_step(home, PRETRAIN_CKPT) < 40 and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=60)
-    at_kill = _pretrain_checkpoint_step(home)
+    at_kill = checkpoint_step(home, PRETRAIN_CKPT)
     assert 40 <= at_kill < 160 and not list(home.glob("pretrained/pi0/*/*.safetensors"))
 
     resumed = harness_subprocess(*args)
