@@ -4,6 +4,10 @@
 - cell: a whole training schedule of ``--steps`` steps with the method's own stage fractions
   (SemiVLA's supervised warm-up, its stage 2 and 3), which is what a cell's training time follows.
 
+SemiVLA runs with ``tau_r = 0`` (every frame accepted): its cost grows with its acceptance (the
+distillation pass skips rejected frames), so this is its upper bound; a real cell's
+``train_time_s`` against supervised's is the measured ratio.
+
 Run: .venv/bin/python benchmarks/bench_methods.py [--steps 30] [--image-size 64] [--device cpu|cuda|cuda:N]
 (on a CUDA device the peak GPU memory of each method's last-stage steps is reported too)
 """
@@ -61,6 +65,10 @@ def make(method_name: str, backbone: str, steps: int, size: int, last_stage: boo
     for field in ("warmup_fraction", "bpa_start_fraction"):  # the full (last-stage) step
         if last_stage and hasattr(cfg, field):
             setattr(cfg, field, 0.0)
+    if hasattr(cfg, "tau_r"):
+        # SemiVLA's distillation pass sees only accepted frames, and on these random frames it
+        # would accept few: with tau_r = 0 it accepts every frame, the most a step can cost.
+        cfg.tau_r = 0.0
     return m_entry.cls(model, cfg, OptimConfig(total_steps=steps)).to(DEVICE)
 
 
