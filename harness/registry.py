@@ -107,23 +107,31 @@ KINDS: dict[str, Registry] = {"backbones": BACKBONES, "methods": METHODS, "suite
 
 # Built-in plug-in modules. Importing them must stay cheap: suites import their simulator only
 # when an environment is made, so `harness list` never loads MuJoCo or SAPIEN.
-BUILTIN_MODULES = ("adapters", "methods", "suites")
+BUILTIN = ("adapters", "methods", "suites")  # entry points the harness's own distribution declares
 _loaded = False
 
 
 def load_plugins(extra: tuple[str, ...] = ()) -> None:
-    """Import the built-in plug-ins, then every entry point in the ``harness.plugins`` group."""
+    """Import every entry point in the ``harness.plugins`` group: the harness's own (adapters,
+    methods, suites, declared in its pyproject.toml) and any installed plug-in package's, then the
+    ``extra`` modules."""
     global _loaded
-    for module in (*BUILTIN_MODULES, *extra):
+    if not _loaded:
+        eps = list(entry_points(group=PLUGIN_GROUP))
+        missing = [name for name in BUILTIN if name not in {ep.name for ep in eps}]
+        if missing:
+            raise HarnessError(
+                f"the harness's own plug-ins ({', '.join(missing)}) are not registered: install the harness "
+                "(bash scripts/setup.sh, or pip install -e . in its checkout) so its entry points exist"
+            )
+        for ep in sorted(eps, key=lambda e: (e.name not in BUILTIN, e.name)):  # built-ins first
+            try:
+                ep.load()
+            except Exception as exc:  # a broken plug-in must say which one, not crash later
+                raise HarnessError(f"plug-in entry point {ep.name!r} ({ep.value}) failed to load: {exc}") from exc
+        _loaded = True
+    for module in extra:
         importlib.import_module(module)
-    if _loaded:
-        return
-    for ep in entry_points(group=PLUGIN_GROUP):
-        try:
-            ep.load()
-        except Exception as exc:  # a broken plug-in must say which one, not crash later
-            raise HarnessError(f"plug-in entry point {ep.name!r} ({ep.value}) failed to load: {exc}") from exc
-    _loaded = True
 
 
 def config_fields(entry: Entry) -> dict[str, Any]:

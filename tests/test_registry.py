@@ -66,3 +66,14 @@ def test_list_suites_details_reads_the_expert_from_cached_demos(home):
     # the smoke demos of the test session's cache: measured, not declared
     assert "expert on 8 target tasks (32 demos): success 100%, mean |a_t - a_t-1| 0.0" in block
     assert "no demonstrations cached" in r.stdout.split("dmc-point-mass")[1].split("dmc-reacher")[0]
+
+
+def test_builtins_register_through_entry_points_and_their_absence_is_one_clear_error(monkeypatch):
+    import harness.registry as registry
+
+    names = {ep.name for ep in registry.entry_points(group=registry.PLUGIN_GROUP)}
+    assert set(registry.BUILTIN) <= names  # declared in pyproject.toml, as a plug-in package declares its own
+    monkeypatch.setattr(registry, "_loaded", False)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [])
+    with pytest.raises(HarnessError, match=r"adapters, methods, suites\) are not registered: install the harness"):
+        load_plugins()
