@@ -1,6 +1,7 @@
 """The example plug-in package under examples/ (a method and a suite), installed with pip as a user
 would, listed, and run end to end at the smoke profile."""
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,24 +14,12 @@ EXAMPLE = REPO / "examples" / "harness-plugin-example"
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory) -> Path:
+    # built from a copy: a build leaves build/ and *.egg-info beside its sources, stale next time
+    source = tmp_path_factory.mktemp("source") / EXAMPLE.name
+    shutil.copytree(EXAMPLE, source, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     target = tmp_path_factory.mktemp("site")
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "install",
-            "--quiet",
-            "--no-deps",
-            "--no-build-isolation",
-            "--no-index",
-            "--target",
-            str(target),
-            str(EXAMPLE),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--no-index"]
+    done = subprocess.run([*pip, "--target", str(target), str(source)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
     return target
 
