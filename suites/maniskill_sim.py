@@ -19,8 +19,9 @@ import gymnasium as gym
 import numpy as np
 
 from harness.errors import HarnessError
-from suites.base import episode_seed, rate_limited
+from suites.base import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
+from suites.tabletop import TabletopTaskEnv
 from suites.variants import PERTURBATIONS, variant_rng
 
 
@@ -336,18 +337,13 @@ class SimplerSceneEnv(BaseEnv):
         return info["success"].float()
 
 
-class ManiSkillTaskEnv(gym.Env):
+class ManiSkillTaskEnv(TabletopTaskEnv):
     """Gymnasium env of one SIMPLER-style task over :class:`SimplerSceneEnv` (one env, CPU physics)."""
 
-    metadata = {"render_modes": ["rgb_array"]}
-    render_mode = "rgb_array"
+    action_dtype = np.float32
 
     def __init__(self, suite, task, image_size: int, variant: str | None = None) -> None:
-        suite.check_variant(variant)
-        self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
-        self.instruction = task.instruction
-        self.cameras = suite.cameras()
-        self.max_episode_steps = task.max_episode_steps
+        super().__init__(suite, task, image_size, variant)
         objects = [*task.params["objects"], *(DISTRACTORS if variant == "distractor" else [])]
         spec = {"objects": objects, "goals": task.params["goals"], "cabinet": task.params.get("cabinet", False)}
         if "camera" in task.params:
@@ -363,17 +359,7 @@ class ManiSkillTaskEnv(gym.Env):
             num_envs=1,
             render_mode=None,
         )
-        self.observation_space = gym.spaces.Dict(
-            {
-                "images": gym.spaces.Dict(
-                    {c: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in self.cameras}
-                ),
-                "state": gym.spaces.Box(-np.inf, np.inf, (suite.state_dim,), np.float32),
-            }
-        )
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
         self.tcp = np.zeros(7)
-        self._t = 0
 
     def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
         images = {c: raw["sensor_data"][c]["rgb"][0].cpu().numpy().astype(np.uint8) for c in self.cameras}
@@ -400,32 +386,19 @@ class ManiSkillTaskEnv(gym.Env):
             layout["drawers"] = [float(rng.uniform(*p["start_opening"][side])) for side in DRAWER_Y]
         return layout
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        s = episode_seed(self.suite.name, self.task.id, seed, options)
-        super().reset(seed=s)
-        self.ms.layout = self.sample_layout(np.random.default_rng(s))
+    def _reset_sim(self, seed: int, rng: np.random.Generator) -> dict[str, Any]:
+        self.ms.layout = self.sample_layout(rng)
         if self.variant in PERTURBATIONS and self.variant != "distractor":
-            self.ms.apply_variant(self.variant, variant_rng(s, self.variant))
-        raw, _ = self.ms.reset(seed=s)
-        self._t = 0
-        return self._obs(raw), {"is_success": self.is_success(), "instruction": self.instruction, "init_seed": s}
+            self.ms.apply_variant(self.variant, variant_rng(seed, self.variant))
+        raw, _ = self.ms.reset(seed=seed)
+        return self._obs(raw)
 
     def is_success(self) -> bool:
         return bool(self.ms.evaluate()["success"][0])
 
-    def step(self, action: np.ndarray):
-        action = np.clip(np.asarray(action, np.float32), -1.0, 1.0)
-        raw, _, _, _, info = self.ms.step(torch.from_numpy(action)[None])
-        self._t += 1
-        success = bool(info["success"][0])
-        truncated = self._t >= self.max_episode_steps and not success
-        return (
-            self._obs(raw),
-            float(success),
-            success,
-            truncated,
-            {"is_success": success, "instruction": self.instruction},
-        )
+    def _step_sim(self, action: np.ndarray) -> dict[str, Any]:
+        raw, _, _, _, _ = self.ms.step(torch.from_numpy(action)[None])
+        return self._obs(raw)
 
     def close(self) -> None:
         ms = getattr(self, "ms", None)

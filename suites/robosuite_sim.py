@@ -15,9 +15,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from suites.base import episode_seed, rate_limited
+from suites.base import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.rendering import ensure_mujoco_gl
+from suites.tabletop import TabletopTaskEnv
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
 ensure_mujoco_gl()
@@ -161,20 +162,13 @@ def _controller_config() -> dict[str, Any]:
     return load_composite_controller_config(robot="Panda")  # BASIC with OSC_POSE deltas in the base frame
 
 
-class RobosuiteTaskEnv(gym.Env):
+class RobosuiteTaskEnv(TabletopTaskEnv):
     """Gymnasium env of one LIBERO-style task over :class:`TabletopEnv`."""
 
-    metadata = {"render_modes": ["rgb_array"]}
-    render_mode = "rgb_array"
-
     def __init__(self, suite, task, image_size: int, variant: str | None = None) -> None:
-        suite.check_variant(variant)
-        self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
-        self.instruction = task.instruction
+        super().__init__(suite, task, image_size, variant)
         self.chain: list[dict] = task.params.get("chain", [])  # sub-tasks with their own instructions
         self.completed = 0  # goals reached in order (sub-tasks of a chain)
-        self.cameras = suite.cameras()
-        self.max_episode_steps = task.max_episode_steps
         scene = [dict(o) for o in task.params["scene"]]
         if variant == "distractor":  # objects no task of any LIBERO-style suite names
             scene += [dict(o) for o in DISTRACTORS]
@@ -198,17 +192,8 @@ class RobosuiteTaskEnv(gym.Env):
         if suite.cfg.fast_render:
             self._fast_render()
         self.perturb = self._perturbation(task) if variant in PERTURBATIONS else None
-        self.observation_space = gym.spaces.Dict(
-            {
-                "images": gym.spaces.Dict(
-                    {c: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in self.cameras}
-                ),
-                "state": gym.spaces.Box(-np.inf, np.inf, (suite.state_dim,), np.float32),
-            }
-        )
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
         self.raw_obs: dict[str, Any] = {}
-        self._t = self._sub_t = 0
+        self._sub_t = 0
         self._velocity = np.zeros(3)  # end-effector linear velocity over the last control step (m/s)
         self._last_pos = np.zeros(3)
 
@@ -271,23 +256,19 @@ class RobosuiteTaskEnv(gym.Env):
             layout[n] = (np.array([xy[0], xy[1], z]), np.array([quat[3], quat[0], quat[1], quat[2]]))
         return layout
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        s = episode_seed(self.suite.name, self.task.id, seed, options)
-        super().reset(seed=s)
-        self.rs.layout = self.sample_layout(np.random.default_rng(s))
+    def _reset_sim(self, seed: int, rng: np.random.Generator) -> dict[str, Any]:
+        self.rs.layout = self.sample_layout(rng)
         if self.perturb is not None:
-            self.perturb.apply(variant_rng(s, self.variant))
+            self.perturb.apply(variant_rng(seed, self.variant))
         self._make_current()
         raw = self.rs.reset()
-        self._t = self._sub_t = self.completed = 0
+        self._sub_t = self.completed = 0
         self._set_instruction()
         self._velocity, self._last_pos = np.zeros(3), np.array(raw["robot0_eef_pos"], np.float64)
-        return self._obs(raw), {
-            "is_success": self.is_success(),
-            "instruction": self.instruction,
-            "init_seed": s,
-            "completed": self.completed,
-        }
+        return self._obs(raw)
+
+    def _info(self) -> dict[str, Any]:
+        return {**super()._info(), "completed": self.completed}
 
     def _set_instruction(self) -> None:
         if self.chain:  # CALVIN's protocol: the instruction of the sub-task in progress
@@ -309,26 +290,19 @@ class RobosuiteTaskEnv(gym.Env):
                 self._set_instruction()
                 break  # one sub-task per step: the next one starts from this state
 
-    def step(self, action: np.ndarray):
-        action = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+    def _step_sim(self, action: np.ndarray) -> dict[str, Any]:
         self._make_current()
         raw, _, _, _ = self.rs.step(action)
-        self._t += 1
         self._sub_t += 1
         pos = np.array(raw["robot0_eef_pos"], np.float64)
         self._velocity, self._last_pos = (pos - self._last_pos) * self.suite.control_hz, pos
         self._advance_goals()
-        success = self.is_success()
+        return self._obs(raw)
+
+    def _truncated(self) -> bool:
         # A chain ends at the first sub-task that runs out of its steps (CALVIN); any episode at its limit.
-        out_of_steps = self.chain and self._sub_t >= self.task.params["subtask_steps"]
-        truncated = (self._t >= self.max_episode_steps or bool(out_of_steps)) and not success
-        return (
-            self._obs(raw),
-            float(success),
-            success,
-            truncated,
-            {"is_success": success, "instruction": self.instruction, "completed": self.completed},
-        )
+        out_of_steps = bool(self.chain) and self._sub_t >= self.task.params["subtask_steps"]
+        return super()._truncated() or out_of_steps
 
     def render(self) -> np.ndarray:
         return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs else None

@@ -8,8 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
+import numpy as np
+
 from harness.specs import ActionSpec, ObsSpec, Task
-from suites.base import Suite, SuiteConfig
+from suites.base import Suite, SuiteConfig, episode_seed
 from suites.variants import PERTURBATIONS
 
 
@@ -52,3 +55,67 @@ class TabletopSuite(Suite):
 
     def _task(self, tid: str, instruction: str, objects: list[dict], goals: list[tuple], **params: Any) -> Task:
         return Task(tid, instruction, self.max_steps, {self.scene_key: objects, "goals": goals, **params})
+
+
+class TabletopTaskEnv(gym.Env):
+    """The gymnasium side every tabletop simulator's env shares: spaces, seeding an initial state
+    from ``reset(options={"init_index": i, "split": ...})``, clipping actions, counting steps to the
+    episode limit, and the info dict. A simulator's env writes ``_reset_sim(seed, rng)`` and
+    ``_step_sim(action)`` (each returning the observation dict), ``is_success()`` and ``close()``;
+    ``_info()`` may add keys and ``_truncated()`` other limits."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+    render_mode = "rgb_array"
+    action_dtype: Any = np.float64  # what the simulator's controller takes
+
+    def __init__(self, suite: TabletopSuite, task: Task, image_size: int, variant: str | None = None) -> None:
+        suite.check_variant(variant)
+        self.suite, self.task, self.image_size, self.variant = suite, task, image_size, variant
+        self.instruction = task.instruction
+        self.cameras = suite.cameras()
+        self.max_episode_steps = task.max_episode_steps
+        self.observation_space = gym.spaces.Dict(
+            {
+                "images": gym.spaces.Dict(
+                    {c: gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in self.cameras}
+                ),
+                "state": gym.spaces.Box(-np.inf, np.inf, (suite.state_dim,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (suite.action_spec().dim,), np.float32)
+        self._t = 0
+
+    def _reset_sim(self, seed: int, rng: np.random.Generator) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _step_sim(self, action: np.ndarray) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def is_success(self) -> bool:
+        raise NotImplementedError
+
+    def _info(self) -> dict[str, Any]:
+        return {"is_success": self.is_success(), "instruction": self.instruction}
+
+    def _truncated(self) -> bool:
+        return self._t >= self.max_episode_steps
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        s = episode_seed(self.suite.name, self.task.id, seed, options)
+        super().reset(seed=s)
+        obs = self._reset_sim(s, np.random.default_rng(s))
+        self._t = 0
+        info = self._info()
+        return obs, {
+            "is_success": info["is_success"],
+            "instruction": info["instruction"],
+            "init_seed": s,
+            **{k: v for k, v in info.items() if k not in ("is_success", "instruction")},
+        }
+
+    def step(self, action: np.ndarray):
+        obs = self._step_sim(np.clip(np.asarray(action, self.action_dtype), -1.0, 1.0))
+        self._t += 1
+        info = self._info()
+        success = info["is_success"]
+        return obs, float(success), success, self._truncated() and not success, info
