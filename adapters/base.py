@@ -1,6 +1,6 @@
 """The backbone contract. Backbones know nothing about methods or simulators.
 
-A backbone is a ``torch.nn.Module`` built from a :class:`~harness.specs.PolicySpec`. Batches are
+A backbone is a ``torch.nn.Module`` built from a :class:`~harness.api.specs.PolicySpec`. Batches are
 dicts of tensors: ``images`` (B, cameras, H, W, 3) uint8, ``state`` (B, d), ``instruction`` (B,)
 indices into ``spec.instructions``, ``history`` (B, W-1, cameras, H, W, 3) the earlier frames
 of the observation window when ``obs_window`` > 1, and for labelled batches ``actions`` (B, horizon, A) in the
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from harness.specs import PolicySpec
+from harness.api.specs import PolicySpec
 
 
 @dataclass
@@ -120,7 +120,7 @@ class Backbone(nn.Module, ABC):
     @classmethod
     def supported_peft(cls) -> tuple[str, ...]:
         """The registered PEFT strategies this backbone supports."""
-        from harness.registry import PEFT
+        from harness.api.registry import PEFT
 
         return tuple(e.name for e in PEFT if cls.on_shared_trunk or not getattr(e.cls, "needs_trunk", False))
 

@@ -21,8 +21,8 @@ from adapters.heads import (
     time_embedding,
 )
 from adapters.trunk import public_features
-from harness.registry import BACKBONES
-from harness.specs import PolicySpec
+from harness.api.registry import BACKBONES
+from harness.api.specs import PolicySpec
 
 _SMOKE = {
     "d_model": 32,

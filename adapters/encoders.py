@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from harness.errors import UsageError
+from harness.api.errors import UsageError
 
 FROZEN_ATTR = "harness_frozen"  # a module with this attribute True is never trained by a PEFT strategy
 
@@ -120,7 +120,7 @@ MINILM_DIM = 384
 
 
 def _embedding_cache() -> Path:
-    from harness.paths import sub
+    from harness.api.paths import sub
 
     path = sub("embeddings") / "all-MiniLM-L6-v2"
     path.mkdir(exist_ok=True)

@@ -33,8 +33,8 @@ from adapters.base import Prediction
 from adapters.continuous import SampledConfig, sampled_prediction
 from adapters.heads import ChunkBackbone, chunk_loss, flow_times, time_embedding
 from adapters.trunk import public_features
-from harness.registry import BACKBONES
-from harness.specs import PolicySpec
+from harness.api.registry import BACKBONES
+from harness.api.specs import PolicySpec
 
 _SMOKE = {
     "d_model": 32,
@@ -64,7 +64,7 @@ class GR00TConfig(SampledConfig):
     }
 
     def validate(self) -> None:
-        from harness.errors import UsageError
+        from harness.api.errors import UsageError
 
         super().validate()
         if self.dit_layers < 1:

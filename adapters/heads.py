@@ -10,7 +10,7 @@ from torch import nn
 
 from adapters.base import Backbone, Prediction
 from adapters.trunk import Trunk, TrunkConfig, masked_mean, public_features
-from harness.specs import PolicySpec
+from harness.api.specs import PolicySpec
 
 
 class MLPResNet(nn.Module):
@@ -77,7 +77,7 @@ class ChunkConfig(TrunkConfig):
     head_blocks: int = 3
 
     def validate(self) -> None:
-        from harness.errors import UsageError
+        from harness.api.errors import UsageError
 
         super().validate()
         if self.chunk < 1:

@@ -13,8 +13,8 @@ from torch import nn
 
 from adapters.base import Backbone, Prediction
 from adapters.trunk import Trunk, TrunkConfig, public_features
-from harness.registry import BACKBONES
-from harness.specs import PolicySpec
+from harness.api.registry import BACKBONES
+from harness.api.specs import PolicySpec
 
 _SMOKE = {"d_model": 32, "n_heads": 2, "fusion_layers": 1, "vision_channels": (16, 16, 32, 32)}
 _PAPER = {"d_model": 256, "n_heads": 8, "fusion_layers": 4, "decoder_layers": 2}
@@ -144,7 +144,7 @@ class OpenVLAConfig(TokenConfig):
     def validate(self) -> None:
         super().validate()
         if self.n_bins < 2:
-            from harness.errors import UsageError
+            from harness.api.errors import UsageError
 
             raise UsageError(f"backbone.n_bins {self.n_bins} must be >= 2")
 

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from adapters.base import Backbone
-from harness.registry import PEFT
+from harness.api.registry import PEFT
 
 # Linear layers of the shared trunk that LoRA may adapt (feed-forward, projectors). Not the
 # attention's out_proj: nn.MultiheadAttention reads its weight directly, so an unmerged LoRA

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from harness.specs import PolicySpec
+from harness.api.specs import PolicySpec
 
 PAD, UNK = 0, 1
 
@@ -36,7 +36,7 @@ class TrunkConfig:
     proprio: bool = True
 
     def validate(self) -> None:
-        from harness.errors import UsageError
+        from harness.api.errors import UsageError
 
         if self.d_model % self.n_heads:
             raise UsageError(f"backbone.d_model {self.d_model} must be divisible by backbone.n_heads {self.n_heads}")

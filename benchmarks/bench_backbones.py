@@ -14,9 +14,9 @@ import time
 import numpy as np
 import torch
 
+from harness.api.registry import BACKBONES, PEFT, load_plugins
+from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 from harness.device import resolve_device, to_device
-from harness.registry import BACKBONES, PEFT, load_plugins
-from harness.specs import ActionSpec, ObsSpec, PolicySpec
 from methods.base import OptimConfig
 from methods.supervised import Supervised
 

@@ -20,9 +20,9 @@ import time
 import numpy as np
 import torch
 
+from harness.api.registry import BACKBONES, METHODS, load_plugins
+from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 from harness.device import resolve_device, to_device
-from harness.registry import BACKBONES, METHODS, load_plugins
-from harness.specs import ActionSpec, ObsSpec, PolicySpec
 from methods.base import OptimConfig
 
 

@@ -21,9 +21,9 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
+from harness.api.registry import SUITES, load_plugins
 from harness.build import policy_spec
 from harness.evaluate import evaluate
-from harness.registry import SUITES, load_plugins
 
 IMAGE = 64
 REPEATS = 3

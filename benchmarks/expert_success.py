@@ -12,7 +12,7 @@ import sys
 import numpy as np
 
 from harness import demos
-from harness.registry import SUITES, load_plugins
+from harness.api.registry import SUITES, load_plugins
 
 
 def rates(suite, n: int, workers: int = 2) -> dict[str, tuple[int, int, float]]:

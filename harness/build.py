@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES
+from harness.api.specs import PolicySpec
 from harness.config import RunConfig
 from harness.data import BatchSampler, LabeledDataset
 from harness.pretrain import ensure_pretrained, load_pretrained
-from harness.registry import BACKBONES, METHODS, PEFT, SUITES
-from harness.specs import PolicySpec
 from methods.base import Method, OptimConfig
 
 

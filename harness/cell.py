@@ -19,12 +19,12 @@ import numpy as np
 import torch
 
 from harness import demos
+from harness.api.paths import data_dir, sub
 from harness.build import apply_peft, make_method, make_policy, make_suite, policy_spec
 from harness.config import RunConfig, cell_tasks
 from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
 from harness.device import model_device, resolve_device, resolve_precision, to_device
 from harness.evaluate import EpisodeRecord, evaluate
-from harness.paths import data_dir, sub
 from harness.provenance import git_commit, package_versions
 from harness.stats import wilson
 from harness.tracking import Tracker

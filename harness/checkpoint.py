@@ -15,7 +15,7 @@ from typing import Any
 
 import torch
 
-from harness.errors import HarnessError
+from harness.api.errors import HarnessError
 
 NAMES = ("last.pt", "last_bak.pt")
 

@@ -9,7 +9,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from harness.errors import HarnessError, UsageError
+from harness.api.errors import HarnessError, UsageError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -129,8 +129,8 @@ def _selection(args):
 
 
 def cmd_sweep(args) -> int:
+    from harness.api.paths import data_dir, sub
     from harness.config import parse_set, resolve
-    from harness.paths import data_dir, sub
     from harness.sweep import (
         EXECUTORS,
         auto_workers,
@@ -194,8 +194,8 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_report(args) -> int:
+    from harness.api.paths import data_dir
     from harness.config import parse_set
-    from harness.paths import data_dir
     from harness.report import write_report
 
     cells = _selection(args)
@@ -209,7 +209,7 @@ def cmd_report(args) -> int:
 def cmd_server(args) -> int:
     import os
 
-    from harness.paths import data_dir
+    from harness.api.paths import data_dir
     from harness.tracking import prepare_local_store
 
     home = data_dir()
@@ -241,7 +241,7 @@ def cmd_server(args) -> int:
 
 
 def cmd_list(args) -> int:
-    from harness.registry import KINDS
+    from harness.api.registry import KINDS
 
     kinds = [args.kind] if args.kind else list(KINDS)
     for kind in kinds:
@@ -258,8 +258,8 @@ def cmd_list(args) -> int:
 
 
 def _suite_details(suite) -> None:
+    from harness.api.paths import sub
     from harness.demos import cached_expert_stats
-    from harness.paths import sub
 
     proto = suite.protocol()
     limits = sorted(set(proto["max_episode_steps"].values()))
@@ -358,8 +358,8 @@ def cmd_pretrain(args) -> int:
 
 
 def cmd_leaderboard(args) -> int:
+    from harness.api.paths import data_dir
     from harness.leaderboard import FORMATS, collect, render
-    from harness.paths import data_dir
     from harness.tracking import Tracker
 
     if args.format not in FORMATS:
@@ -386,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _sigterm)
     try:
         args = build_parser().parse_args(argv)
-        from harness.registry import load_plugins
+        from harness.api.registry import load_plugins
 
         load_plugins()
         command = args.command or "run"

@@ -17,8 +17,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from harness.errors import UsageError
-from harness.registry import BACKBONES, METHODS, PEFT, SUITES, Registry
+from harness.api.errors import UsageError
+from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES, Registry
 
 PROFILES = ("smoke", "default", "paper")
 

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from harness.api.errors import UsageError
 from harness.demos import Trajectory
-from harness.errors import UsageError
 
 Batch = dict[str, Any]
 

@@ -20,9 +20,9 @@ from typing import Any
 import h5py
 import numpy as np
 
-from harness.errors import HarnessError
+from harness.api.errors import HarnessError
+from harness.api.specs import Task
 from harness.progress import progress
-from harness.specs import Task
 from suites.base import Suite
 
 FORMAT_VERSION = 2  # 2: a checksum file beside each cache file

@@ -20,7 +20,7 @@ PRECISIONS = ("auto", "fp32", "bf16")
 
 def check_device(name: str) -> None:
     """One-line errors for a device name that is not one, or names a GPU torch does not see."""
-    from harness.errors import UsageError
+    from harness.api.errors import UsageError
 
     if name not in ("auto", "cpu", "cuda") and not re.fullmatch(r"cuda:\d+", name):
         raise UsageError(f"unknown train.device {name!r}; valid: {', '.join(DEVICES)}")
@@ -50,7 +50,7 @@ def resolve_device(name: str):
 
 def resolve_precision(name: str, device) -> str:
     """``fp32`` or ``bf16`` for ``train.precision`` on ``device``."""
-    from harness.errors import UsageError
+    from harness.api.errors import UsageError
 
     if name not in PRECISIONS:
         raise UsageError(f"unknown train.precision {name!r}; valid: {', '.join(PRECISIONS)}")

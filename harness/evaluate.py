@@ -15,10 +15,10 @@ import numpy as np
 import torch
 
 from adapters.base import Backbone
+from harness.api.specs import PolicySpec, Task
 from harness.device import model_device, to_device
 from harness.execution import executor_for
 from harness.progress import progress
-from harness.specs import PolicySpec, Task
 from suites.base import Suite, init_seed
 
 

@@ -14,7 +14,7 @@ import io
 from dataclasses import dataclass
 from typing import Any
 
-from harness.errors import UsageError
+from harness.api.errors import UsageError
 from harness.results import latest_per_cell
 from harness.stats import Estimate, bootstrap_chain_length, bootstrap_success
 from harness.tables import latex_escape
@@ -86,7 +86,7 @@ def _lengths(metrics: dict[str, float], tasks: list[str]) -> dict[str, list[floa
 
 
 def _scored_by_length(suite: str) -> bool:
-    from harness.registry import SUITES, load_plugins
+    from harness.api.registry import SUITES, load_plugins
 
     load_plugins()
     return suite in SUITES.names() and SUITES.get(suite).cls.primary_metric == "avg_len"

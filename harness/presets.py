@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from harness.errors import UsageError
+from harness.api.errors import UsageError
 
 LIBERO = ("libero-spatial", "libero-object", "libero-goal", "libero-long")
 SIMPLER = ("simpler-pick", "simpler-move", "simpler-drawer")
@@ -410,7 +410,7 @@ def get_preset(name: str) -> Preset:
 
 def expand(name: str, opts: Options) -> list[CellSpec]:
     """The preset's cells, narrowed by ``opts``; a selection that leaves nothing is an error."""
-    from harness.registry import BACKBONES, METHODS, SUITES
+    from harness.api.registry import BACKBONES, METHODS, SUITES
 
     for kind, values, registry in (
         ("suite", opts.suites, SUITES),

@@ -22,12 +22,12 @@ import torch
 
 from adapters.base import Backbone
 from harness import demos
+from harness.api.errors import UsageError
+from harness.api.paths import data_dir, sub
+from harness.api.specs import PolicySpec
 from harness.config import RunConfig
 from harness.data import BatchSampler, LabeledDataset
 from harness.device import resolve_device, resolve_precision
-from harness.errors import UsageError
-from harness.paths import data_dir, sub
-from harness.specs import PolicySpec
 from harness.tracking import Tracker
 from harness.training import train
 from methods.base import OptimConfig

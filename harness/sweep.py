@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harness.errors import UsageError
+from harness.api.errors import UsageError
 from harness.presets import CellSpec
 
 EXECUTORS = ("local", "ray")
@@ -134,7 +134,7 @@ def _estimate_keys(method, backbone, peft, suite, profile) -> list[tuple]:
 
 def episode_budget(suite: str) -> float:
     """tasks x mean episode limit: how a suite's evaluation cost scales against a sibling's."""
-    from harness.registry import SUITES
+    from harness.api.registry import SUITES
 
     if suite not in SUITES:
         return 1.0

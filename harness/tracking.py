@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from harness.errors import HarnessError
+from harness.api.errors import HarnessError
 
 # Telemetry stays off unless the user turned it on explicitly.
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")

@@ -8,8 +8,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from harness.errors import UsageError
-from harness.registry import METHODS
+from harness.api.errors import UsageError
+from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels
 from methods.dynamics import IDM_INPUTS, InverseDynamics
 from methods.ssl import pseudo_batch

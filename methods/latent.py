@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from harness.registry import METHODS
+from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
 from methods.dynamics import LatentActionModel
 from methods.ssl import pseudo_batch, sigmoid_rampup

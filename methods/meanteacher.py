@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from harness.errors import UsageError
-from harness.registry import METHODS
+from harness.api.errors import UsageError
+from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup
 from methods.views import ViewConfig, weak_view, with_images

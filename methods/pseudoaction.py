@@ -7,8 +7,8 @@ from typing import Any
 
 import torch
 
-from harness.errors import UsageError
-from harness.registry import METHODS
+from harness.api.errors import UsageError
+from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels
 from methods.ssl import confidence_mask, pseudo_batch
 

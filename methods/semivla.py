@@ -64,8 +64,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from harness.errors import UsageError
-from harness.registry import METHODS
+from harness.api.errors import UsageError
+from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
 from methods.views import ViewConfig, cat_batches, next_frame, strong_view, take, weak_view, with_images

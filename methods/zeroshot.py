@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from harness.registry import METHODS
+from harness.api.registry import METHODS
 from methods.base import Method
 
 

@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from harness.paths import data_dir
+    from harness.api.paths import data_dir
     from harness.tracking import Tracker
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -11,7 +11,7 @@ from pathlib import Path
 import imageio.v2 as imageio
 import numpy as np
 
-from harness.registry import SUITES, load_plugins
+from harness.api.registry import SUITES, load_plugins
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "suites"
 

@@ -10,7 +10,7 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from harness.specs import ActionSpec, ObsSpec, Task
+from harness.api.specs import ActionSpec, ObsSpec, Task
 
 SPLITS = ("demo", "val", "eval")  # demonstrations; validation (choosing a recipe); evaluation (reporting)
 
@@ -170,7 +170,7 @@ class Suite(ABC):
 
     def check_variant(self, variant: str | None) -> None:
         if variant is not None and variant not in self.variants():
-            from harness.errors import UsageError
+            from harness.api.errors import UsageError
 
             raise UsageError(f"unknown variant {variant!r} for suite {self.name}; valid: {', '.join(self.variants())}")
 
@@ -205,7 +205,7 @@ class Suite(ABC):
         for t in [*self.tasks(), *self.source_tasks()]:
             if t.id == task_id:
                 return t
-        from harness.errors import UsageError
+        from harness.api.errors import UsageError
 
         raise UsageError(
             f"unknown task {task_id!r} in suite {self.name}; valid: {', '.join(t.id for t in self.tasks())}"

@@ -21,8 +21,8 @@ import itertools
 
 import numpy as np
 
-from harness.registry import SUITES
-from harness.specs import Task
+from harness.api.registry import SUITES
+from harness.api.specs import Task
 from suites.libero import _LiberoSuite, _obj
 
 CUBES = ("red", "green", "blue")

@@ -15,8 +15,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from harness.registry import SUITES
-from harness.specs import ActionSpec, ObsSpec, Task
+from harness.api.registry import SUITES
+from harness.api.specs import ActionSpec, ObsSpec, Task
 from suites.base import EMBODIMENTS, ActionMap, Suite, SuiteConfig, episode_seed
 from suites.rendering import ensure_mujoco_gl
 from suites.variants import PERTURBATIONS, MujocoVariant, distractor_xml, variant_rng
@@ -48,7 +48,7 @@ class DMCConfig(SuiteConfig):
 
     def validate(self) -> None:
         if self.embodiment not in EMBODIMENTS:
-            from harness.errors import UsageError
+            from harness.api.errors import UsageError
 
             raise UsageError(f"unknown suite.embodiment {self.embodiment!r}; valid: {', '.join(EMBODIMENTS)}")
 

@@ -21,8 +21,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from harness.registry import SUITES
-from harness.specs import Task
+from harness.api.registry import SUITES
+from harness.api.specs import Task
 from suites.tabletop import TabletopConfig, TabletopSuite
 
 # The colours robosuite_sim.COLOURS defines (kept here as names so no simulator is imported to validate).
@@ -46,7 +46,7 @@ class LiberoConfig(TabletopConfig):
     )
 
     def validate(self) -> None:
-        from harness.errors import UsageError
+        from harness.api.errors import UsageError
 
         super().validate()
         if self.expert not in ("funnel", "waypoints"):

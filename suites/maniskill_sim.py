@@ -18,7 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from harness.errors import HarnessError
+from harness.api.errors import HarnessError
 from suites.base import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.tabletop import TabletopTaskEnv

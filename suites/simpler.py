@@ -15,8 +15,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from harness.registry import SUITES
-from harness.specs import Task
+from harness.api.registry import SUITES
+from harness.api.specs import Task
 from suites.tabletop import TabletopConfig, TabletopSuite
 
 
@@ -31,7 +31,7 @@ class SimplerConfig(TabletopConfig):
     object_yaw: float = 0.3
 
     def validate(self) -> None:
-        from harness.errors import UsageError
+        from harness.api.errors import UsageError
         from suites.layout import ARRANGEMENTS
 
         super().validate()

@@ -11,7 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from harness.specs import ActionSpec, ObsSpec, Task
+from harness.api.specs import ActionSpec, ObsSpec, Task
 from suites.base import Suite, SuiteConfig, episode_seed
 from suites.variants import PERTURBATIONS
 
@@ -24,7 +24,7 @@ class TabletopConfig(SuiteConfig):
 
     def validate(self) -> None:
         if not 0.0 <= self.object_yaw <= 0.785:
-            from harness.errors import UsageError
+            from harness.api.errors import UsageError
 
             raise UsageError(
                 f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)"

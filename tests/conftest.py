@@ -29,11 +29,11 @@ def smoke_demo_cache(tmp_path_factory) -> Path:
 
 
 _GEN = """
-from harness.registry import load_plugins; load_plugins()
+from harness.api.registry import load_plugins; load_plugins()
 from harness.config import resolve
 from harness import demos
 from harness.build import make_suite, policy_spec, pretrained
-from harness.paths import sub
+from harness.api.paths import sub
 for suite_name in ("dmc-reacher",):
     cfg = resolve(profile="smoke", flags={"suite.name": suite_name})
     suite = make_suite(cfg)
@@ -93,7 +93,7 @@ def harness_subprocess(*args: str, env_extra: dict | None = None, **kw) -> subpr
 
 
 def tracker():
-    from harness.paths import data_dir
+    from harness.api.paths import data_dir
     from harness.tracking import Tracker
 
     return Tracker(data_dir())

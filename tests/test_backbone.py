@@ -2,7 +2,7 @@ import numpy as np
 import torch
 
 from adapters.openvla import OpenVLABackbone, OpenVLAConfig
-from harness.specs import ActionSpec, ObsSpec, PolicySpec
+from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 
 SPEC = PolicySpec(
     ObsSpec(("fixed",), 32, 4),

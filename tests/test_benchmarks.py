@@ -36,7 +36,7 @@ def test_bench_eval_renders_and_predicts():
 def test_bench_suites_steps_a_dm_control_suite():
     import bench_suites
 
-    from harness.registry import SUITES, load_plugins
+    from harness.api.registry import SUITES, load_plugins
 
     load_plugins()
     suite = SUITES.get("dmc-point-mass").cls()
@@ -48,7 +48,7 @@ def test_bench_suites_steps_a_dm_control_suite():
 def test_expert_success_rolls_the_expert(name):
     import expert_success
 
-    from harness.registry import SUITES, load_plugins
+    from harness.api.registry import SUITES, load_plugins
 
     load_plugins()
     per_task = expert_success.rates(SUITES.get(name).cls(), 1, workers=0)

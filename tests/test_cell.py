@@ -226,7 +226,7 @@ def test_every_backbone_runs_a_supervised_smoke_cell(home, backbone):
 
 
 def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys):
-    from harness.paths import data_dir
+    from harness.api.paths import data_dir
     from harness.tracking import Tracker
 
     args = ["run", *SMOKE, "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0"]
@@ -325,8 +325,8 @@ def test_a_calvin_style_smoke_cell_logs_the_average_length(home, capsys):
     path = tracker().artifact(run, "episodes.csv", str(home))
     with open(path) as f:
         assert all(0 <= int(r["completed"]) <= 5 for r in csv.DictReader(f))
+    from harness.api.registry import SUITES
     from harness.demos import load
-    from harness.registry import SUITES
 
     trajs, _ = load(Path(run.data.params["data.demo_file"]))
     chain = SUITES.get("calvin-style").cls().task("chain-0")

@@ -2,9 +2,9 @@ from types import SimpleNamespace
 
 import pytest
 
+from harness.api.errors import UsageError
+from harness.api.registry import load_plugins
 from harness.config import TrainConfig, parse_set, resolve
-from harness.errors import UsageError
-from harness.registry import load_plugins
 
 load_plugins()
 
@@ -74,7 +74,7 @@ def test_config_hash_ignores_presentation_only():
 
 
 def test_suite_defaults_sit_between_the_dataclass_and_the_profile():
-    from harness.registry import SUITES
+    from harness.api.registry import SUITES
 
     suite_defaults = SUITES.get("dmc-reacher").cls.defaults
     assert suite_defaults["train.steps"] != TrainConfig().steps
@@ -87,7 +87,7 @@ def test_suite_defaults_sit_between_the_dataclass_and_the_profile():
 
 
 def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretraining_is_off():
-    from harness.registry import SUITES
+    from harness.api.registry import SUITES
     from suites.dmc import ReacherSuite
 
     @SUITES.register("test-no-sources")
@@ -116,7 +116,7 @@ def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretrain
 
 def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_one_line():
     from adapters.base import Backbone
-    from harness.registry import BACKBONES, PEFT
+    from harness.api.registry import BACKBONES, PEFT
 
     @BACKBONES.register("test-no-trunk")
     class NoTrunk(Backbone):

@@ -4,10 +4,10 @@ import pytest
 import torch
 
 from harness import demos
+from harness.api.errors import UsageError
+from harness.api.registry import SUITES, load_plugins
 from harness.data import BatchSampler, LabeledDataset, UnlabeledDataset, split
 from harness.demos import Trajectory
-from harness.errors import UsageError
-from harness.registry import SUITES, load_plugins
 
 load_plugins()
 

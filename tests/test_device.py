@@ -10,7 +10,7 @@ import pytest
 import torch
 from test_heads import HEADS, _method, _model
 
-from harness.registry import METHODS, load_plugins
+from harness.api.registry import METHODS, load_plugins
 from methods.base import OptimConfig
 
 load_plugins()
@@ -29,9 +29,9 @@ def test_every_method_step_pseudo_labels_and_prediction_follow_the_model_device(
 
 
 def test_device_names_resolve_and_a_missing_gpu_is_one_line():
+    from harness.api.errors import UsageError
     from harness.config import parse_set, resolve
     from harness.device import resolve_device, resolve_precision
-    from harness.errors import UsageError
 
     assert resolve_device("cpu").type == "cpu" and resolve_precision("auto", resolve_device("cpu")) == "fp32"
     with pytest.raises(UsageError, match=r"unknown train.device 'gpu'; valid: auto, cpu, cuda, cuda:N"):

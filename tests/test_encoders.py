@@ -4,8 +4,8 @@ import pytest
 import torch
 from test_heads import SPEC, _batch
 
-from harness.errors import UsageError
-from harness.registry import BACKBONES, PEFT, load_plugins
+from harness.api.errors import UsageError
+from harness.api.registry import BACKBONES, PEFT, load_plugins
 
 load_plugins()
 

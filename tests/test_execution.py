@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from adapters.base import Prediction
+from harness.api.registry import SUITES, load_plugins
+from harness.api.specs import PolicySpec
 from harness.evaluate import evaluate
 from harness.execution import ChunkQueue, TemporalEnsemble
-from harness.registry import SUITES, load_plugins
-from harness.specs import PolicySpec
 
 load_plugins()
 

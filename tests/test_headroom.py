@@ -6,9 +6,9 @@ import csv
 import pytest
 from test_report import _fake_runs
 
+from harness.api.registry import load_plugins
 from harness.headroom import COLUMNS, headroom_table, judge
 from harness.presets import Options, expand
-from harness.registry import load_plugins
 from harness.report import CellRun
 
 load_plugins()

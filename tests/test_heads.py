@@ -4,8 +4,8 @@ sampling is seeded."""
 import pytest
 import torch
 
-from harness.registry import BACKBONES, load_plugins
-from harness.specs import ActionSpec, ObsSpec, PolicySpec
+from harness.api.registry import BACKBONES, load_plugins
+from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 
 load_plugins()
 SPEC = PolicySpec(
@@ -26,7 +26,7 @@ def _model(name):
 def _method(backbone, method, stage_fraction, total_steps):
     """A tiny backbone, its batch fitted into the action statistics, and ``method`` on it with every
     stage fraction set by ``stage_fraction(field)``; the unlabelled view of the batch too."""
-    from harness.registry import METHODS
+    from harness.api.registry import METHODS
     from methods.base import OptimConfig
 
     model = _model(backbone)

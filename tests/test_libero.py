@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from harness.registry import SUITES, load_plugins
+from harness.api.registry import SUITES, load_plugins
 
 load_plugins()
 

@@ -6,7 +6,7 @@ import math
 import pytest
 from test_heads import _method, _model
 
-from harness.registry import METHODS, load_plugins
+from harness.api.registry import METHODS, load_plugins
 
 load_plugins()
 

@@ -4,9 +4,9 @@ import numpy as np
 import torch
 
 from harness import demos
+from harness.api.registry import BACKBONES, SUITES, load_plugins
+from harness.api.specs import PolicySpec
 from harness.evaluate import evaluate
-from harness.registry import BACKBONES, SUITES, load_plugins
-from harness.specs import PolicySpec
 
 load_plugins()
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 from test_heads import _batch, _model
 
-from harness.registry import PEFT, load_plugins
+from harness.api.registry import PEFT, load_plugins
 
 load_plugins()
 

@@ -8,7 +8,7 @@ PLUGIN = '''
 """A plug-in method living outside the harness tree."""
 from dataclasses import dataclass
 
-from harness.registry import METHODS
+from harness.api.registry import METHODS
 from methods.supervised import Supervised
 
 

@@ -2,9 +2,9 @@
 
 import pytest
 
-from harness.errors import UsageError
+from harness.api.errors import UsageError
+from harness.api.registry import load_plugins
 from harness.presets import PRESETS, Options, expand
-from harness.registry import load_plugins
 
 load_plugins()
 

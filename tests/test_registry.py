@@ -4,8 +4,8 @@ import sys
 import pytest
 from conftest import REPO, harness_subprocess, run_cli
 
-from harness.errors import HarnessError, UsageError
-from harness.registry import METHODS, Registry, load_plugins
+from harness.api.errors import HarnessError, UsageError
+from harness.api.registry import METHODS, Registry, load_plugins
 
 load_plugins()
 
@@ -69,7 +69,7 @@ def test_list_suites_details_reads_the_expert_from_cached_demos(home):
 
 
 def test_builtins_register_through_entry_points_and_their_absence_is_one_clear_error(monkeypatch):
-    import harness.registry as registry
+    import harness.api.registry as registry
 
     names = {ep.name for ep in registry.entry_points(group=registry.PLUGIN_GROUP)}
     assert set(registry.BUILTIN) <= names  # declared in pyproject.toml, as a plug-in package declares its own

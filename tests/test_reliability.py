@@ -159,7 +159,7 @@ def test_report_on_an_empty_store_leaves_no_folder(empty_home, capsys):
 
 def test_damage_inside_a_cached_demo_file_is_caught_and_regenerated(tmp_path):
     from harness import demos
-    from harness.registry import SUITES, load_plugins
+    from harness.api.registry import SUITES, load_plugins
 
     load_plugins()
     suite = SUITES.get("dmc-point-mass").cls()
@@ -193,8 +193,8 @@ def test_the_writability_probe_does_not_race_between_processes(tmp_path, monkeyp
 
 
 def _probe_many(_: int) -> bool:
-    from harness.errors import HarnessError
-    from harness.paths import data_dir
+    from harness.api.errors import HarnessError
+    from harness.api.paths import data_dir
 
     try:
         for _ in range(300):

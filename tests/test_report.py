@@ -7,8 +7,8 @@ import subprocess
 
 import numpy as np
 
+from harness.api.registry import load_plugins
 from harness.presets import Options, expand
-from harness.registry import load_plugins
 
 load_plugins()
 RATES = {"frozen": 0.25, "ema": 0.5, "reliability-ema": 0.5, "bpa": 0.75}  # per task, every seed
@@ -17,7 +17,7 @@ SEL = dict(suites=("dmc-reacher",), seeds=2)
 
 def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["method.teacher_update"]]):
     """FINISHED MLflow runs with the tags, params, metrics and episodes.csv a real cell logs."""
-    from harness.paths import data_dir
+    from harness.api.paths import data_dir
     from harness.tracking import Tracker
 
     tracker = Tracker(data_dir())

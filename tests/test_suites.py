@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from harness.registry import SUITES, load_plugins
+from harness.api.registry import SUITES, load_plugins
 from suites.base import init_seed
 
 pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them

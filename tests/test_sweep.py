@@ -12,7 +12,7 @@ import urllib.request
 import pytest
 from conftest import REPO, run_cli
 
-from harness.registry import load_plugins
+from harness.api.registry import load_plugins
 
 pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
 

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import torch
 
+from harness.api.registry import BACKBONES, METHODS, load_plugins
+from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 from harness.config import resolve
 from harness.data import BatchSampler, LabeledDataset, UnlabeledDataset, split
 from harness.demos import Trajectory
-from harness.registry import BACKBONES, METHODS, load_plugins
-from harness.specs import ActionSpec, ObsSpec, PolicySpec
 from methods.base import OptimConfig
 
 load_plugins()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import SMOKE, run_cli, tracker
 
-from harness.registry import SUITES, load_plugins
+from harness.api.registry import SUITES, load_plugins
 from suites.variants import PERTURBATIONS, VARIANTS
 
 pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
@@ -15,7 +15,7 @@ BACKENDS = ["dmc-reacher", "libero-goal", "simpler-pick"]
 
 
 def test_every_suite_offers_every_variant_and_refuses_others():
-    from harness.errors import UsageError
+    from harness.api.errors import UsageError
 
     for entry in SUITES:
         suite = entry.cls()

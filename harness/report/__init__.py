@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from harness.errors import UsageError
+from harness.api.errors import UsageError
 from harness.presets import CellSpec, get_preset
 from harness.report.collect import CellRun, gather, reference_specs
 from harness.report.plots import make_plots

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.errors import UsageError
+from harness.api.errors import UsageError
 from harness.presets import SEMI, SUP, ZERO
 from harness.report.collect import FULL_SUFFIX, CellRun
 from harness.stats import Estimate, bootstrap_success, gap_closed, iqm, paired_difference, stratified_bootstrap
@@ -46,7 +46,7 @@ def chain_summary(runs: list[CellRun]) -> dict | None:
     """CALVIN's score for the suites scored by sub-tasks completed: per row and suite the average
     length over seeds and tasks with its hierarchical bootstrap interval, and the success rate of
     the first k sub-tasks (None when no run is on such a suite)."""
-    from harness.registry import SUITES, load_plugins
+    from harness.api.registry import SUITES, load_plugins
     from harness.stats import bootstrap_chain_length
 
     load_plugins()

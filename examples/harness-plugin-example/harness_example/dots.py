@@ -13,9 +13,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from harness.errors import UsageError
-from harness.registry import SUITES
-from harness.specs import ActionSpec, ObsSpec, Task
+from harness.api.errors import UsageError
+from harness.api.registry import SUITES
+from harness.api.specs import ActionSpec, ObsSpec, Task
 from suites.base import Suite, SuiteConfig, episode_seed
 
 COLOURS = {

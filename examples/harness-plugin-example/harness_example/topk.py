@@ -9,8 +9,8 @@ from typing import Any, ClassVar
 
 import torch
 
-from harness.errors import UsageError
-from harness.registry import METHODS
+from harness.api.errors import UsageError
+from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels
 from methods.ssl import pseudo_batch, sigmoid_rampup, weighted_mean
 

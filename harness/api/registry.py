@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any, TypeVar
 
-from harness.errors import HarnessError, UsageError
+from harness.api.errors import HarnessError, UsageError
 
 T = TypeVar("T")
 PLUGIN_GROUP = "harness.plugins"

@@ -6,7 +6,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from harness.errors import HarnessError
+from harness.api.errors import HarnessError
 
 
 def data_dir() -> Path:
