@@ -478,7 +478,7 @@ class SemiVLA(Method):
         # the distillation pass) of the accepted frames, the feedback the student learnt from: no
         # extra forward pass. With no frame accepted there is no feedback to align: no update.
         if not bool(keep.any()):
-            return {"bpa/skipped": 1.0}
+            return {"bpa/skipped": 1.0, "bpa/rho_sem": 0.0, "bpa/rho_act": 0.0}  # the teacher does not move
         r_ib, gate = bottleneck_gate(rel["tokens"][keep].detach(), tokens_s, self.cfg.tau_ib)
         terms = rel["terms"]
         omega = {"sem": float((r_ib * terms["vl"][keep]).mean()), "act": float((terms["act"] * terms["temp"]).mean())}

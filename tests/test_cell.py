@@ -196,10 +196,12 @@ def test_semi_supervised_methods_run_a_smoke_cell(home, method):
             "reliability/temp",
             "bpa/rho_sem",
             "bpa/rho_act",
-            "bpa/deviation",
+            "bpa/skipped",
             "reliability/action_sensitivity",
         ):
             assert key in m, key
+        # a BPA step that accepted nothing leaves the teacher (rho 0) and has no deviation to log
+        assert m["bpa/skipped"] == 1.0 or "bpa/deviation" in m
     if method in ("fixmatch", "semivla"):  # they filter by a per-frame score: its selection quality is logged
         for key in ("pseudo/selection_spearman", "pseudo/selection_auroc"):
             assert key in m, key

@@ -330,5 +330,5 @@ def test_bpa_leaves_the_teacher_alone_on_a_step_that_accepted_nothing():
         before = None if m.teacher is None else copy.deepcopy(m.teacher.state_dict())
         out = m.train_step(_batch(), _unl(), step)
         if out["stage"] == 3.0:
-            assert out["bpa/skipped"] == 1.0
+            assert out["bpa/skipped"] == 1.0 and out["bpa/rho_sem"] == out["bpa/rho_act"] == 0.0
             assert all(torch.equal(v, before[k]) for k, v in m.teacher.state_dict().items())
