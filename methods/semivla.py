@@ -368,7 +368,8 @@ class SemiVLA(Method):
             terms["vl"] = self._r_vl(self.teacher, h_t, raw["instruction"])
         entropy = pred.entropy
         terms["act"] = r_act(a_t, a_next, self.cfg.tau_a, self.cfg.delta_a, entropy)
-        terms["confidence"] = pred.confidence if pred.confidence is not None else torch.ones(b, device=a_t.device)
+        if confidence:  # only where it is a term: otherwise the K-sample spread was not computed
+            terms["confidence"] = pred.confidence if pred.confidence is not None else torch.ones(b, device=a_t.device)
         x_t, x_next = self._x(h_t, raw["state"]), self._x(h_next, raw["next_state"])
         with torch.set_grad_enabled(with_grad_predictor):
             f = self.predictor(x_t, a_t, feats["z_q"])

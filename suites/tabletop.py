@@ -105,13 +105,7 @@ class TabletopTaskEnv(gym.Env):
         super().reset(seed=s)
         obs = self._reset_sim(s, np.random.default_rng(s))
         self._t = 0
-        info = self._info()
-        return obs, {
-            "is_success": info["is_success"],
-            "instruction": info["instruction"],
-            "init_seed": s,
-            **{k: v for k, v in info.items() if k not in ("is_success", "instruction")},
-        }
+        return obs, {**self._info(), "init_seed": s}
 
     def step(self, action: np.ndarray):
         obs = self._step_sim(np.clip(np.asarray(action, self.action_dtype), -1.0, 1.0))

@@ -12,7 +12,7 @@ import torch
 from harness.api.errors import UsageError
 from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels
-from methods.ssl import pseudo_batch, sigmoid_rampup, weighted_mean
+from methods.ssl import pseudo_batch, sigmoid_rampup
 
 
 @dataclass
@@ -62,19 +62,14 @@ class TopKPseudo(Method):
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         if step >= self.warmup_steps and self.teacher is None:
             self.teacher = self.frozen_copy(self.student)
-        self.student.train()
-        loss = self.student.loss(labeled).mean()
-        out = {"loss_sup": float(loss.detach())}
-        if self.teacher is not None and unlabeled is not None:
-            actions, keep, _ = self._label(unlabeled)
-            # weighted_mean divides by the whole batch: the unlabelled term's scale does not grow
-            # when fewer frames are kept.
-            loss_u = weighted_mean(self.student.loss(pseudo_batch(unlabeled, actions)), keep.float())
-            ramp = sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
-            loss = loss + self.cfg.lambda_u * ramp * loss_u
-            out.update(loss_unsup=float(loss_u.detach()), accept_ratio=float(keep.float().mean()))
-        out.update(loss=float(loss.detach()), grad_norm=self.optimize(loss))
-        return out
+        if self.teacher is None or unlabeled is None:
+            return self.supervised_plus_pseudo(labeled, None, 0.0)
+        actions, keep, _ = self._label(unlabeled)
+        weight = self.cfg.lambda_u * sigmoid_rampup(step - self.warmup_steps, self.rampup_steps)
+        # frame weights: a dropped frame still counts in the denominator, so the unlabelled term's
+        # scale does not grow when fewer frames are kept
+        out = {"accept_ratio": float(keep.float().mean())}
+        return self.supervised_plus_pseudo(labeled, pseudo_batch(unlabeled, actions), weight, out, keep.float())
 
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         if self.teacher is None:
