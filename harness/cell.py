@@ -54,6 +54,7 @@ def set_determinism(seed: int, threads: int) -> None:
 
 def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None] = print) -> CellResult:
     """Run the cell end to end; the MLflow run ends FINISHED only when everything succeeded."""
+    started = time.time()
     home = data_dir()
     log(f"data directory: {home}")
     tracker = Tracker(home)  # a store that cannot be opened stops the cell before any expensive work
@@ -176,7 +177,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             return {f"val/{k}": v for k, v in success_metrics(records, suite.chain_length).items()}
 
         t0 = time.time()
-        train(
+        train_time = train(
             method,
             lab_sampler,
             unl_sampler,
@@ -188,7 +189,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             validate if cfg.train.val_every else None,
             desc=f"train {cfg.method}",
         )
-        train_time = time.time() - t0
+        earlier = max(0.0, train_time - (time.time() - t0))  # training seconds of interrupted attempts
         metrics = {
             "train_time_s": train_time,
             "trainable_params": float(backbone.num_trainable()),
@@ -212,6 +213,10 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                 video_dir=out / "videos",
             )
             metrics["eval_time_s"] = time.time() - t1
+            # The cell's working time (the sweep's estimates): this attempt, from start to the
+            # end of evaluation, plus earlier attempts' training; not the wall clock between the
+            # run's first start and its end, which counts the time an interrupted run lay waiting.
+            metrics["cell_time_s"] = time.time() - started + earlier
             metrics.update(success_metrics(records, suite.chain_length))
             tracker.log_metrics(metrics, step=cfg.train.steps)
             write_artifacts(out, cfg, records, method, suite)

@@ -101,13 +101,19 @@ def cell_states(runs: list[Any], keys: list[str]) -> dict[str, str]:
 
 
 def measured_durations(runs: list[Any]) -> dict[tuple, list[tuple[float, str]]]:
-    """(wall seconds, suite) of FINISHED runs, by (method, backbone, peft, suite, profile) and coarser keys."""
+    """(seconds, suite) of FINISHED runs, by (method, backbone, peft, suite, profile) and coarser keys.
+
+    The seconds are the run's own ``cell_time_s`` (its working time over all attempts); a run of
+    an older version without it counts its wall clock from start to end (which, for a resumed run,
+    holds the pause between attempts: tens of hours were seen)."""
     out: dict[tuple, list[tuple[float, str]]] = {}
     for run in runs:
         if run.info.status != "FINISHED" or not run.info.end_time:
             continue
         t = run.data.tags
-        secs = (run.info.end_time - run.info.start_time) / 1000
+        secs = run.data.metrics.get("cell_time_s")
+        if secs is None:
+            secs = (run.info.end_time - run.info.start_time) / 1000
         for key in _estimate_keys(
             t.get("method"), t.get("backbone"), t.get("peft", "full"), t.get("suite"), t.get("profile")
         ):

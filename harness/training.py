@@ -3,6 +3,7 @@ both log, checkpoint and resume the same way."""
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -30,12 +31,18 @@ def train(
     diagnose: Callable | None = None,
     validate: Callable | None = None,
     desc: str = "train",
-) -> None:
+) -> float:
     """``t.steps`` method steps on batches from ``lab`` (and ``unl``), logging window means every
     ``t.log_every`` steps; checkpoints every ``t.checkpoint_every`` steps into ``ckpt_dir`` and
-    resumes exactly from the newest readable one found there."""
+    resumes exactly from the newest readable one found there.
+
+    Returns the seconds spent training over every attempt: the checkpoint carries the seconds
+    before it, so a resumed run reports its whole training time, not only its last attempt's
+    (and never the hours it lay interrupted)."""
     window: dict[str, list[float]] = defaultdict(list)
     step = 0
+    before = 0.0  # training seconds of earlier attempts, up to their last checkpoint
+    started = time.time()
     state = checkpoint.load(ckpt_dir, log)
     if state is not None:
         method.load_state_dict(state["method"])
@@ -45,9 +52,10 @@ def train(
         torch.set_rng_state(state["torch_rng"])
         window = defaultdict(list, state["window"])
         step = state["step"]
+        before = float(state.get("seconds", 0.0))  # checkpoints of older versions lack it
         log(f"resume: continuing from the checkpoint at step {step}")
     if not method.trains:
-        return
+        return before + time.time() - started
     device = model_device(method.student)
     precision = resolve_precision(t.precision, device)
     with progress(total=t.steps, desc=desc) as bar:
@@ -84,7 +92,9 @@ def train(
                         "unl_sampler": unl.state_dict() if unl is not None else None,
                         "torch_rng": torch.get_rng_state(),
                         "window": {k: [float(x) for x in v] for k, v in window.items()},
+                        "seconds": before + time.time() - started,
                     },
                     ckpt_dir,
                 )
                 tracker.flush()  # what is logged never runs ahead of the last checkpoint
+    return before + time.time() - started

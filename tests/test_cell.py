@@ -130,6 +130,10 @@ def test_killed_cell_resumes_to_the_same_metrics(home):
     fresh = [r for r in _runs("FINISHED") if r.info.run_id != killed[0].info.run_id]
     assert len(fresh) == 1
     assert _final_metrics(resumed[0].info.run_id) == _final_metrics(fresh[0].info.run_id)
+    # the resumed run's times are its working time over both attempts: training includes the
+    # killed attempt's steps (carried in the checkpoint), and the cell time holds the training
+    m = resumed[0].data.metrics
+    assert 0 < m["train_time_s"] <= m["cell_time_s"]
 
 
 def test_failures_end_failed_and_bad_input_logs_nothing(home, monkeypatch, capsys):

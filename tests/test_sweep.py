@@ -120,7 +120,9 @@ def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys
             "config_hash": cfg.config_hash(),
         },
     )
-    t.client.set_terminated(run.info.run_id, "FINISHED", end_time=1_000_000 + 120_000)  # 2 minutes
+    # 2 minutes of work; the run lay interrupted for 10 hours, which an estimate must not count
+    t.client.log_metric(run.info.run_id, "cell_time_s", 120.0)
+    t.client.set_terminated(run.info.run_id, "FINISHED", end_time=1_000_000 + 10 * 3600_000)
     assert (
         run_cli(
             "sweep", "--preset", "main", "--suites", "dmc-reacher", "--profile", "smoke", "--dry-run", "--workers", "1"
