@@ -98,6 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     sv.add_argument("--port", type=int, default=5000)
 
+    ex = sub.add_parser("export", help="write this store's finished runs to a portable file (for `harness import`)")
+    ex.add_argument("file", type=Path, help="output file, gzipped JSON lines (e.g. runs.jsonl.gz)")
+    ex.add_argument("--suites", help="comma-separated suites to export (default: every suite)")
+    im = sub.add_parser("import", help="add the finished runs of `harness export` files to this store")
+    im.add_argument("files", type=Path, nargs="+", help="files written by `harness export`")
+
     lb = sub.add_parser("leaderboard", help="the comparison matrix of finished runs")
     lb.add_argument("--suite")
     lb.add_argument("--format", default="table", help="table | md | csv | html | latex")
@@ -237,6 +243,31 @@ def cmd_server(args) -> int:
         flush=True,
     )
     os.execv(sys.executable, cmd)  # the server replaces this process: signals reach it directly
+    return 0
+
+
+def cmd_export(args) -> int:
+    from harness.api.paths import data_dir
+    from harness.tracking import Tracker
+    from harness.transfer import export_runs
+
+    suites = tuple(x.strip() for x in (args.suites or "").split(",") if x.strip())
+    n = export_runs(Tracker(data_dir()), args.file, suites)
+    print(f"exported {n} finished run(s) to {args.file}")
+    return 0
+
+
+def cmd_import(args) -> int:
+    from harness.api.paths import data_dir
+    from harness.tracking import Tracker
+    from harness.transfer import import_runs
+
+    tracker = Tracker(data_dir())
+    for f in args.files:
+        if not f.is_file():
+            raise UsageError(f"no such export file: {f}")
+        added, skipped = import_runs(tracker, f)
+        print(f"{f}: imported {added} run(s), {skipped} already in this store")
     return 0
 
 
@@ -400,6 +431,8 @@ def main(argv: list[str] | None = None) -> int:
             "sweep": cmd_sweep,
             "report": cmd_report,
             "server": cmd_server,
+            "export": cmd_export,
+            "import": cmd_import,
         }[command]
         return handler(args)
     except HarnessError as exc:
