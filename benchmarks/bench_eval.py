@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from adapters.openvla import OpenVLABackbone, OpenVLAConfig
-from harness.build import policy_spec
+from harness.experiments.build import policy_spec
 from suites.dmc import ReacherConfig, ReacherSuite
 
 

@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 from harness.api.registry import SUITES, load_plugins
-from harness.build import policy_spec
-from harness.evaluate import evaluate
+from harness.evaluation.closed_loop import evaluate
+from harness.experiments.build import policy_spec
 
 IMAGE = 64
 REPEATS = 3

@@ -89,8 +89,8 @@ def run(cells: int, home: Path, server: bool = False, timeout: float = 900.0) ->
         wall = time.time() - t0
         from mlflow.tracking import MlflowClient
 
-        from harness.leaderboard import collect
-        from harness.tracking import EXPERIMENT
+        from harness.results.leaderboard import collect
+        from harness.tracking.store import EXPERIMENT
 
         client = MlflowClient(env.get("MLFLOW_TRACKING_URI") or f"sqlite:///{home / 'mlflow.db'}")
         exp = client.get_experiment_by_name(EXPERIMENT)

@@ -1,6 +1,6 @@
 """Each task's expert success rate and smoothness: N episodes per task from the demonstration split.
 
-Uses the demo generator itself (``harness.demos``), so the figures are the ones a cell's demo set
+Uses the demo generator itself (``harness.data.demos``), so the figures are the ones a cell's demo set
 is built with. Smoothness is the mean L1 step-to-step action change |a_t - a_t-1| (suite units)
 of the successful episodes. Run: .venv/bin/python benchmarks/expert_success.py [N] [suite ...]
 """
@@ -11,8 +11,8 @@ import sys
 
 import numpy as np
 
-from harness import demos
 from harness.api.registry import SUITES, load_plugins
+from harness.data import demos
 
 
 def rates(suite, n: int, workers: int = 2) -> dict[str, tuple[int, int, float]]:

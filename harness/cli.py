@@ -127,7 +127,7 @@ def _selection_args(p: argparse.ArgumentParser) -> None:
 
 
 def _selection(args):
-    from harness.presets import Options, expand
+    from harness.experiments.presets import Options, expand
 
     split = lambda v: tuple(x.strip() for x in v.split(",") if x.strip()) if v else ()  # noqa: E731
     opts = Options(split(args.suites), split(args.backbones), split(args.methods), args.seeds)
@@ -137,7 +137,7 @@ def _selection(args):
 def cmd_sweep(args) -> int:
     from harness.api.paths import data_dir, sub
     from harness.config import parse_set, resolve
-    from harness.sweep import (
+    from harness.experiments.sweep import (
         EXECUTORS,
         auto_workers,
         fmt_duration,
@@ -146,7 +146,7 @@ def cmd_sweep(args) -> int:
         make_plan,
         run_plan,
     )
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     if args.executor not in EXECUTORS:
         raise UsageError(f"unknown executor {args.executor!r}; valid executors: {', '.join(EXECUTORS)}")
@@ -202,7 +202,7 @@ def cmd_sweep(args) -> int:
 def cmd_report(args) -> int:
     from harness.api.paths import data_dir
     from harness.config import parse_set
-    from harness.report import write_report
+    from harness.results.report import write_report
 
     cells = _selection(args)
     out = args.out or data_dir() / "reports" / args.preset  # created only once there is something to write
@@ -216,7 +216,7 @@ def cmd_server(args) -> int:
     import os
 
     from harness.api.paths import data_dir
-    from harness.tracking import prepare_local_store
+    from harness.tracking.store import prepare_local_store
 
     home = data_dir()
     prepare_local_store(home)  # migrated under the store's lock before the server opens it
@@ -248,8 +248,8 @@ def cmd_server(args) -> int:
 
 def cmd_export(args) -> int:
     from harness.api.paths import data_dir
-    from harness.tracking import Tracker
-    from harness.transfer import export_runs
+    from harness.tracking.store import Tracker
+    from harness.tracking.transfer import export_runs
 
     suites = tuple(x.strip() for x in (args.suites or "").split(",") if x.strip())
     n = export_runs(Tracker(data_dir()), args.file, suites)
@@ -259,8 +259,8 @@ def cmd_export(args) -> int:
 
 def cmd_import(args) -> int:
     from harness.api.paths import data_dir
-    from harness.tracking import Tracker
-    from harness.transfer import import_runs
+    from harness.tracking.store import Tracker
+    from harness.tracking.transfer import import_runs
 
     tracker = Tracker(data_dir())
     for f in args.files:
@@ -281,8 +281,12 @@ def cmd_list(args) -> int:
             extra = ""
             if kind == "suites":  # tasks are listed without loading the simulator
                 suite = entry.cls()
-                extra = f" [{len(suite.tasks())} tasks, {len(suite.source_tasks())} source tasks]"
-            print(f"  {entry.name:<16} {entry.description}{extra}")
+                real = "real LIBERO, " if getattr(suite, "real_libero", False) else ""
+                try:
+                    extra = f" [{real}{len(suite.tasks())} tasks, {len(suite.source_tasks())} source tasks]"
+                except HarnessError as exc:  # a suite whose simulator is not installed still lists
+                    extra = f" [{real}unavailable: {exc}]"
+            print(f"  {entry.name:<20} {entry.description}{extra}")
             if kind == "suites" and getattr(args, "details", False):
                 _suite_details(entry.cls())
     return 0
@@ -290,7 +294,7 @@ def cmd_list(args) -> int:
 
 def _suite_details(suite) -> None:
     from harness.api.paths import sub
-    from harness.demos import cached_expert_stats
+    from harness.data.demos import cached_expert_stats
 
     proto = suite.protocol()
     limits = sorted(set(proto["max_episode_steps"].values()))
@@ -346,7 +350,7 @@ def cmd_run(args) -> int:
     print_config(cfg)
     if args.print_config:
         return 0
-    from harness.cell import run_cell, summary_rows
+    from harness.experiments.cell import run_cell, summary_rows
 
     result = run_cell(cfg, resume=args.resume)
     from rich.console import Console
@@ -374,8 +378,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_pretrain(args) -> int:
-    from harness.build import make_suite, policy_spec, pretrained
     from harness.config import parse_set, resolve
+    from harness.experiments.build import make_suite, policy_spec, pretrained
 
     cfg = resolve(
         profile=args.profile,
@@ -390,8 +394,8 @@ def cmd_pretrain(args) -> int:
 
 def cmd_leaderboard(args) -> int:
     from harness.api.paths import data_dir
-    from harness.leaderboard import FORMATS, collect, render
-    from harness.tracking import Tracker
+    from harness.results.leaderboard import FORMATS, collect, render
+    from harness.tracking.store import Tracker
 
     if args.format not in FORMATS:
         raise UsageError(f"unknown format {args.format!r}; valid formats: {', '.join(FORMATS)}")

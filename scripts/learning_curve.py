@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib.pyplot as plt
 
     from harness.api.paths import data_dir
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("suite")

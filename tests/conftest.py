@@ -31,8 +31,8 @@ def smoke_demo_cache(tmp_path_factory) -> Path:
 _GEN = """
 from harness.api.registry import load_plugins; load_plugins()
 from harness.config import resolve
-from harness import demos
-from harness.build import make_suite, policy_spec, pretrained
+from harness.data import demos
+from harness.experiments.build import make_suite, policy_spec, pretrained
 from harness.api.paths import sub
 for suite_name in ("dmc-reacher",):
     cfg = resolve(profile="smoke", flags={"suite.name": suite_name})
@@ -94,7 +94,7 @@ def harness_subprocess(*args: str, env_extra: dict | None = None, **kw) -> subpr
 
 def tracker():
     from harness.api.paths import data_dir
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     return Tracker(data_dir())
 

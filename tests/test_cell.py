@@ -137,7 +137,7 @@ def test_killed_cell_resumes_to_the_same_metrics(home):
 
 
 def test_failures_end_failed_and_bad_input_logs_nothing(home, monkeypatch, capsys):
-    import harness.cell as cell
+    import harness.experiments.cell as cell
 
     def boom(*a, **k):
         raise RuntimeError("simulated crash in evaluation")
@@ -233,7 +233,7 @@ def test_every_backbone_runs_a_supervised_smoke_cell(home, backbone):
 
 def test_pretrained_checkpoint_is_cached_and_zero_shot_evaluates_it(home, capsys):
     from harness.api.paths import data_dir
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     args = ["run", *SMOKE, "--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0"]
     assert run_cli(*args, "--method", "zero-shot") == 0
@@ -332,7 +332,7 @@ def test_a_calvin_style_smoke_cell_logs_the_average_length(home, capsys):
     with open(path) as f:
         assert all(0 <= int(r["completed"]) <= 5 for r in csv.DictReader(f))
     from harness.api.registry import SUITES
-    from harness.demos import load
+    from harness.data.demos import load
 
     trajs, _ = load(Path(run.data.params["data.demo_file"]))
     chain = SUITES.get("calvin-style").cls().task("chain-0")

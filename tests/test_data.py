@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 import torch
 
-from harness import demos
 from harness.api.errors import UsageError
 from harness.api.registry import SUITES, load_plugins
-from harness.data import BatchSampler, LabeledDataset, UnlabeledDataset, split
-from harness.demos import Trajectory
+from harness.data import demos
+from harness.data.demos import Trajectory
+from harness.data.protocol import BatchSampler, LabeledDataset, UnlabeledDataset, split
 
 load_plugins()
 
@@ -157,7 +157,7 @@ def test_demo_cache_layout_and_corrupt_file_regenerated(tmp_path):
 
 
 def test_random_shift_translates_images_and_resumes_exactly():
-    from harness.data import random_shift
+    from harness.data.protocol import random_shift
 
     img = np.zeros((1, 8, 8, 3), np.uint8)
     img[0, 3, 4] = 255

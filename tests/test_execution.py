@@ -8,8 +8,8 @@ import torch
 from adapters.base import Prediction
 from harness.api.registry import SUITES, load_plugins
 from harness.api.specs import PolicySpec
-from harness.evaluate import evaluate
-from harness.execution import ChunkQueue, TemporalEnsemble
+from harness.evaluation.closed_loop import evaluate
+from harness.evaluation.execution import ChunkQueue, TemporalEnsemble
 
 load_plugins()
 

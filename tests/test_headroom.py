@@ -7,15 +7,15 @@ import pytest
 from test_report import _fake_runs
 
 from harness.api.registry import load_plugins
-from harness.headroom import COLUMNS, headroom_table, judge
-from harness.presets import Options, expand
-from harness.report import CellRun
+from harness.experiments.headroom import COLUMNS, headroom_table, judge
+from harness.experiments.presets import Options, expand
+from harness.results.report import CellRun
 
 load_plugins()
 
 
 def _run(method, ratio, seed, success_of):
-    from harness.presets import CellSpec
+    from harness.experiments.presets import CellSpec
 
     spec = CellSpec(method, "openvla", "dmc-reacher", label_ratio=ratio, seed=seed)
     eps = [
@@ -53,7 +53,7 @@ def test_paired_differences_and_verdict():
 
 
 def test_headroom_preset_and_report_write_headroom_csv(empty_home, tmp_path):
-    from harness.report import write_report
+    from harness.results.report import write_report
 
     sel = Options(suites=("dmc-reacher", "dmc-point-mass"), seeds=3)
     cells = expand("headroom", sel)

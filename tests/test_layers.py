@@ -35,3 +35,29 @@ def test_the_contract_layer_imports_nothing_else_of_the_harness():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "['harness']"
+
+
+STAGES = ("tracking", "evaluation", "data", "training", "experiments", "results", "cli")  # lowest first
+SHARED = ("api", "config", "device", "progress")  # importable from every stage
+
+
+def _part(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_each_stage_imports_only_the_stages_before_it():
+    bad = []
+    for path in sorted((REPO / "harness").rglob("*.py")):
+        rel = path.relative_to(REPO / "harness")
+        own = rel.parts[0].removesuffix(".py")
+        if own in ("api", "__init__"):
+            continue
+        for m in _harness_imports(path):
+            other = _part(m)
+            if other in SHARED or other == own or other == "":
+                continue
+            allowed = own in STAGES and other in STAGES and STAGES.index(other) < STAGES.index(own)
+            if not allowed:
+                bad.append(f"harness/{rel}: imports {m}")
+    assert not bad, "\n".join(bad)

@@ -2,7 +2,7 @@
 
 from types import SimpleNamespace
 
-from harness.leaderboard import collect
+from harness.results.leaderboard import collect
 
 
 def _run(run_id, seed, group, config, rate, overrides="-", start=0, method="supervised", profile="default"):
@@ -44,7 +44,7 @@ def test_the_csv_is_tidy_plain_method_names_and_settings_in_their_own_columns():
     import csv
     import io
 
-    from harness.leaderboard import CSV_COLUMNS, render
+    from harness.results.leaderboard import CSV_COLUMNS, render
 
     runs = [
         _run("a", 0, "g1", "c1", 0.2),
@@ -63,7 +63,7 @@ def test_a_chain_suite_is_scored_by_average_length_in_the_matrix_and_csv():
     import csv
     import io
 
-    from harness.leaderboard import render
+    from harness.results.leaderboard import render
 
     run = _run("a", 0, "g1", "c1", 0.2)
     run.data.tags["suite"] = "calvin-style"
@@ -79,7 +79,7 @@ def test_a_chain_suite_is_scored_by_average_length_in_the_matrix_and_csv():
 
 
 def test_latex_escapes_every_special_character_once():
-    from harness.tables import latex_escape
+    from harness.results.text import latex_escape
 
     assert latex_escape(r"a_b & 50% \x {y} #1 $ ~^") == (
         r"a\_b \& 50\% \textbackslash{}x \{y\} \#1 \$ \textasciitilde{}\textasciicircum{}"

@@ -230,8 +230,8 @@ def test_calvin_chains_are_feasible_and_demonstrations_cut_per_subtask():
 
 
 def test_average_length_counts_the_subtasks_before_the_first_failure():
-    from harness.cell import success_metrics
-    from harness.evaluate import EpisodeRecord
+    from harness.evaluation.closed_loop import EpisodeRecord
+    from harness.experiments.cell import success_metrics
 
     records = [
         EpisodeRecord("chain-0", 0, 0, 400, False, completed=2),  # failed at sub-task 3: counts 2

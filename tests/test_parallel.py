@@ -3,10 +3,10 @@
 import numpy as np
 import torch
 
-from harness import demos
 from harness.api.registry import BACKBONES, SUITES, load_plugins
 from harness.api.specs import PolicySpec
-from harness.evaluate import evaluate
+from harness.data import demos
+from harness.evaluation.closed_loop import evaluate
 
 load_plugins()
 

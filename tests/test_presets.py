@@ -4,7 +4,7 @@ import pytest
 
 from harness.api.errors import UsageError
 from harness.api.registry import load_plugins
-from harness.presets import PRESETS, Options, expand
+from harness.experiments.presets import PRESETS, Options, expand
 
 load_plugins()
 

@@ -26,7 +26,7 @@ def test_four_cells_at_once_on_a_fresh_data_directory_all_finish_and_the_directo
     # The data directory moved elsewhere still finds every run's artifacts under its new place.
     moved = tmp_path / "moved"
     shutil.move(tmp_path / "fresh", moved)
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     t = Tracker(moved)
     runs = t.finished_runs()
@@ -57,7 +57,7 @@ class _Payload:
 
 
 def test_a_crafted_checkpoint_fails_to_load_and_runs_nothing(tmp_path):
-    from harness import checkpoint
+    from harness.training import checkpoint
 
     marker = tmp_path / "pwned"
     d = tmp_path / "ckpt"
@@ -71,7 +71,7 @@ def test_a_crafted_checkpoint_fails_to_load_and_runs_nothing(tmp_path):
 
 
 def test_a_corrupt_last_checkpoint_falls_back_saying_so_and_two_corrupt_ones_stop(tmp_path):
-    from harness import checkpoint
+    from harness.training import checkpoint
 
     d = tmp_path / "ckpt"
     checkpoint.save({"step": 20, "w": torch.ones(3)}, d)
@@ -158,8 +158,8 @@ def test_report_on_an_empty_store_leaves_no_folder(empty_home, capsys):
 
 
 def test_damage_inside_a_cached_demo_file_is_caught_and_regenerated(tmp_path):
-    from harness import demos
     from harness.api.registry import SUITES, load_plugins
+    from harness.data import demos
 
     load_plugins()
     suite = SUITES.get("dmc-point-mass").cls()

@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 
 from harness.api.registry import load_plugins
-from harness.presets import Options, expand
+from harness.experiments.presets import Options, expand
 
 load_plugins()
 RATES = {"frozen": 0.25, "ema": 0.5, "reliability-ema": 0.5, "bpa": 0.75}  # per task, every seed
@@ -18,7 +18,7 @@ SEL = dict(suites=("dmc-reacher",), seeds=2)
 def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["method.teacher_update"]]):
     """FINISHED MLflow runs with the tags, params, metrics and episodes.csv a real cell logs."""
     from harness.api.paths import data_dir
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     tracker = Tracker(data_dir())
     tasks = [f"task{i}" for i in range(4)]
@@ -63,7 +63,7 @@ def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["meth
 
 
 def test_report_table_statistics_plots_and_appendix(empty_home, tmp_path):
-    from harness.report import write_report
+    from harness.results.report import write_report
 
     cells = expand("ablation-teacher", Options(**SEL))
     _fake_runs(tmp_path, cells[:-1])  # one cell (bpa, seed 1) not run yet
@@ -86,7 +86,7 @@ def test_report_table_statistics_plots_and_appendix(empty_home, tmp_path):
     assert float(rows["Standard EMA"]["iqm"]) == 0.5
     tex = (out / "table.tex").read_text()
     assert r"\textbf{75.0}" in tex and tex.count(r"\underline{50.0}") == 2 and r"\toprule" in tex
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     assert all(r.info.run_id in md for r in Tracker(empty_home).finished_runs())  # every number traces to its run
     assert "control rate (Hz) | 50" in md and "torch 2.13.0" in md
@@ -95,7 +95,7 @@ def test_report_table_statistics_plots_and_appendix(empty_home, tmp_path):
 def test_html_report_renders_table_and_plots_in_headless_chromium(empty_home, tmp_path):
     import imageio.v3 as iio
 
-    from harness.report import write_report
+    from harness.results.report import write_report
 
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "Chromium is needed to check the HTML report (scripts/setup.sh installs Debian's chromium)"
@@ -140,7 +140,7 @@ def test_html_report_renders_table_and_plots_in_headless_chromium(empty_home, tm
 def test_paired_difference_and_gap_to_full_labels(empty_home, tmp_path):
     from dataclasses import replace
 
-    from harness.report import write_report
+    from harness.results.report import write_report
 
     cells = [
         c
@@ -162,7 +162,7 @@ def test_paired_difference_and_gap_to_full_labels(empty_home, tmp_path):
 def test_the_average_length_table_covers_chain_suites_only():
     from types import SimpleNamespace
 
-    from harness.report import chain_summary
+    from harness.results.report import chain_summary
 
     def run(suite, row, completed):
         return SimpleNamespace(

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from harness.cell import selection_metrics
+from harness.experiments.cell import selection_metrics
 
 
 def test_a_score_that_ranks_errors_perfectly_gets_spearman_minus_one_and_auroc_one():

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from harness.stats import bootstrap_success, wilson
+from harness.evaluation.stats import bootstrap_success, wilson
 
 
 def test_wilson_known_values():
@@ -32,14 +32,14 @@ def test_bootstrap_is_deterministic():
 
 
 def test_iqm_trims_the_outer_quartiles():
-    from harness.stats import iqm
+    from harness.evaluation.stats import iqm
 
     assert iqm([0, 1, 1, 1, 1, 1, 1, 100]) == 1.0
     assert iqm(np.arange(8.0)) == pytest.approx(3.5)
 
 
 def test_stratified_bootstrap_resamples_runs_within_tasks():
-    from harness.stats import iqm, stratified_bootstrap
+    from harness.evaluation.stats import iqm, stratified_bootstrap
 
     same = np.tile([[0.2, 0.8]], (5, 1))  # every run identical: no spread
     e = stratified_bootstrap(same)
@@ -57,7 +57,7 @@ def test_stratified_bootstrap_resamples_runs_within_tasks():
 
 
 def test_paired_difference_pairs_the_same_initial_states():
-    from harness.stats import gap_closed, paired_difference
+    from harness.evaluation.stats import gap_closed, paired_difference
 
     base = {(s, t, i): float(i % 2) for s in range(2) for t in ("a", "b") for i in range(10)}
     better = {k: 1.0 for k in base}
@@ -72,7 +72,7 @@ def test_paired_difference_pairs_the_same_initial_states():
 
 
 def test_single_seed_interval_resamples_episodes_and_takes_any_statistic():
-    from harness.stats import iqm, stratified_bootstrap
+    from harness.evaluation.stats import iqm, stratified_bootstrap
 
     one = [{"a": (6, 10), "b": (9, 10), "c": (3, 10), "d": (7, 10)}]
     seeds_only = stratified_bootstrap(np.array([[0.6, 0.9, 0.3, 0.7]]))
@@ -83,7 +83,7 @@ def test_single_seed_interval_resamples_episodes_and_takes_any_statistic():
 
 
 def test_chain_length_is_the_mean_number_completed_and_a_two_bin_chain_is_the_success_rate():
-    from harness.stats import bootstrap_chain_length
+    from harness.evaluation.stats import bootstrap_chain_length
 
     # one task, 10 episodes: 2 completed none, 3 completed one, 5 completed all three
     est = bootstrap_chain_length([{"a": np.array([2, 3, 0, 5])}])

@@ -185,7 +185,7 @@ def test_libero_proprio_velocity_is_the_end_effector_motion_of_the_last_step():
 
 def test_libero_expert_still_succeeds_with_velocity_in_the_state():
     # The expert reads the finger joints from the state: appending velocity must not move them.
-    from harness.demos import _rollout
+    from harness.data.demos import _rollout
     from suites.libero import LiberoConfig, LiberoSpatial
 
     suite = LiberoSpatial(LiberoConfig(proprio_velocity=True, object_yaw=0.0))
@@ -201,7 +201,7 @@ def test_libero_expert_still_succeeds_with_velocity_in_the_state():
 def test_libero_funnel_expert_succeeds_in_fewer_steps_than_the_waypoint_expert():
     # Diagonal approaches (down while sideways) against stop-above-then-down: both succeed on a
     # stack (the tightest release), the funnel sooner.
-    from harness.demos import _rollout
+    from harness.data.demos import _rollout
     from suites.libero import LiberoConfig, LiberoGoal
 
     lengths = {}

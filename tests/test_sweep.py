@@ -37,7 +37,7 @@ SWEEP = [
 
 
 def _runs(home):
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     t = Tracker(home)
     return t.client.search_runs([t.experiment_id], max_results=1000)
@@ -102,8 +102,8 @@ def test_ray_executor_runs_the_cells(home):
 
 
 def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys):
-    from harness.presets import Options, expand
-    from harness.tracking import Tracker
+    from harness.experiments.presets import Options, expand
+    from harness.tracking.store import Tracker
 
     t = Tracker(empty_home)
     cell = expand("main", Options(suites=("dmc-reacher",), methods=("supervised",)))[0]
@@ -164,7 +164,7 @@ def test_tracking_server_serves_this_data_directory(empty_home, monkeypatch):
                 time.sleep(1)
         else:
             pytest.fail("the tracking server did not answer")
-        from harness.tracking import Tracker
+        from harness.tracking.store import Tracker
 
         monkeypatch.setenv("MLFLOW_TRACKING_URI", f"http://127.0.0.1:{port}")
         t = Tracker(empty_home)
@@ -197,9 +197,9 @@ class _FlakyExecutor:
 
 
 def test_a_failed_cell_is_retried_once_and_finished_cells_are_skipped(empty_home):
-    from harness.presets import Options, expand
-    from harness.sweep import make_plan, run_plan
-    from harness.tracking import Tracker
+    from harness.experiments.presets import Options, expand
+    from harness.experiments.sweep import make_plan, run_plan
+    from harness.tracking.store import Tracker
 
     cells = expand("ablation-teacher", Options(suites=("dmc-reacher",)))
     plan = make_plan(cells, "smoke", {}, Tracker(empty_home), empty_home / "logs")

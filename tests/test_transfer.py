@@ -7,7 +7,7 @@ import shutil
 from conftest import run_cli
 from test_report import SEL, _fake_runs
 
-from harness.presets import Options, expand
+from harness.experiments.presets import Options, expand
 
 
 def _cells_without_ids(path):
@@ -17,8 +17,8 @@ def _cells_without_ids(path):
 def test_exported_runs_report_and_sweep_the_same_in_another_store(
     empty_home, empty_store, tmp_path, monkeypatch, capsys
 ):
-    from harness.report import write_report
-    from harness.tracking import Tracker
+    from harness.results.report import write_report
+    from harness.tracking.store import Tracker
 
     cells = expand("ablation-teacher", Options(**SEL))
     _fake_runs(tmp_path, cells[:-1])  # the last cell is left to run

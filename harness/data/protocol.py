@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from harness.api.errors import UsageError
-from harness.demos import Trajectory
+from harness.data.demos import Trajectory
 
 Batch = dict[str, Any]
 

@@ -9,7 +9,7 @@ with every label, adapted from one pretrained checkpoint) and measures, on the s
 - ``low_minus_zero``: supervised(low) - zero-shot, each seed's episode paired with zero-shot's
   episode on the same task and initial state (zero-shot trains nothing: one run stands for every seed);
 
-each with a bootstrap interval that resamples the pairs within each task (:func:`harness.stats.paired_difference`).
+each with a bootstrap interval that resamples the pairs within each task (:func:`harness.evaluation.stats.paired_difference`).
 Success and differences are in percent.
 """
 
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.stats import paired_difference
+from harness.evaluation.stats import paired_difference
 
 COLUMNS = (
     "suite",

@@ -21,15 +21,15 @@ import numpy as np
 import torch
 
 from adapters.base import Backbone
-from harness import demos
 from harness.api.errors import UsageError
 from harness.api.paths import data_dir, sub
 from harness.api.specs import PolicySpec
 from harness.config import RunConfig
-from harness.data import BatchSampler, LabeledDataset
+from harness.data import demos
+from harness.data.protocol import BatchSampler, LabeledDataset
 from harness.device import resolve_device, resolve_precision
-from harness.tracking import Tracker
-from harness.training import train
+from harness.tracking.store import Tracker
+from harness.training.loop import train
 from methods.base import OptimConfig
 
 EXPERIMENT = "vla-harness-pretrain"

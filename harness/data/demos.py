@@ -125,7 +125,7 @@ def _rolled(
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from harness.vector import worker_env
+    from harness.evaluation.vector import worker_env
 
     ctx = multiprocessing.get_context("spawn")  # a fork would copy GL contexts and torch's threads
     with worker_env(), ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:

@@ -18,17 +18,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from harness import demos
 from harness.api.paths import data_dir, sub
-from harness.build import apply_peft, make_method, make_policy, make_suite, policy_spec
 from harness.config import RunConfig, cell_tasks
-from harness.data import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
+from harness.data import demos
+from harness.data.protocol import BatchSampler, HiddenActions, LabeledDataset, UnlabeledDataset, split
 from harness.device import model_device, resolve_device, resolve_precision, to_device
-from harness.evaluate import EpisodeRecord, evaluate
-from harness.provenance import git_commit, package_versions
-from harness.stats import wilson
-from harness.tracking import Tracker
-from harness.training import train
+from harness.evaluation.closed_loop import EpisodeRecord, evaluate
+from harness.evaluation.stats import wilson
+from harness.experiments.build import apply_peft, make_method, make_policy, make_suite, policy_spec
+from harness.tracking.provenance import git_commit, package_versions
+from harness.tracking.store import Tracker
+from harness.training.loop import train
 from methods.base import Method
 
 
@@ -339,7 +339,7 @@ def success_metrics(records: list[EpisodeRecord], chain_length: int = 0) -> dict
 
 def chain_metrics(records: list[EpisodeRecord], chain_length: int) -> dict[str, float]:
     """Average number of sub-tasks completed (mean over tasks) and the chain success rates."""
-    from harness.stats import bootstrap_chain_length
+    from harness.evaluation.stats import bootstrap_chain_length
 
     hist: dict[str, np.ndarray] = {}
     for r in records:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.report.collect import CellRun
-from harness.report.tables import AVG, Table, row_metric
+from harness.results.report.collect import CellRun
+from harness.results.report.tables import AVG, Table, row_metric
 
 
 # -- plots --------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import torch
 from adapters.base import Backbone
 from harness.api.specs import PolicySpec, Task
 from harness.device import model_device, to_device
-from harness.execution import executor_for
+from harness.evaluation.execution import executor_for
 from harness.progress import progress
 from suites.base import Suite, init_seed
 
@@ -60,7 +60,7 @@ def evaluate(
     (0: in this process). Results depend on neither: each episode's initial state comes from its
     own index, and the policy is deterministic given its observation.
     """
-    from harness.vector import SlotVector
+    from harness.evaluation.vector import SlotVector
 
     policy.eval()
     device = model_device(policy)  # the policy acts where it trained; the simulators stay on the CPU

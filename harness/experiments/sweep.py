@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.api.errors import UsageError
-from harness.presets import CellSpec
+from harness.experiments.presets import CellSpec
 
 EXECUTORS = ("local", "ray")
 

@@ -9,8 +9,8 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Any
 
-from harness.presets import CellSpec
-from harness.results import latest_per_cell
+from harness.experiments.presets import CellSpec
+from harness.results.runs import latest_per_cell
 
 
 @dataclass

@@ -95,7 +95,7 @@ class Preset:
     columns: str  # what the columns are: "suite", "label_ratio", "shots", "variant"
     build: Callable[[Options], list[CellSpec]]
     default_suites: tuple[str, ...] = LIBERO
-    # A table the report puts first and writes as ``<name>.csv`` (see :mod:`harness.headroom`).
+    # A table the report puts first and writes as ``<name>.csv`` (see :mod:`harness.experiments.headroom`).
     summary: Callable[[list], dict] | None = None
 
 
@@ -342,7 +342,7 @@ def _headroom(opts: Options) -> list[CellSpec]:
 
 
 def _headroom_summary(runs: list) -> dict:
-    from harness.headroom import summary
+    from harness.experiments.headroom import summary
 
     return summary(runs)
 

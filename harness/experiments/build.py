@@ -16,8 +16,8 @@ import torch
 from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES
 from harness.api.specs import PolicySpec
 from harness.config import RunConfig
-from harness.data import BatchSampler, LabeledDataset
-from harness.pretrain import ensure_pretrained, load_pretrained
+from harness.data.protocol import BatchSampler, LabeledDataset
+from harness.training.pretrain import ensure_pretrained, load_pretrained
 from methods.base import Method, OptimConfig
 
 

@@ -21,7 +21,7 @@ def package_versions() -> dict[str, str]:
 
 def git_commit() -> tuple[str, bool]:
     """(commit, dirty) of the harness source tree; ("unknown", False) outside a git checkout."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]  # harness/tracking/provenance.py -> the checkout
     try:
         commit = subprocess.run(
             ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5

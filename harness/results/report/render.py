@@ -5,10 +5,10 @@ from __future__ import annotations
 import base64
 import html
 
-from harness.report.collect import CellRun
-from harness.report.tables import EXTRA_METRICS, GROUP_TITLES, Table, row_metric
-from harness.stats import Estimate
-from harness.tables import latex_escape
+from harness.evaluation.stats import Estimate
+from harness.results.report.collect import CellRun
+from harness.results.report.tables import EXTRA_METRICS, GROUP_TITLES, Table, row_metric
+from harness.results.text import latex_escape
 
 
 # -- rendering ----------------------------------------------------------------------------------

@@ -2,7 +2,7 @@
 
 Runs of the same cell (same config hash) are counted once (the latest); seeds of one configuration
 (same ``group_hash``: the config without its seed) aggregate with a hierarchical bootstrap over
-seeds and episodes (:mod:`harness.stats`); runs with other settings are other rows, labelled with
+seeds and episodes (:mod:`harness.evaluation.stats`); runs with other settings are other rows, labelled with
 their ``--set`` overrides.
 """
 
@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.api.errors import UsageError
-from harness.results import latest_per_cell
-from harness.stats import Estimate, bootstrap_chain_length, bootstrap_success
-from harness.tables import latex_escape
+from harness.evaluation.stats import Estimate, bootstrap_chain_length, bootstrap_success
+from harness.results.runs import latest_per_cell
+from harness.results.text import latex_escape
 
 FORMATS = ("table", "md", "csv", "html", "latex")
 CSV_COLUMNS = [

@@ -15,11 +15,18 @@ import csv
 from pathlib import Path
 
 from harness.api.errors import UsageError
-from harness.presets import CellSpec, get_preset
-from harness.report.collect import CellRun, gather, reference_specs
-from harness.report.plots import make_plots
-from harness.report.render import appendix, render_html, render_latex, render_markdown, summary_list, table_lines
-from harness.report.tables import build_table, chain_summary, gap_table, per_task, statistics_rows
+from harness.experiments.presets import CellSpec, get_preset
+from harness.results.report.collect import CellRun, gather, reference_specs
+from harness.results.report.plots import make_plots
+from harness.results.report.render import (
+    appendix,
+    render_html,
+    render_latex,
+    render_markdown,
+    summary_list,
+    table_lines,
+)
+from harness.results.report.tables import build_table, chain_summary, gap_table, per_task, statistics_rows
 
 
 def write_report(
@@ -31,7 +38,7 @@ def write_report(
     home: Path,
     baseline: str | None = None,
 ) -> list[Path]:
-    from harness.tracking import Tracker
+    from harness.tracking.store import Tracker
 
     preset = get_preset(preset_name)
     runs, missing = gather(cells, profile, extra, Tracker(home))

@@ -10,9 +10,16 @@ from typing import Any
 import numpy as np
 
 from harness.api.errors import UsageError
-from harness.presets import SEMI, SUP, ZERO
-from harness.report.collect import FULL_SUFFIX, CellRun
-from harness.stats import Estimate, bootstrap_success, gap_closed, iqm, paired_difference, stratified_bootstrap
+from harness.evaluation.stats import (
+    Estimate,
+    bootstrap_success,
+    gap_closed,
+    iqm,
+    paired_difference,
+    stratified_bootstrap,
+)
+from harness.experiments.presets import SEMI, SUP, ZERO
+from harness.results.report.collect import FULL_SUFFIX, CellRun
 
 GROUP_TITLES = {
     ZERO: "Zero-shot",
@@ -47,7 +54,7 @@ def chain_summary(runs: list[CellRun]) -> dict | None:
     length over seeds and tasks with its hierarchical bootstrap interval, and the success rate of
     the first k sub-tasks (None when no run is on such a suite)."""
     from harness.api.registry import SUITES, load_plugins
-    from harness.stats import bootstrap_chain_length
+    from harness.evaluation.stats import bootstrap_chain_length
 
     load_plugins()
     chained = {
@@ -215,7 +222,7 @@ def statistics_rows(
 
 def per_task(runs: list[CellRun], rows: list[tuple[str, str]]) -> tuple[list[str], dict[tuple[str, str], tuple]]:
     """Per row and task: successes / episodes pooled over seeds and columns, with a Wilson interval."""
-    from harness.stats import wilson
+    from harness.evaluation.stats import wilson
 
     tasks = sorted({f"{r.spec.suite}/{e['task']}" for r in runs for e in r.episodes})
     out = {}

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from harness.api.errors import HarnessError
-from harness.tracking import Tracker
+from harness.tracking.store import Tracker
 
 FORMAT = "vla-harness-runs/1"
 TEXT_SUFFIXES = (".csv", ".json", ".txt", ".md")  # per-episode records, configs, summaries

@@ -1,0 +1,1 @@
+"""Tracking: the MLflow store (runs, metrics, artifacts), provenance, and moving runs between stores."""
