@@ -1,3 +1,3 @@
 """Simulator suites. Importing this package registers them without importing any simulator."""
 
-from suites import calvin, dmc, libero, simpler  # noqa: F401
+from suites import calvin, dmc, libero, libero_real, simpler  # noqa: F401

@@ -1,0 +1,95 @@
+"""The real LIBERO benchmark as harness suites: LIBERO's own tasks, scenes, language, BDDL success
+predicates and official initial states, offline (see :mod:`suites.libero_compat` for the install).
+
+``libero-real-spatial``, ``-object``, ``-goal`` and ``-10`` are LIBERO's Spatial, Object, Goal and
+Long (LIBERO-10) suites: 10 tasks each, evaluated on the 50 official initial states per task (as
+LIBERO's protocol, paired across methods), with LIBERO's per-suite episode limits. Demonstrations
+and validation episodes start from fresh placements LIBERO's samplers draw (the human demos are a
+hub download), disjoint from the evaluation states. Listing tasks reads LIBERO's task map as data:
+no simulator is loaded until an env is made.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+
+from harness.api.registry import SUITES
+from harness.api.specs import Task
+from suites.base import SuiteConfig
+from suites.tabletop import TabletopSuite
+
+
+@dataclass
+class LiberoRealConfig(SuiteConfig):
+    """Settings of the real LIBERO suites."""
+
+    fast_render: bool = True  # reflections off, offscreen buffer sized to the image, 512 shadow map
+    settle_steps: int = 10  # no-op steps after a reset while objects come to rest (LIBERO's evaluations wait 10)
+
+    def validate(self) -> None:
+        if self.settle_steps < 0:
+            from harness.api.errors import UsageError
+
+            raise UsageError(f"suite.settle_steps {self.settle_steps} must be >= 0")
+
+
+class _LiberoRealSuite(TabletopSuite):
+    Config = LiberoRealConfig
+    folder = ""  # LIBERO's suite folder (libero_spatial, ...)
+    real_libero = True  # `harness list` marks the suite as the real benchmark
+    perturbations = ()  # LIBERO's envs implement none of the harness's robustness perturbations
+    default_cameras = ("agentview", "robot0_eye_in_hand")
+    expert_version = "libero-real-pickplace-1"
+    observation_version = "libero-real-1"
+
+    def tasks(self) -> list[Task]:
+        from suites import libero_compat
+
+        return [
+            Task(name, libero_compat.language(name), self.max_steps, {"folder": self.folder, "name": name})
+            for name in libero_compat.task_map()[self.folder]
+        ]
+
+    def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
+        from suites.libero_real_sim import LiberoRealEnv
+
+        return LiberoRealEnv(self, task, image_size, variant)
+
+    def expert(self, task: Task):
+        from suites.libero_real_sim import LiberoPickPlaceExpert
+
+        return LiberoPickPlaceExpert(task)
+
+
+@SUITES.register("libero-real-spatial")
+class LiberoRealSpatial(_LiberoRealSuite):
+    """Real LIBERO-Spatial: the black bowl named by its place goes on the plate (LIBERO's 10 tasks, official states)."""
+
+    folder = "libero_spatial"
+    default_max_steps = 220  # LIBERO's episode limits per suite, as its evaluations use them
+
+
+@SUITES.register("libero-real-object")
+class LiberoRealObject(_LiberoRealSuite):
+    """Real LIBERO-Object: the named grocery item goes in the basket (LIBERO's 10 tasks, official states)."""
+
+    folder = "libero_object"
+    default_max_steps = 280
+
+
+@SUITES.register("libero-real-goal")
+class LiberoRealGoal(_LiberoRealSuite):
+    """Real LIBERO-Goal: one kitchen scene, ten goals (LIBERO's 10 tasks, official states)."""
+
+    folder = "libero_goal"
+    default_max_steps = 300
+
+
+@SUITES.register("libero-real-10")
+class LiberoReal10(_LiberoRealSuite):
+    """Real LIBERO-10 (Long): two-step tasks across LIBERO's scenes (LIBERO's 10 tasks, official states)."""
+
+    folder = "libero_10"
+    default_max_steps = 520

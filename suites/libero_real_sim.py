@@ -1,0 +1,189 @@
+"""The simulator side of the real LIBERO suites: LIBERO's own env behind the suite contract, and a
+scripted pick-and-place expert over privileged object poses.
+
+Imported only to make envs (LIBERO imports robosuite and torch and reads its BDDL files).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from suites import libero_compat
+from suites.tabletop import TabletopTaskEnv
+
+
+def _axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
+    """The rotation vector of a unit quaternion, as LIBERO's policies read the end effector's pose."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(quat_xyzw).as_rotvec()
+
+
+class LiberoRealEnv(TabletopTaskEnv):
+    """One LIBERO task: its scene and BDDL success predicate, reset to an official initial state
+    (split ``eval``: index ``i`` of the task's 50) or to a fresh placement drawn by LIBERO's own
+    region samplers from the episode seed (splits ``demo`` and ``val``: disjoint from the official
+    states with probability one, from the same distribution).
+
+    Observation: agent-view and wrist images rotated 180 degrees as LIBERO's datasets and policies
+    use them (robosuite renders bottom row first), and LIBERO's 8-D proprio: end-effector position,
+    its orientation as a rotation vector, the two finger positions.
+    """
+
+    def __init__(self, suite, task, image_size: int, variant: str | None = None) -> None:
+        super().__init__(suite, task, image_size, variant)
+        lib = libero_compat.load()
+        folder, name = task.params["folder"], task.params["name"]
+        self.official = libero_compat.init_states(folder, name)
+        self.env = lib["env"](
+            bddl_file_name=str(libero_compat.bddl_file(folder, name)),
+            camera_names=list(self.cameras),
+            camera_heights=image_size,
+            camera_widths=image_size,
+            # A hard reset rebuilds the MuJoCo model and GL context at every episode (seconds);
+            # every episode sets its own state, so the model can stay.
+            hard_reset=False,
+        )
+        if suite.cfg.fast_render:
+            self._fast_render()
+        self.raw_obs: dict[str, Any] = {}
+
+    @property
+    def sim_env(self):
+        """LIBERO's robosuite environment (object poses, BDDL predicates)."""
+        return self.env.env
+
+    def _fast_render(self) -> None:
+        import mujoco
+
+        # As the LIBERO-style suites: no reflections, a shadow map and offscreen buffer for small views.
+        sim = self.sim_env.sim
+        sim.model._model.vis.quality.shadowsize = 512
+        ctx = sim._render_context_offscreen
+        ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        ctx.update_offscreen_size(self.image_size, self.image_size)
+
+    def _make_current(self) -> None:
+        # Several envs in one process render into whichever GL context is current (see robosuite_sim).
+        self.sim_env.sim._render_context_offscreen.gl_ctx.make_current()
+
+    def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
+        self.raw_obs = raw
+        images = {c: np.ascontiguousarray(raw[f"{c}_image"][::-1, ::-1]) for c in self.cameras}
+        state = np.concatenate([raw["robot0_eef_pos"], _axis_angle(raw["robot0_eef_quat"]), raw["robot0_gripper_qpos"]])
+        return {"images": images, "state": state.astype(np.float32)}
+
+    def _reset_sim(self, seed: int, rng: np.random.Generator) -> dict[str, Any]:
+        self._make_current()
+        split = getattr(self, "_split", "eval")
+        # LIBERO's region samplers draw from numpy's global generator: seed it for this episode
+        # and put it back, so nothing else in the process sees the change.
+        saved = np.random.get_state()
+        np.random.seed(seed % 2**32)
+        try:
+            self.env.seed(seed)
+            raw = self.env.reset()  # also clears robosuite's step counter (set_init_state does not)
+            if split == "eval":
+                raw = self.env.set_init_state(self.official[self._index % len(self.official)])
+        finally:
+            np.random.set_state(saved)
+        for _ in range(self.suite.cfg.settle_steps):  # objects come to rest, as LIBERO's evaluations wait
+            raw, _, _, _ = self.env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+        return self._obs(raw)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = options or {}
+        self._split = options.get("split", "eval")
+        self._index = int(options.get("init_index", 0))
+        if self._split == "eval" and self._index >= len(self.official):
+            raise ValueError(f"init_index {self._index} out of range: LIBERO has {len(self.official)} states per task")
+        return super().reset(seed=seed, options=options)
+
+    def _step_sim(self, action: np.ndarray) -> dict[str, Any]:
+        self._make_current()
+        raw, _, _, _ = self.env.step(action)
+        return self._obs(raw)
+
+    def is_success(self) -> bool:
+        return bool(self.env.check_success())
+
+    def render(self) -> np.ndarray | None:
+        return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs else None
+
+    def close(self) -> None:
+        env = getattr(self, "env", None)
+        if env is not None:
+            self._make_current()
+            env.close()
+            self.env = None
+
+
+class LiberoPickPlaceExpert:
+    """Scripted OSC_POSE pick-and-place for LIBERO's ``(On A B)`` / ``(In A B)`` goals: above A, down,
+    close, lift, above B, down, open, up. Positions come from the simulator (privileged); the
+    gripper keeps LIBERO's initial downward orientation. A bowl is taken by its rim (its centre
+    is empty), anything else at its centre. Commands are a clipped proportional law on the
+    end-effector position error, ramped so they do not jump at phase switches."""
+
+    gain = 12.0  # action per metre of error (OSC_POSE: an action of 1 moves up to 5 cm a step)
+    hover = 0.12  # height above an object's base to travel at
+    lift = 0.18
+
+    def __init__(self, task) -> None:
+        self.task = task
+
+    def reset(self, env: gym.Env) -> None:
+        e: LiberoRealEnv = env.unwrapped
+        goal = e.sim_env.parsed_problem["goal_state"][0]
+        self.predicate, self.obj, self.dest = goal[0].lower(), goal[1], goal[2]
+        self.phase, self.t_phase, self.prev = 0, 0, np.zeros(7)
+
+    def _pos(self, e: LiberoRealEnv, name: str) -> np.ndarray:
+        sim = e.sim_env
+        if name in sim.objects_dict:
+            body = sim.objects_dict[name].root_body
+        elif name in sim.fixtures_dict:
+            body = sim.fixtures_dict[name].root_body
+        else:  # a region of an object ("basket_1_contain_region"): the object it belongs to
+            owner = next(n for n in [*sim.objects_dict, *sim.fixtures_dict] if name.startswith(n))
+            return self._pos(e, owner)
+        return np.array(sim.sim.data.body_xpos[sim.sim.model.body_name2id(body)])
+
+    def _grasp_offset(self) -> np.ndarray:
+        return np.array([0.0, 0.035, 0.0]) if "bowl" in self.obj else np.zeros(3)
+
+    def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
+        e: LiberoRealEnv = env.unwrapped
+        eef = np.array(e.raw_obs["robot0_eef_pos"])
+        obj = self._pos(e, self.obj) + self._grasp_offset()
+        dest = self._pos(e, self.dest) + self._grasp_offset()
+        grasp_z = obj[2] + (0.035 if "bowl" in self.obj else 0.01)
+        release_z = dest[2] + (0.10 if self.predicate == "in" else 0.07)
+        # (target position, gripper, arrival tolerance or None for a fixed duration)
+        phases = [
+            (np.r_[obj[:2], obj[2] + self.hover], -1.0, 0.01),
+            (np.r_[obj[:2], grasp_z], -1.0, 0.006),
+            (np.r_[obj[:2], grasp_z], 1.0, None),
+            (np.r_[eef[:2], obj[2] + self.lift], 1.0, 0.015),
+            (np.r_[dest[:2], dest[2] + self.lift], 1.0, 0.01),
+            (np.r_[dest[:2], release_z], 1.0, 0.01),
+            (np.r_[dest[:2], release_z], -1.0, None),
+            (np.r_[dest[:2], dest[2] + self.lift], -1.0, None),
+        ]
+        p = min(self.phase, len(phases) - 1)
+        target, grip, tol = phases[p]
+        err = target - eef
+        arrived = np.linalg.norm(err) < tol if tol is not None else self.t_phase >= 12
+        if (arrived or self.t_phase >= 80) and self.phase < len(phases) - 1:
+            self.phase, self.t_phase = self.phase + 1, 0
+        else:
+            self.t_phase += 1
+        cmd = np.zeros(7)
+        cmd[:3] = np.clip(self.gain * err, -1.0, 1.0)
+        cmd[6] = grip
+        cmd[:6] = self.prev[:6] + np.clip(cmd[:6] - self.prev[:6], -0.3, 0.3)  # ramped
+        self.prev = cmd
+        return cmd.astype(np.float32)

@@ -1,0 +1,103 @@
+"""The real LIBERO suites: LIBERO's tasks, language, limits and official initial states, offline."""
+
+import shutil
+import subprocess
+import sys
+
+import pytest
+from conftest import REPO
+
+from harness.api.registry import SUITES, load_plugins
+
+load_plugins()
+LIMITS = {"libero-real-spatial": 220, "libero-real-object": 280, "libero-real-goal": 300, "libero-real-10": 520}
+
+
+def test_suites_hold_liberos_tasks_language_and_episode_limits():
+    for name, limit in LIMITS.items():
+        tasks = SUITES.get(name).cls().tasks()
+        assert len(tasks) == 10 and all(t.max_episode_steps == limit for t in tasks), name
+    spatial = SUITES.get("libero-real-spatial").cls().tasks()
+    assert (
+        spatial[0].instruction == "pick up the black bowl between the plate and the ramekin and place it on the plate"
+    )
+    ten = SUITES.get("libero-real-10").cls().tasks()  # LIBERO-10 names carry a scene prefix the language drops
+    assert ten[0].id.startswith("LIVING_ROOM_SCENE") and not ten[0].instruction.lower().startswith("living")
+    assert SUITES.get("libero-real-spatial").cls().variants() == ("unseen-task",)
+
+
+def test_official_initial_states_are_fifty_per_task():
+    from suites import libero_compat
+
+    for name in LIMITS:
+        for task in SUITES.get(name).cls().tasks():
+            states = libero_compat.init_states(task.params["folder"], task.params["name"])
+            assert states.ndim == 2 and len(states) == 50, task.id
+
+
+ENV_CHECK = r"""
+import numpy as np
+from harness.api.registry import SUITES, load_plugins
+from suites.libero_real import LiberoRealConfig
+from suites import libero_compat
+load_plugins()
+for name in ("libero-real-spatial", "libero-real-object"):  # a table scene and a floor scene
+    suite = SUITES.get(name).cls(LiberoRealConfig(settle_steps=0))
+    task = suite.tasks()[1]
+    env = suite.make_env(task, 32)
+    official = libero_compat.init_states(task.params["folder"], task.params["name"])
+    obs, info = env.reset(options={"init_index": 3, "split": "eval"})
+    sim_state = env.unwrapped.env.get_sim_state()
+    assert np.allclose(sim_state, official[3]), "not the official initial state"
+    assert set(obs["images"]) == {"agentview", "robot0_eye_in_hand"} and obs["state"].shape == (8,)
+    assert all(im.shape == (32, 32, 3) and im.std() > 5 for im in obs["images"].values()), "blank render"
+    assert info["is_success"] is False
+    obs, r, term, trunc, info = env.step(np.zeros(7, np.float32))
+    assert obs["state"].shape == (8,) and not term
+    demo, _ = env.reset(options={"init_index": 3, "split": "demo"})
+    placed = env.unwrapped.env.get_sim_state()
+    assert min(np.abs(placed - s).max() for s in official) > 1e-3, "a demo state equals an official one"
+    env.close()
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_envs_reset_to_official_states_render_and_step_without_network(tmp_path):
+    # Under a network namespace with no interfaces when the machine allows one: a download path
+    # taken anywhere (assets, configs, models) fails the test instead of passing quietly.
+    prefix = (
+        ["unshare", "-rn"]
+        if shutil.which("unshare") and subprocess.run(["unshare", "-rn", "true"]).returncode == 0
+        else []
+    )
+    out = subprocess.run(
+        [*prefix, sys.executable, "-c", ENV_CHECK],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
+        timeout=600,
+    )
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
+
+
+def test_a_missing_libero_install_is_one_line(monkeypatch):
+    from harness.api.errors import HarnessError
+    from suites import libero_compat
+
+    libero_compat.paths.cache_clear()
+    monkeypatch.setattr(libero_compat.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(HarnessError, match="scripts/setup.sh"):
+        libero_compat.paths()
+    libero_compat.paths.cache_clear()
+
+
+def test_liberos_language_rule():
+    from suites.libero_compat import language
+
+    assert (
+        language("KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it")
+        == "turn on the stove and put the moka pot on it"
+    )
+    assert language("open_the_middle_drawer_of_the_cabinet") == "open the middle drawer of the cabinet"
