@@ -53,3 +53,10 @@ def test_expert_success_rolls_the_expert(name):
     load_plugins()
     per_task = expert_success.rates(SUITES.get(name).cls(), 1, workers=0)
     assert per_task and all(tries >= ok >= 0 for ok, tries, _ in per_task.values())
+
+
+def test_bench_concurrency_runs_jobs_side_by_side():
+    import bench_concurrency
+
+    rates = bench_concurrency.run_jobs("PASSIVE", 2, seconds=0.5, threads=1)
+    assert len(rates) == 2 and all(r > 0 for r in rates)
