@@ -1,7 +1,8 @@
-"""Torch training jobs side by side: steps/s of one job alone and of each of N jobs at once, with
-OpenMP's threads spinning when idle (libgomp's default, and ACTIVE) or sleeping (PASSIVE, the
-harness's default). Each job is its own process training the openvla backbone (supervised steps,
-`train.threads` threads), as a sweep's cells do. Ratios are measured in one run on this machine.
+"""Torch training jobs side by side: steps/s of one job alone and of each of N jobs at once, per
+OpenMP wait setting: threads that spin when idle (libgomp's default; ACTIVE) or sleep (PASSIVE, what
+a sweep of several workers gives its cells; short spin counts). Each job is its own process training
+the openvla backbone (supervised steps, `--threads` threads), as a sweep's cells do. Ratios are
+measured in one run on this machine.
 
 Run: .venv/bin/python benchmarks/bench_concurrency.py [--seconds 20] [--jobs 2] [--threads 2]
 """
@@ -15,7 +16,16 @@ import sys
 import time
 from pathlib import Path
 
-POLICIES = ("libgomp-default", "ACTIVE", "PASSIVE")
+# name -> OpenMP environment of the jobs (GOMP_SPINCOUNT: how long libgomp spins before it sleeps;
+# its default is 300000, and 30 billion under ACTIVE)
+POLICIES = {
+    "libgomp-default": {},
+    "ACTIVE": {"OMP_WAIT_POLICY": "ACTIVE"},
+    "PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE"},
+    "SPINCOUNT=10000": {"GOMP_SPINCOUNT": "10000"},
+    "SPINCOUNT=1000": {"GOMP_SPINCOUNT": "1000"},
+}
+OMP_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
 
 
 def worker(seconds: float, threads: int) -> float:
@@ -40,9 +50,7 @@ def worker(seconds: float, threads: int) -> float:
 
 
 def run_jobs(policy: str, jobs: int, seconds: float, threads: int) -> list[float]:
-    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    if policy != "libgomp-default":
-        env["OMP_WAIT_POLICY"] = policy
+    env = {k: v for k, v in os.environ.items() if k not in OMP_VARS} | POLICIES[policy]
     cmd = [sys.executable, __file__, "--worker", "--seconds", str(seconds), "--threads", str(threads)]
     procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, text=True) for _ in range(jobs)]
     out = []
@@ -59,14 +67,15 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--only", help=f"comma-separated settings (default all: {', '.join(POLICIES)})")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
         print(f"{worker(args.seconds, args.threads):.3f}")
         return
     print(f"{args.jobs} jobs x {args.threads} threads on {os.cpu_count()} cores, {args.seconds:g} s each")
-    print(f"{'OMP_WAIT_POLICY':<16} {'alone steps/s':>14} {'each of N':>10} {'slowdown':>9}")
-    for policy in POLICIES:
+    print(f"{'OpenMP setting':<16} {'alone steps/s':>14} {'each of N':>10} {'slowdown':>9}")
+    for policy in args.only.split(",") if args.only else POLICIES:
         alone = run_jobs(policy, 1, args.seconds, args.threads)[0]
         together = run_jobs(policy, args.jobs, args.seconds, args.threads)
         each = sum(together) / len(together)

@@ -212,3 +212,11 @@ def test_a_failed_cell_is_retried_once_and_finished_cells_are_skipped(empty_home
     assert keys[0] not in ex.calls and ex.calls.count(keys[1]) == 2 and ex.calls.count(keys[2]) == 2
     assert ex.calls.count(keys[3]) == 1
     assert any("retrying 2 failed cell(s) once" in ln for ln in lines) and any("FAILED" in ln for ln in lines)
+
+
+def test_cells_of_a_parallel_sweep_sleep_idle_openmp_threads_unless_the_user_chose():
+    from harness.experiments.sweep import cell_env
+
+    assert "OMP_WAIT_POLICY" not in cell_env({"PATH": "/bin"}, workers=1)  # a lone cell spins: faster alone
+    assert cell_env({"PATH": "/bin"}, workers=2)["OMP_WAIT_POLICY"] == "PASSIVE"
+    assert cell_env({"OMP_WAIT_POLICY": "ACTIVE"}, workers=4)["OMP_WAIT_POLICY"] == "ACTIVE"

@@ -351,10 +351,21 @@ class RayExecutor:
             raise
 
 
+def cell_env(env: dict[str, str], workers: int) -> dict[str, str]:
+    """The environment of the sweep's cell processes. With several cells at once, OpenMP threads
+    sleep when idle (``OMP_WAIT_POLICY=PASSIVE``) unless the user chose a policy: libgomp's default
+    spin-wait made two 2-thread cells on 2 cores each run 16-21x slower than alone, PASSIVE 1.3-1.4x
+    (``benchmarks/bench_concurrency.py``). A lone cell keeps the default, which measured 20-25%
+    faster alone than PASSIVE."""
+    if workers > 1 and "OMP_WAIT_POLICY" not in env:
+        env = {**env, "OMP_WAIT_POLICY": "PASSIVE"}
+    return env
+
+
 def run_plan(plan: Plan, executor, *, retries: int = 1, log: Callable[[str], None] = print) -> dict[str, int]:
     """Run the plan's unfinished cells; a failed cell is retried ``retries`` times (resuming)."""
     todo = plan.todo()
-    env = dict(os.environ)
+    env = cell_env(dict(os.environ), executor.workers)
     progress = Progress(len(todo), executor.workers, log)
     for attempt in range(retries + 1):
         round_jobs = [j for j in todo if j.status != "finished"]
@@ -391,6 +402,7 @@ __all__ = [
     "Plan",
     "RayExecutor",
     "auto_workers",
+    "cell_env",
     "label_collapse_warnings",
     "make_executor",
     "make_plan",
