@@ -17,6 +17,8 @@ from harness.api.errors import HarnessError
 
 # Telemetry stays off unless the user turned it on explicitly.
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+# Artifacts are read back file by file (reports, exports): one progress bar per file is noise.
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 EXPERIMENT = "vla-harness"
 RUN_TAGS = ("method", "backbone", "suite", "labels", "seed", "config_hash", "variant")
