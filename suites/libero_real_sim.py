@@ -153,7 +153,9 @@ class LiberoPickPlaceExpert:
         return np.array(sim.sim.data.body_xpos[sim.sim.model.body_name2id(body)])
 
     def _grasp_offset(self) -> np.ndarray:
-        return np.array([0.0, 0.035, 0.0]) if "bowl" in self.obj else np.zeros(3)
+        # The akita bowl's collision wall stands at a radius of ~4.7 cm (its XML, scale 0.7): the
+        # fingers straddle it there, closing along y as the Panda's start pose holds them.
+        return np.array([0.0, 0.047, 0.0]) if "bowl" in self.obj else np.zeros(3)
 
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
         e: LiberoRealEnv = env.unwrapped
@@ -165,7 +167,7 @@ class LiberoPickPlaceExpert:
         # (target position, gripper, arrival tolerance or None for a fixed duration)
         phases = [
             (np.r_[obj[:2], obj[2] + self.hover], -1.0, 0.01),
-            (np.r_[obj[:2], grasp_z], -1.0, 0.006),
+            (np.r_[obj[:2], grasp_z], -1.0, 0.01),
             (np.r_[obj[:2], grasp_z], 1.0, None),
             (np.r_[eef[:2], obj[2] + self.lift], 1.0, 0.015),
             (np.r_[dest[:2], dest[2] + self.lift], 1.0, 0.01),
