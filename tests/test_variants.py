@@ -1,4 +1,5 @@
-"""Robustness variants: every suite offers them; each perturbs evaluation only, reproducibly."""
+"""Robustness variants: every simulated suite offers them all (the real LIBERO suites only
+``unseen-task``: LIBERO's envs implement no perturbation); each perturbs evaluation only, reproducibly."""
 
 import numpy as np
 import pytest
@@ -19,7 +20,12 @@ def test_every_suite_offers_every_variant_and_refuses_others():
 
     for entry in SUITES:
         suite = entry.cls()
-        assert suite.variants() == VARIANTS
+        if getattr(suite, "real_libero", False):
+            assert suite.variants() == ("unseen-task",)
+            with pytest.raises(UsageError, match="unknown variant 'lighting'.*valid: unseen-task$"):
+                suite.check_variant("lighting")
+        else:
+            assert suite.variants() == VARIANTS
         held = suite.heldout_tasks()
         assert 1 <= len(held) < len(suite.tasks()) and all(t in suite.tasks() for t in held)
         with pytest.raises(UsageError, match="unknown variant 'fog'.*valid: unseen-task"):
