@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from suites import libero_compat
+from suites.rendering import fast_offscreen, make_current
 from suites.tabletop import TabletopTaskEnv
 
 
@@ -57,18 +58,10 @@ class LiberoRealEnv(TabletopTaskEnv):
         return self.env.env
 
     def _fast_render(self) -> None:
-        import mujoco
-
-        # As the LIBERO-style suites: no reflections, a shadow map and offscreen buffer for small views.
-        sim = self.sim_env.sim
-        sim.model._model.vis.quality.shadowsize = 512
-        ctx = sim._render_context_offscreen
-        ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        ctx.update_offscreen_size(self.image_size, self.image_size)
+        fast_offscreen(self.sim_env.sim, self.image_size)
 
     def _make_current(self) -> None:
-        # Several envs in one process render into whichever GL context is current (see robosuite_sim).
-        self.sim_env.sim._render_context_offscreen.gl_ctx.make_current()
+        make_current(self.sim_env.sim)
 
     def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
         self.raw_obs = raw
@@ -189,3 +182,135 @@ class LiberoPickPlaceExpert:
         cmd[:6] = self.prev[:6] + np.clip(cmd[:6] - self.prev[:6], -0.3, 0.3)  # ramped
         self.prev = cmd
         return cmd.astype(np.float32)
+
+
+_JOINT_GOALS = {
+    "open": "default_open_ranges",
+    "close": "default_close_ranges",
+    "turnon": "default_turnon_ranges",
+    "turnoff": "default_turnoff_ranges",
+}
+
+
+def goal_predicates(env: gym.Env) -> list[list[str]]:
+    """The task's BDDL goal as a list of atoms ``[predicate, arg, ...]`` (predicate lower-case)."""
+    atoms = env.unwrapped.sim_env.parsed_problem["goal_state"]
+    return [[a[0].lower(), *a[1:]] for a in atoms]
+
+
+def _extent(sim, body_id: int) -> tuple[float, float]:
+    """How far an object's geoms reach from its body origin along y, and below it (metres), from
+    the corners of each geom's bounding box in the world frame."""
+    m, d = sim.model._model, sim.data._data
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    side, below = 0.0, 0.0
+    for g in range(m.ngeom):
+        b = int(m.geom_bodyid[g])
+        while b not in (0, body_id):
+            b = int(m.body_parentid[b])
+        if b == body_id:
+            local = m.geom_aabb[g][:3] + signs * m.geom_aabb[g][3:]
+            corners = d.geom_xpos[g] + local @ d.geom_xmat[g].reshape(3, 3).T - d.xpos[body_id]
+            side = max(side, float(np.abs(corners[:, 1]).max()))
+            below = max(below, float(-corners[:, 2].min()))
+    return side, below
+
+
+_UPRIGHT = {"x": ("x", 90), "y": ("y", 90), "zx": ("zx", (90, 90)), "zy": ("zy", (90, 90))}
+
+
+def teleport_to_goal(env: gym.Env, drop: float, settle_steps: int = 25, turn: str = "") -> bool:
+    """Put the scene into a state that should meet the task's goal, by hand, and say whether
+    LIBERO's success check agrees. ``On`` / ``In`` goals first: the object goes ``drop`` metres
+    above its target (a body's origin or a region's site; several objects bound for one target side
+    by side) with the target's articulation open if it has one (a drawer), and falls while the arm
+    holds still; ``turn`` first sets its orientation: "x" / "y" turn it 90 degrees about that world
+    axis from where it is, "zx" / "zy" stand it on end from the world frame, turned 90 degrees
+    about z (a bowl into a drawer, a bottle onto a rack, a book into a slot). ``settle_steps=0``
+    checks the placement without physics (a region's check needs no contact). Then the articulated goals (open, close, turn on/off) set their joints to the
+    middle of LIBERO's own range for that state, carrying what lies in a moving region along.
+
+    A check that the success predicates are wired (tests), not an expert: the arm could not
+    reach most of these states this way.
+    """
+    e: LiberoRealEnv = env.unwrapped
+    s = e.sim_env
+    sim = s.sim
+
+    def set_joints(name: str, key: str) -> bool:
+        site = s.object_sites_dict.get(name)
+        owner = s.get_object(site.parent_name) if site is not None else s.get_object(name)
+        ranges = getattr(owner, "object_properties", {}).get("articulation", {}).get(key)
+        if ranges is None:
+            return False
+        for joint in site.joints if site is not None else owner.joints:
+            sim.data.qpos[sim.model.get_joint_qpos_addr(joint)] = float(np.mean(ranges))
+        return True
+
+    def target_pos(target: str) -> np.ndarray:
+        if target in s.object_sites_dict:
+            return np.array(sim.data.get_site_xpos(target))
+        return np.array(sim.data.body_xpos[s.obj_body_id[target]])
+
+    def put(obj: str, where: np.ndarray, turn: np.ndarray | None = None) -> None:
+        joint = s.objects_dict[obj].joints[-1]  # a movable object's free joint
+        addr = sim.model.get_joint_qpos_addr(joint)[0]
+        sim.data.qpos[addr : addr + 3] = where
+        if turn is not None:  # MuJoCo quaternions are wxyz
+            sim.data.qpos[addr + 3 : addr + 7] = np.roll(turn, 1)
+        vaddr = sim.model.get_joint_qvel_addr(joint)[0]
+        sim.data.qvel[vaddr : vaddr + 6] = 0.0
+
+    # The arm is held where it is by restoring its joints after every physics step: stepping the
+    # env instead would render both cameras each control step (most of the check's time).
+    names = [sim.model.joint_id2name(j) or "" for j in range(sim.model.njnt)]
+    held = [j for j, n in enumerate(names) if n.startswith(("robot0_", "gripper0_"))]
+    qpos_at = np.array([sim.model.jnt_qposadr[j] for j in held], int)
+    qvel_at = np.array([sim.model.jnt_dofadr[j] for j in held], int)
+    substeps = int(round(s.control_timestep / s.model_timestep))
+
+    def settle() -> None:
+        sim.forward()
+        hold = sim.data.qpos[qpos_at].copy()
+        for _ in range(settle_steps * substeps):
+            sim.step()
+            sim.data.qpos[qpos_at], sim.data.qvel[qvel_at] = hold, 0.0
+        sim.forward()
+
+    atoms = goal_predicates(env)
+    placements = [(obj, target) for pred, *args in atoms if pred in ("on", "in") for obj, target in [args]]
+    for target in {t for _, t in placements}:
+        set_joints(target, "default_open_ranges")  # a drawer or door takes things in when open
+    sim.forward()
+    offsets: dict[str, np.ndarray] = {}
+    for target in dict.fromkeys(t for _, t in placements):
+        bound = [o for o, t in placements if t == target]
+        quat = None
+        for obj in bound:
+            body = s.obj_body_id[obj]
+            if turn:
+                from scipy.spatial.transform import Rotation
+
+                axes, angle = _UPRIGHT[turn]
+                rot = Rotation.from_euler(axes, angle, degrees=True)
+                if len(axes) == 1:
+                    rot = rot * Rotation.from_quat(np.roll(sim.data.xquat[body], -1))
+                quat = rot.as_quat()
+                put(obj, sim.data.body_xpos[body], quat)
+        sim.forward()
+        reach = max(_extent(sim, s.obj_body_id[o])[0] for o in bound) + 0.003
+        for k, obj in enumerate(bound):  # side by side along y, centred on the target
+            side = (k - (len(bound) - 1) / 2) * 2 * reach
+            below = _extent(sim, s.obj_body_id[obj])[1] if settle_steps else 0.0
+            put(obj, target_pos(target) + np.array([0.0, side, below + drop]), quat)
+    settle()
+    for obj, target in placements:
+        offsets[obj] = np.array(sim.data.body_xpos[s.obj_body_id[obj]]) - target_pos(target)
+    for pred, *args in atoms:
+        if pred in _JOINT_GOALS:
+            set_joints(args[0], _JOINT_GOALS[pred])
+    sim.forward()
+    for obj, target in placements:  # what lies in a drawer moves with it
+        put(obj, target_pos(target) + offsets[obj] + np.array([0.0, 0.0, 0.002]))
+    settle()
+    return e.is_success()

@@ -12,3 +12,22 @@ def ensure_mujoco_gl() -> None:
         os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     elif os.environ["MUJOCO_GL"] == "osmesa":
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
+def fast_offscreen(sim, image_size: int) -> None:
+    """Render settings for small views from a robosuite ``MjSim``: reflections off (they double
+    the vertex work of a render; the Panda alone has ~168k faces), a 512 shadow map and the
+    offscreen buffer sized to the image (robosuite's defaults are sized for 640 px views)."""
+    import mujoco
+
+    sim.model._model.vis.quality.shadowsize = 512
+    ctx = sim._render_context_offscreen
+    ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    ctx.update_offscreen_size(image_size, image_size)
+
+
+def make_current(sim) -> None:
+    """Make a robosuite ``MjSim``'s GL context current before it renders or frees buffers: robosuite
+    renders into whichever context is current, and with several envs in one process (an eval
+    group, dm_control beside it) that is another env's unless made current here."""
+    sim._render_context_offscreen.gl_ctx.make_current()

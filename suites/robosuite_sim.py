@@ -17,7 +17,7 @@ import numpy as np
 
 from suites.base import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
-from suites.rendering import ensure_mujoco_gl
+from suites.rendering import ensure_mujoco_gl, fast_offscreen, make_current
 from suites.tabletop import TabletopTaskEnv
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
@@ -25,7 +25,6 @@ ensure_mujoco_gl()
 # robosuite warns at import about optional robots and IK packages the harness does not use.
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 
-import mujoco  # noqa: E402
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv  # noqa: E402
 from robosuite.models.arenas import TableArena  # noqa: E402
 from robosuite.models.objects import BoxObject, BreadObject, CanObject, CylinderObject, LemonObject, MilkObject  # noqa: E402
@@ -198,13 +197,7 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
         self._last_pos = np.zeros(3)
 
     def _fast_render(self) -> None:
-        # Reflections double the vertex work of a render (the Panda alone has ~168k faces); the
-        # default offscreen buffer and shadow map are sized for 640 px views, not 64 px.
-        model = self.rs.sim.model._model
-        model.vis.quality.shadowsize = 512
-        ctx = self.rs.sim._render_context_offscreen
-        ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        ctx.update_offscreen_size(self.image_size, self.image_size)
+        fast_offscreen(self.rs.sim, self.image_size)
 
     def _perturbation(self, task) -> MujocoVariant:
         sim = self.rs.sim
@@ -223,9 +216,7 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
         )
 
     def _make_current(self) -> None:
-        # robosuite renders into whichever GL context is current; with several envs in a process
-        # (an eval group, dm_control beside it) that is another env's context unless made current here.
-        self.rs.sim._render_context_offscreen.gl_ctx.make_current()
+        make_current(self.rs.sim)
 
     def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
         self.raw_obs = raw

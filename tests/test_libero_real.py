@@ -82,6 +82,50 @@ def test_envs_reset_to_official_states_render_and_step_without_network(tmp_path)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
 
 
+GOAL_CHECK = r"""
+import sys
+from harness.api.registry import SUITES, load_plugins
+from suites.libero_real import LiberoRealConfig
+from suites.libero_real_sim import teleport_to_goal
+load_plugins()
+# Physical placements first (the object falls onto its target and rests there), in the order that
+# settles LIBERO's scenes soonest; a placement without physics last (a region's check needs no contact).
+TRIES = [("", 0.01, 25), ("", 0.04, 25), ("x", 0.01, 25), ("zy", 0.01, 25), ("", 0.01, 0)]
+for name in sys.argv[1:]:
+    suite = SUITES.get(name).cls(LiberoRealConfig(settle_steps=0))
+    for task in suite.tasks():
+        env = suite.make_env(task, 32)
+        _, info = env.reset(options={"init_index": 0, "split": "eval"})
+        start = env.unwrapped.env.get_sim_state()
+        passed = None
+        for turn, drop, steps in TRIES:
+            env.unwrapped.env.set_init_state(start)
+            if teleport_to_goal(env, drop, settle_steps=steps, turn=turn):
+                passed = (turn or "as-is") + (" resting" if steps else " placed")
+                break
+        env.close()
+        print(name, task.id, "initial", info["is_success"], "goal", passed, flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_every_task_is_not_done_at_its_official_start_and_done_at_a_teleported_goal(tmp_path):
+    # Every task of the four suites: the success predicate is False at an official initial state and
+    # True once the goal's objects and joints are put in place by hand (the predicates are wired).
+    out = subprocess.run(
+        [sys.executable, "-c", GOAL_CHECK, *LIMITS],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
+        timeout=1800,
+    )
+    rows = [line.split() for line in out.stdout.splitlines() if line.startswith("libero-real-")]
+    assert len(rows) == 40, out.stderr[-3000:]
+    bad = [" ".join(r) for r in rows if r[3] != "False" or r[5] == "None"]
+    assert not bad, "\n".join(bad)
+
+
 def test_a_missing_libero_install_is_one_line(monkeypatch):
     from harness.api.errors import HarnessError
     from suites import libero_compat
