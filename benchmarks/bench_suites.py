@@ -96,7 +96,8 @@ def eval_steps_per_cpu_s(suite, steps: int) -> float:
 def reset_seconds(suite, hard: bool, n: int = 3) -> float:
     env = suite.make_env(suite.tasks()[0], IMAGE)
     try:
-        env.unwrapped.rs.hard_reset = hard
+        u = env.unwrapped
+        (u.sim_env if hasattr(u, "sim_env") else u.rs).hard_reset = hard  # real LIBERO holds its own robosuite env
         env.reset(options={"init_index": 0})
         t = time.time()
         for i in range(n):

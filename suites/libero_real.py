@@ -25,7 +25,7 @@ from suites.tabletop import TabletopSuite
 class LiberoRealConfig(SuiteConfig):
     """Settings of the real LIBERO suites."""
 
-    fast_render: bool = True  # reflections off, offscreen buffer sized to the image, 512 shadow map
+    fast_render: bool = True  # reflections and multisampling off, offscreen buffer sized to the image, 512 shadow map
     settle_steps: int = 10  # no-op steps after a reset while objects come to rest (LIBERO's evaluations wait 10)
 
     def validate(self) -> None:
@@ -42,7 +42,7 @@ class _LiberoRealSuite(TabletopSuite):
     perturbations = ()  # LIBERO's envs implement none of the harness's robustness perturbations
     default_cameras = ("agentview", "robot0_eye_in_hand")
     expert_version = "libero-real-pickplace-1"
-    observation_version = "libero-real-1"
+    observation_version = "libero-real-2"  # 2: no multisampling
 
     def tasks(self) -> list[Task]:
         from suites import libero_compat

@@ -58,7 +58,9 @@ class LiberoRealEnv(TabletopTaskEnv):
         return self.env.env
 
     def _fast_render(self) -> None:
-        fast_offscreen(self.sim_env.sim, self.image_size)
+        # LIBERO's scenes (~300k faces with the Panda) make llvmpipe vertex-bound: no multisampling
+        # (2.34 -> 3.16 rendered steps per CPU-second at 64 px, two cameras, libero_spatial task 0).
+        fast_offscreen(self.sim_env.sim, self.image_size, multisamples=0)
 
     def _make_current(self) -> None:
         make_current(self.sim_env.sim)
@@ -76,13 +78,23 @@ class LiberoRealEnv(TabletopTaskEnv):
         # and put it back, so nothing else in the process sees the change.
         saved = np.random.get_state()
         np.random.seed(seed % 2**32)
+        # A fresh placement needs a hard reset (the model rebuilt): after a soft one LIBERO's samplers
+        # place objects that start on a fixture (a bowl on the stove, in a drawer) against stale
+        # poses, off the table. An official state is set on whatever model is loaded.
+        fresh = split != "eval"
         try:
             self.env.seed(seed)
+            self.sim_env.hard_reset = fresh
             raw = self.env.reset()  # also clears robosuite's step counter (set_init_state does not)
-            if split == "eval":
+            if not fresh:
                 raw = self.env.set_init_state(self.official[self._index % len(self.official)])
         finally:
+            self.sim_env.hard_reset = False
             np.random.set_state(saved)
+        if fresh and self.suite.cfg.fast_render:
+            self._fast_render()  # a new model and render context
+            self._make_current()
+            raw = self.sim_env._get_observations(force_update=True)
         for _ in range(self.suite.cfg.settle_steps):  # objects come to rest, as LIBERO's evaluations wait
             raw, _, _, _ = self.env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
         return self._obs(raw)
@@ -124,6 +136,7 @@ class LiberoPickPlaceExpert:
     gain = 12.0  # action per metre of error (OSC_POSE: an action of 1 moves up to 5 cm a step)
     hover = 0.12  # height above an object's base to travel at
     lift = 0.18
+    max_retries = 2  # grasps tried again after a drop
 
     def __init__(self, task) -> None:
         self.task = task
@@ -133,6 +146,7 @@ class LiberoPickPlaceExpert:
         goal = e.sim_env.parsed_problem["goal_state"][0]
         self.predicate, self.obj, self.dest = goal[0].lower(), goal[1], goal[2]
         self.phase, self.t_phase, self.prev = 0, 0, np.zeros(7)
+        self.hold, self.retries, self.side = None, 0, 1.0
 
     def _pos(self, e: LiberoRealEnv, name: str) -> np.ndarray:
         sim = e.sim_env
@@ -148,31 +162,47 @@ class LiberoPickPlaceExpert:
     def _grasp_offset(self) -> np.ndarray:
         # The akita bowl's collision wall stands at a radius of ~4.7 cm (its XML, scale 0.7): the
         # fingers straddle it there, closing along y as the Panda's start pose holds them.
-        return np.array([0.0, 0.047, 0.0]) if "bowl" in self.obj else np.zeros(3)
+        # ``side`` picks the rim's near or far side (the other one is tried when the hand cannot get down).
+        return np.array([0.0, 0.047 * self.side, 0.0]) if "bowl" in self.obj else np.zeros(3)
 
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
         e: LiberoRealEnv = env.unwrapped
         eef = np.array(e.raw_obs["robot0_eef_pos"])
-        obj = self._pos(e, self.obj) + self._grasp_offset()
-        dest = self._pos(e, self.dest) + self._grasp_offset()
-        grasp_z = obj[2] + (0.035 if "bowl" in self.obj else 0.01)
-        release_z = dest[2] + (0.10 if self.predicate == "in" else 0.07)
+        obj = self._pos(e, self.obj)
+        dest = self._pos(e, self.dest)
+        grasp = obj + self._grasp_offset()
+        if self.phase <= 2:  # where the grasp is made, kept for the lift
+            self.grasp_at = np.r_[grasp[:2], obj[2] + (0.035 if "bowl" in self.obj else 0.01)]
+            self.lift_z = obj[2] + self.lift
+        if self.phase == 3 and self.t_phase == 0:
+            self.hold = eef - obj  # where the object sits in the hand, as grasped
+        if 3 <= self.phase <= 5 and np.linalg.norm(eef - obj - self.hold) > 0.06 and self.retries < self.max_retries:
+            # Dropped (it no longer moves with the hand): start again from above it.
+            self.phase, self.t_phase, self.retries = 0, 0, self.retries + 1
+        # Once held, the object is steered, not the hand: the eef goes where it puts the object
+        # over its destination (a bowl held by its rim swings off the hand's axis as it is carried).
+        held = eef - obj if self.phase >= 3 else np.zeros(3)
+        over_dest = dest + np.r_[held[:2], 0.0]
+        release_z = dest[2] + (0.06 if self.predicate == "in" else 0.03) + held[2]
         # (target position, gripper, arrival tolerance or None for a fixed duration)
         phases = [
-            (np.r_[obj[:2], obj[2] + self.hover], -1.0, 0.01),
-            (np.r_[obj[:2], grasp_z], -1.0, 0.01),
-            (np.r_[obj[:2], grasp_z], 1.0, None),
-            (np.r_[eef[:2], obj[2] + self.lift], 1.0, 0.015),
-            (np.r_[dest[:2], dest[2] + self.lift], 1.0, 0.01),
-            (np.r_[dest[:2], release_z], 1.0, 0.01),
-            (np.r_[dest[:2], release_z], -1.0, None),
-            (np.r_[dest[:2], dest[2] + self.lift], -1.0, None),
+            (np.r_[grasp[:2], obj[2] + self.hover], -1.0, 0.015),
+            (self.grasp_at, -1.0, 0.01),
+            (self.grasp_at, 1.0, None),
+            (np.r_[self.grasp_at[:2], self.lift_z], 1.0, 0.02),
+            (np.r_[over_dest[:2], dest[2] + self.lift + held[2]], 1.0, 0.015),
+            (np.r_[over_dest[:2], release_z], 1.0, 0.01),
+            (eef, -1.0, None),
+            (np.r_[eef[:2], dest[2] + self.lift], -1.0, None),
         ]
         p = min(self.phase, len(phases) - 1)
         target, grip, tol = phases[p]
         err = target - eef
         arrived = np.linalg.norm(err) < tol if tol is not None else self.t_phase >= 12
-        if (arrived or self.t_phase >= 80) and self.phase < len(phases) - 1:
+        if self.phase == 1 and self.t_phase >= 60 and not arrived and self.retries < self.max_retries:
+            # Blocked on the way down (a drawer's front, a cabinet's top): try the rim's other side.
+            self.phase, self.t_phase, self.retries, self.side = 0, 0, self.retries + 1, -self.side
+        elif (arrived or self.t_phase >= 60) and self.phase < len(phases) - 1:
             self.phase, self.t_phase = self.phase + 1, 0
         else:
             self.t_phase += 1

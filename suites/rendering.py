@@ -14,13 +14,16 @@ def ensure_mujoco_gl() -> None:
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
-def fast_offscreen(sim, image_size: int) -> None:
+def fast_offscreen(sim, image_size: int, multisamples: int | None = None) -> None:
     """Render settings for small views from a robosuite ``MjSim``: reflections off (they double
     the vertex work of a render; the Panda alone has ~168k faces), a 512 shadow map and the
-    offscreen buffer sized to the image (robosuite's defaults are sized for 640 px views)."""
+    offscreen buffer sized to the image (robosuite's defaults are sized for 640 px views);
+    ``multisamples`` sets the buffer's anti-aliasing samples (MuJoCo's default 4; None keeps it)."""
     import mujoco
 
     sim.model._model.vis.quality.shadowsize = 512
+    if multisamples is not None:  # read when the buffer is made, just below
+        sim.model._model.vis.quality.offsamples = multisamples
     ctx = sim._render_context_offscreen
     ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
     ctx.update_offscreen_size(image_size, image_size)
