@@ -147,8 +147,16 @@ class LiberoPickPlaceExpert:
         self.predicate, self.obj, self.dest = goal[0].lower(), goal[1], goal[2]
         self.phase, self.t_phase, self.prev = 0, 0, np.zeros(7)
         self.hold, self.retries, self.side = None, 0, 1.0
+        # Carried high enough that the object's lowest point clears the destination's top and every
+        # other object's (a tall bottle over a basket's rim and the cartons beside it), from the
+        # bodies' extents as the episode starts; ``clear`` is that height above the destination.
+        sim = e.sim_env.sim
+        below = _extent(sim, self._body(e, self.obj))[1]
+        others = [n for n in e.sim_env.objects_dict if n != self.obj] + [self.dest]
+        tops = [self._pos(e, n)[2] + _extent(sim, self._body(e, n))[2] for n in others]
+        self.clear = max(tops) - self._pos(e, self.dest)[2] + below + 0.03
 
-    def _pos(self, e: LiberoRealEnv, name: str) -> np.ndarray:
+    def _body(self, e: LiberoRealEnv, name: str) -> int:
         sim = e.sim_env
         if name in sim.objects_dict:
             body = sim.objects_dict[name].root_body
@@ -156,8 +164,11 @@ class LiberoPickPlaceExpert:
             body = sim.fixtures_dict[name].root_body
         else:  # a region of an object ("basket_1_contain_region"): the object it belongs to
             owner = next(n for n in [*sim.objects_dict, *sim.fixtures_dict] if name.startswith(n))
-            return self._pos(e, owner)
-        return np.array(sim.sim.data.body_xpos[sim.sim.model.body_name2id(body)])
+            return self._body(e, owner)
+        return sim.sim.model.body_name2id(body)
+
+    def _pos(self, e: LiberoRealEnv, name: str) -> np.ndarray:
+        return np.array(e.sim_env.sim.data.body_xpos[self._body(e, name)])
 
     def _grasp_offset(self) -> np.ndarray:
         # The akita bowl's collision wall stands at a radius of ~4.7 cm (its XML, scale 0.7): the
@@ -173,15 +184,17 @@ class LiberoPickPlaceExpert:
         grasp = obj + self._grasp_offset()
         if self.phase <= 2:  # where the grasp is made, kept for the lift
             self.grasp_at = np.r_[grasp[:2], obj[2] + (0.035 if "bowl" in self.obj else 0.01)]
-            self.lift_z = obj[2] + self.lift
+            self.lift_z = max(obj[2] + self.lift, dest[2] + self.clear + (grasp[2] - obj[2]) + 0.035)
         if self.phase == 3 and self.t_phase == 0:
             self.hold = eef - obj  # where the object sits in the hand, as grasped
-        if 3 <= self.phase <= 5 and np.linalg.norm(eef - obj - self.hold) > 0.06 and self.retries < self.max_retries:
-            # Dropped (it no longer moves with the hand): start again from above it.
+        dropped = 3 <= self.phase <= 5 and np.linalg.norm(eef - obj - self.hold) > 0.06
+        if dropped and self.retries < self.max_retries:
+            # It no longer moves with the hand: start again from above it.
             self.phase, self.t_phase, self.retries = 0, 0, self.retries + 1
         # Once held, the object is steered, not the hand: the eef goes where it puts the object
-        # over its destination (a bowl held by its rim swings off the hand's axis as it is carried).
-        held = eef - obj if self.phase >= 3 else np.zeros(3)
+        # over its destination (a bowl held by its rim swings off the hand's axis as it is carried);
+        # a dropped object is not steered (the target would run away with the hand).
+        held = eef - obj if self.phase >= 3 and not dropped else (self.hold if self.phase >= 3 else np.zeros(3))
         over_dest = dest + np.r_[held[:2], 0.0]
         release_z = dest[2] + (0.06 if self.predicate == "in" else 0.03) + held[2]
         # (target position, gripper, arrival tolerance or None for a fixed duration)
@@ -190,7 +203,7 @@ class LiberoPickPlaceExpert:
             (self.grasp_at, -1.0, 0.01),
             (self.grasp_at, 1.0, None),
             (np.r_[self.grasp_at[:2], self.lift_z], 1.0, 0.02),
-            (np.r_[over_dest[:2], dest[2] + self.lift + held[2]], 1.0, 0.015),
+            (np.r_[over_dest[:2], dest[2] + max(self.lift, self.clear) + held[2]], 1.0, 0.015),
             (np.r_[over_dest[:2], release_z], 1.0, 0.01),
             (eef, -1.0, None),
             (np.r_[eef[:2], dest[2] + self.lift], -1.0, None),
@@ -199,7 +212,8 @@ class LiberoPickPlaceExpert:
         target, grip, tol = phases[p]
         err = target - eef
         arrived = np.linalg.norm(err) < tol if tol is not None else self.t_phase >= 12
-        if self.phase == 1 and self.t_phase >= 60 and not arrived and self.retries < self.max_retries:
+        blocked = self.phase == 1 and self.t_phase >= 60 and not arrived
+        if blocked and "bowl" in self.obj and self.retries < self.max_retries:
             # Blocked on the way down (a drawer's front, a cabinet's top): try the rim's other side.
             self.phase, self.t_phase, self.retries, self.side = 0, 0, self.retries + 1, -self.side
         elif (arrived or self.t_phase >= 60) and self.phase < len(phases) - 1:
@@ -228,12 +242,12 @@ def goal_predicates(env: gym.Env) -> list[list[str]]:
     return [[a[0].lower(), *a[1:]] for a in atoms]
 
 
-def _extent(sim, body_id: int) -> tuple[float, float]:
-    """How far an object's geoms reach from its body origin along y, and below it (metres), from
-    the corners of each geom's bounding box in the world frame."""
+def _extent(sim, body_id: int) -> tuple[float, float, float]:
+    """How far an object's geoms reach from its body origin along y, below it and above it
+    (metres), from the corners of each geom's bounding box in the world frame."""
     m, d = sim.model._model, sim.data._data
     signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-    side, below = 0.0, 0.0
+    side, below, top = 0.0, 0.0, 0.0
     for g in range(m.ngeom):
         b = int(m.geom_bodyid[g])
         while b not in (0, body_id):
@@ -243,7 +257,8 @@ def _extent(sim, body_id: int) -> tuple[float, float]:
             corners = d.geom_xpos[g] + local @ d.geom_xmat[g].reshape(3, 3).T - d.xpos[body_id]
             side = max(side, float(np.abs(corners[:, 1]).max()))
             below = max(below, float(-corners[:, 2].min()))
-    return side, below
+            top = max(top, float(corners[:, 2].max()))
+    return side, below, top
 
 
 _UPRIGHT = {"x": ("x", 90), "y": ("y", 90), "zx": ("zx", (90, 90)), "zy": ("zy", (90, 90))}
