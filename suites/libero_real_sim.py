@@ -261,9 +261,6 @@ def _extent(sim, body_id: int) -> tuple[float, float, float]:
     return side, below, top
 
 
-_UPRIGHT = {"x": ("x", 90), "y": ("y", 90), "zx": ("zx", (90, 90)), "zy": ("zy", (90, 90))}
-
-
 def teleport_to_goal(env: gym.Env, drop: float, settle_steps: int = 25, turn: str = "") -> bool:
     """Put the scene into a state that should meet the task's goal, by hand, and say whether
     LIBERO's success check agrees. ``On`` / ``In`` goals first: the object goes ``drop`` metres
@@ -336,9 +333,8 @@ def teleport_to_goal(env: gym.Env, drop: float, settle_steps: int = 25, turn: st
             if turn:
                 from scipy.spatial.transform import Rotation
 
-                axes, angle = _UPRIGHT[turn]
-                rot = Rotation.from_euler(axes, angle, degrees=True)
-                if len(axes) == 1:
+                rot = Rotation.from_euler(turn, [90] * len(turn), degrees=True)
+                if len(turn) == 1:
                     rot = rot * Rotation.from_quat(np.roll(sim.data.xquat[body], -1))
                 quat = rot.as_quat()
                 put(obj, sim.data.body_xpos[body], quat)
