@@ -71,7 +71,8 @@ def bare_steps_per_cpu_s(suite, steps: int, construction: bool = False) -> float
 def default_config(suite):
     """The suite with the simulator's default render settings (None when the harness changes none)."""
     if hasattr(suite.cfg, "fast_render"):
-        return type(suite)(replace(suite.cfg, fast_render=False))
+        full_meshes = {"visual_max_faces": 0} if hasattr(suite.cfg, "visual_max_faces") else {}
+        return type(suite)(replace(suite.cfg, fast_render=False, **full_meshes))
     return None
 
 

@@ -26,9 +26,16 @@ class LiberoRealConfig(SuiteConfig):
     """Settings of the real LIBERO suites."""
 
     fast_render: bool = True  # reflections and multisampling off, offscreen buffer sized to the image, 512 shadow map
+    # Faces of each visual-only mesh in the rendered pictures at most (suites.render_lod); 0: LIBERO's
+    # full meshes. Physics and success checks always use the full model.
+    visual_max_faces: int = 1000
     settle_steps: int = 10  # no-op steps after a reset while objects come to rest (LIBERO's evaluations wait 10)
 
     def validate(self) -> None:
+        if self.visual_max_faces < 0:
+            from harness.api.errors import UsageError
+
+            raise UsageError(f"suite.visual_max_faces {self.visual_max_faces} must be >= 0 (0: full meshes)")
         if self.settle_steps < 0:
             from harness.api.errors import UsageError
 

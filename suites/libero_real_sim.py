@@ -11,7 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from suites import libero_compat
+from suites import libero_compat, render_lod
 from suites.rendering import fast_offscreen, make_current
 from suites.tabletop import TabletopTaskEnv
 
@@ -48,8 +48,7 @@ class LiberoRealEnv(TabletopTaskEnv):
             # every episode sets its own state, so the model can stay.
             hard_reset=False,
         )
-        if suite.cfg.fast_render:
-            self._fast_render()
+        self._render_setup()
         self.raw_obs: dict[str, Any] = {}
 
     @property
@@ -57,10 +56,15 @@ class LiberoRealEnv(TabletopTaskEnv):
         """LIBERO's robosuite environment (object poses, BDDL predicates)."""
         return self.env.env
 
-    def _fast_render(self) -> None:
-        # LIBERO's scenes (~300k faces with the Panda) make llvmpipe vertex-bound: no multisampling
-        # (2.34 -> 3.16 rendered steps per CPU-second at 64 px, two cameras, libero_spatial task 0).
-        fast_offscreen(self.sim_env.sim, self.image_size, multisamples=0)
+    def _render_setup(self) -> None:
+        # LIBERO's scenes (~300k faces with the Panda) make llvmpipe vertex-bound: coarser visual
+        # meshes for the pictures (suites.render_lod) and no multisampling (2.34 -> 3.16 rendered
+        # steps per CPU-second at 64 px, two cameras, libero_spatial task 0).
+        sim = self.sim_env.sim
+        if self.suite.cfg.fast_render:
+            fast_offscreen(sim, self.image_size, multisamples=0)
+        if self.suite.cfg.visual_max_faces:  # after: the twin's context takes these settings
+            render_lod.attach(sim, self.sim_env.model.get_xml(), self.suite.cfg.visual_max_faces)
 
     def _make_current(self) -> None:
         make_current(self.sim_env.sim)
@@ -91,8 +95,8 @@ class LiberoRealEnv(TabletopTaskEnv):
         finally:
             self.sim_env.hard_reset = False
             np.random.set_state(saved)
-        if fresh and self.suite.cfg.fast_render:
-            self._fast_render()  # a new model and render context
+        if fresh:
+            self._render_setup()  # a new model and render context
             self._make_current()
             raw = self.sim_env._get_observations(force_update=True)
         for _ in range(self.suite.cfg.settle_steps):  # objects come to rest, as LIBERO's evaluations wait
