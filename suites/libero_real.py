@@ -42,6 +42,31 @@ class LiberoRealConfig(SuiteConfig):
             raise UsageError(f"suite.settle_steps {self.settle_steps} must be >= 0")
 
 
+# Pretraining's source tasks: LIBERO-90 tasks (disjoint from the four evaluated suites) whose skill
+# the expert has, one pick-and-place goal (BDDL ``On``/``In``), in the scenes of the suite's kind:
+# black bowls onto plates in kitchen scenes for Spatial, grocery items into the basket in the floor
+# scenes for Object; Goal and 10 (kitchen and floor scenes both) pretrain on the two together.
+SPATIAL_SOURCES = (
+    "KITCHEN_SCENE1_put_the_black_bowl_on_the_plate",
+    "KITCHEN_SCENE2_put_the_black_bowl_at_the_back_on_the_plate",
+    "KITCHEN_SCENE2_put_the_black_bowl_at_the_front_on_the_plate",
+    "KITCHEN_SCENE2_put_the_middle_black_bowl_on_the_plate",
+    "KITCHEN_SCENE5_put_the_black_bowl_on_the_plate",
+    "KITCHEN_SCENE2_stack_the_black_bowl_at_the_front_on_the_black_bowl_in_the_middle",
+)
+OBJECT_SOURCES = (
+    "LIVING_ROOM_SCENE1_pick_up_the_alphabet_soup_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE1_pick_up_the_cream_cheese_box_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE1_pick_up_the_ketchup_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE1_pick_up_the_tomato_sauce_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE2_pick_up_the_alphabet_soup_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE2_pick_up_the_butter_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE2_pick_up_the_milk_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE2_pick_up_the_orange_juice_and_put_it_in_the_basket",
+    "LIVING_ROOM_SCENE2_pick_up_the_tomato_sauce_and_put_it_in_the_basket",
+)
+
+
 class _LiberoRealSuite(TabletopSuite):
     Config = LiberoRealConfig
     folder = ""  # LIBERO's suite folder (libero_spatial, ...)
@@ -57,6 +82,16 @@ class _LiberoRealSuite(TabletopSuite):
         return [
             Task(name, libero_compat.language(name), self.max_steps, {"folder": self.folder, "name": name})
             for name in libero_compat.task_map()[self.folder]
+        ]
+
+    sources: tuple[str, ...] = ()  # LIBERO-90 task names pretraining rolls
+
+    def source_tasks(self) -> list[Task]:
+        from suites import libero_compat
+
+        return [
+            Task(name, libero_compat.language(name), self.max_steps, {"folder": "libero_90", "name": name})
+            for name in self.sources
         ]
 
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
@@ -76,6 +111,7 @@ class LiberoRealSpatial(_LiberoRealSuite):
 
     folder = "libero_spatial"
     default_max_steps = 220  # LIBERO's episode limits per suite, as its evaluations use them
+    sources = SPATIAL_SOURCES
 
 
 @SUITES.register("libero-real-object")
@@ -84,6 +120,7 @@ class LiberoRealObject(_LiberoRealSuite):
 
     folder = "libero_object"
     default_max_steps = 280
+    sources = OBJECT_SOURCES
 
 
 @SUITES.register("libero-real-goal")
@@ -92,6 +129,7 @@ class LiberoRealGoal(_LiberoRealSuite):
 
     folder = "libero_goal"
     default_max_steps = 300
+    sources = SPATIAL_SOURCES + OBJECT_SOURCES
 
 
 @SUITES.register("libero-real-10")
@@ -100,3 +138,4 @@ class LiberoReal10(_LiberoRealSuite):
 
     folder = "libero_10"
     default_max_steps = 520
+    sources = SPATIAL_SOURCES + OBJECT_SOURCES

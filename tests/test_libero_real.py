@@ -26,6 +26,24 @@ def test_suites_hold_liberos_tasks_language_and_episode_limits():
     assert SUITES.get("libero-real-spatial").cls().variants() == ("unseen-task",)
 
 
+def test_source_tasks_are_libero_90_pick_and_place_tasks_disjoint_from_the_targets():
+    import re
+
+    from suites import libero_compat
+
+    libero_90 = set(libero_compat.task_map()["libero_90"])
+    targets = {t.id for name in LIMITS for t in SUITES.get(name).cls().tasks()}
+    for name in LIMITS:
+        sources = SUITES.get(name).cls().source_tasks()
+        assert sources, name
+        for task in sources:
+            assert task.id in libero_90 and task.id not in targets, task.id
+            bddl = libero_compat.bddl_file("libero_90", task.id).read_text()
+            atoms = re.findall(r"\((\w+) \w+(?: \w+)?\)", bddl[bddl.index("(:goal") :])
+            assert atoms in (["On"], ["In"]), (task.id, atoms)  # one placement: the expert's skill
+            assert not task.instruction.lower().startswith(("kitchen", "living")), task.instruction
+
+
 def test_official_initial_states_are_fifty_per_task():
     from suites import libero_compat
 
