@@ -73,7 +73,7 @@ class _LiberoRealSuite(TabletopSuite):
     real_libero = True  # `harness list` marks the suite as the real benchmark
     perturbations = ()  # LIBERO's envs implement none of the harness's robustness perturbations
     default_cameras = ("agentview", "robot0_eye_in_hand")
-    expert_version = "libero-real-pickplace-2"
+    expert_version = "libero-real-pickplace-3"  # 3: half-open retry of a blocked descent; multi-atom goals
     observation_version = "libero-real-2"  # 2: no multisampling
 
     def tasks(self) -> list[Task]:

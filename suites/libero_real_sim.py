@@ -132,7 +132,10 @@ class LiberoRealEnv(TabletopTaskEnv):
 
 class LiberoPickPlaceExpert:
     """Scripted OSC_POSE pick-and-place for LIBERO's ``(On A B)`` / ``(In A B)`` goals: above A, down,
-    close, lift, above B, down, open, up. Positions come from the simulator (privileged); the
+    close, lift, above B, down, open, up; a goal of several placements (LIBERO-10's "put both ...")
+    is done one atom after the other, the next started once the current one holds and the hand is
+    up again. Goals of other predicates (open, close, turn on) have no expert yet: a clear error.
+    Positions come from the simulator (privileged); the
     gripper keeps LIBERO's initial downward orientation. A bowl is taken by its rim (its centre
     is empty), anything else at its centre. Commands are a clipped proportional law on the
     end-effector position error, ramped so they do not jump at phase switches."""
@@ -140,17 +143,34 @@ class LiberoPickPlaceExpert:
     gain = 12.0  # action per metre of error (OSC_POSE: an action of 1 moves up to 5 cm a step)
     hover = 0.12  # height above an object's base to travel at
     lift = 0.18
-    max_retries = 2  # grasps tried again after a drop
+    max_retries = 2  # grasps tried again after a drop or a blocked descent
+    narrow_opening = 0.022  # fingers' gap (m) for a descent tried again half open (fully open: ~0.08)
 
     def __init__(self, task) -> None:
         self.task = task
 
+    placements = ("on", "in")
+
     def reset(self, env: gym.Env) -> None:
         e: LiberoRealEnv = env.unwrapped
-        goal = e.sim_env.parsed_problem["goal_state"][0]
-        self.predicate, self.obj, self.dest = goal[0].lower(), goal[1], goal[2]
-        self.phase, self.t_phase, self.prev = 0, 0, np.zeros(7)
-        self.hold, self.retries, self.side = None, 0, 1.0
+        self.atoms = goal_predicates(env)
+        other = [a for a in self.atoms if a[0] not in self.placements]
+        if other:
+            from harness.api.errors import HarnessError
+
+            raise HarnessError(
+                f"no expert for LIBERO task {self.task.id!r}: its goal {other[0]} is not a placement; "
+                f"the expert does {' / '.join(self.placements)} (pass data.tasks to run the tasks it covers)"
+            )
+        self.prev = np.zeros(7)
+        self._start(e, 0)
+
+    def _start(self, e: LiberoRealEnv, stage: int) -> None:
+        """Begin placing goal atom ``stage``."""
+        self.stage = stage
+        self.predicate, self.obj, self.dest = self.atoms[stage]
+        self.phase, self.t_phase = 0, 0
+        self.hold, self.retries, self.side, self.narrow = None, 0, 1.0, False
         # Carried high enough that the object's lowest point clears the destination's top and every
         # other object's (a tall bottle over a basket's rim and the cartons beside it), from the
         # bodies' extents as the episode starts; ``clear`` is that height above the destination.
@@ -159,6 +179,19 @@ class LiberoPickPlaceExpert:
         others = [n for n in e.sim_env.objects_dict if n != self.obj] + [self.dest]
         tops = [self._pos(e, n)[2] + _extent(sim, self._body(e, n))[2] for n in others]
         self.clear = max(tops) - self._pos(e, self.dest)[2] + below + 0.03
+
+    @staticmethod
+    def _grip_towards(e: LiberoRealEnv, opening: float) -> float:
+        # The Panda's gripper integrates the command's sign (-1 opens, +1 closes, 0 holds): steer the
+        # fingers' gap (metres) to ``opening``.
+        fingers = e.raw_obs["robot0_gripper_qpos"]
+        gap = float(fingers[0] - fingers[1])
+        return 0.0 if abs(gap - opening) < 0.004 else (1.0 if gap > opening else -1.0)
+
+    @staticmethod
+    def _holds(e: LiberoRealEnv, atom: list[str]) -> bool:
+        # LIBERO's own check of one goal atom (its success is all of them together)
+        return bool(e.sim_env._eval_predicate(list(atom)))
 
     def _body(self, e: LiberoRealEnv, name: str) -> int:
         sim = e.sim_env
@@ -182,6 +215,9 @@ class LiberoPickPlaceExpert:
 
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
         e: LiberoRealEnv = env.unwrapped
+        up_again = self.phase == 7 and self.t_phase >= 12
+        if up_again and self.stage + 1 < len(self.atoms) and self._holds(e, self.atoms[self.stage]):
+            self._start(e, self.stage + 1)
         eef = np.array(e.raw_obs["robot0_eef_pos"])
         obj = self._pos(e, self.obj)
         dest = self._pos(e, self.dest)
@@ -216,14 +252,26 @@ class LiberoPickPlaceExpert:
         target, grip, tol = phases[p]
         err = target - eef
         arrived = np.linalg.norm(err) < tol if tol is not None else self.t_phase >= 12
-        blocked = self.phase == 1 and self.t_phase >= 60 and not arrived
+        # Blocked on the way down: no progress over 10 steps while still 2 cm or more above the grasp.
+        if self.t_phase % 10 == 0:
+            self.z_check, stalled = eef[2], self.t_phase > 0 and self.z_check - eef[2] < 0.002
+        else:
+            stalled = False
+        blocked = self.phase == 1 and stalled and err[2] < -0.02 and not arrived
         if blocked and "bowl" in self.obj and self.retries < self.max_retries:
-            # Blocked on the way down (a drawer's front, a cabinet's top): try the rim's other side.
-            self.phase, self.t_phase, self.retries, self.side = 0, 0, self.retries + 1, -self.side
+            # Blocked on the way down: an open finger on a drawer's wall (a bowl in the drawer) is
+            # tried again with the hand half open; then the rim's other side (a cabinet's top).
+            if not self.narrow:
+                self.narrow = True
+            else:
+                self.side = -self.side
+            self.phase, self.t_phase, self.retries = 0, 0, self.retries + 1
         elif (arrived or self.t_phase >= 60) and self.phase < len(phases) - 1:
             self.phase, self.t_phase = self.phase + 1, 0
         else:
             self.t_phase += 1
+        if self.narrow and self.phase <= 1:
+            grip = self._grip_towards(e, self.narrow_opening)
         cmd = np.zeros(7)
         cmd[:3] = np.clip(self.gain * err, -1.0, 1.0)
         cmd[6] = grip
