@@ -75,7 +75,21 @@ for name in ("libero-real-spatial", "libero-real-object"):  # a table scene and 
     demo, _ = env.reset(options={"init_index": 3, "split": "demo"})
     placed = env.unwrapped.env.get_sim_state()
     assert min(np.abs(placed - s).max() for s in official) > 1e-3, "a demo state equals an official one"
+    sim = env.unwrapped.sim_env.sim  # rebuilt by the fresh placement's hard reset: the twin drawn again
+    drawn = sim._render_context_offscreen.model._model
+    assert drawn.mesh_facenum.sum() < sim.model._model.mesh_facenum.sum(), "pictures of the full meshes"
     env.close()
+from harness.api.errors import HarnessError
+goal = SUITES.get("libero-real-goal").cls(LiberoRealConfig(settle_steps=0))
+task = goal.tasks()[0]  # open the middle drawer: not a placement
+env = goal.make_env(task, 32)
+env.reset(options={"init_index": 0, "split": "eval"})
+try:
+    goal.expert(task).reset(env)
+    raise AssertionError("the expert took a goal it cannot do")
+except HarnessError as err:
+    assert "'open'" in str(err) and "data.tasks" in str(err), err
+env.close()
 print("ok")
 """
 
