@@ -177,7 +177,7 @@ class LiberoPickPlaceExpert:
         sim = e.sim_env.sim
         below = _extent(sim, self._body(e, self.obj))[1]
         others = [n for n in e.sim_env.objects_dict if n != self.obj] + [self.dest]
-        tops = [self._pos(e, n)[2] + _extent(sim, self._body(e, n))[2] for n in others]
+        tops = [self._top(e, n) for n in others]
         self.clear = max(tops) - self._pos(e, self.dest)[2] + below + 0.03
 
     @staticmethod
@@ -200,12 +200,20 @@ class LiberoPickPlaceExpert:
         elif name in sim.fixtures_dict:
             body = sim.fixtures_dict[name].root_body
         else:  # a region of an object ("basket_1_contain_region"): the object it belongs to
-            owner = next(n for n in [*sim.objects_dict, *sim.fixtures_dict] if name.startswith(n))
-            return self._body(e, owner)
+            owner = next((n for n in [*sim.objects_dict, *sim.fixtures_dict] if name.startswith(n)), None)
+            return self._body(e, owner) if owner is not None else -1  # -1: a region of the table
         return sim.sim.model.body_name2id(body)
 
     def _pos(self, e: LiberoRealEnv, name: str) -> np.ndarray:
-        return np.array(e.sim_env.sim.data.body_xpos[self._body(e, name)])
+        body = self._body(e, name)
+        if body < 0:  # a region of the table ("main_table_stove_front_region"): its site
+            return np.array(e.sim_env.sim.data.get_site_xpos(name))
+        return np.array(e.sim_env.sim.data.body_xpos[body])
+
+    def _top(self, e: LiberoRealEnv, name: str) -> float:
+        """Height of the highest point of ``name`` (a table region: its site's height)."""
+        body = self._body(e, name)
+        return self._pos(e, name)[2] + (_extent(e.sim_env.sim, body)[2] if body >= 0 else 0.0)
 
     def _grasp_offset(self) -> np.ndarray:
         # The akita bowl's collision wall stands at a radius of ~4.7 cm (its XML, scale 0.7): the
