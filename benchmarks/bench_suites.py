@@ -98,11 +98,15 @@ def reset_seconds(suite, hard: bool, n: int = 3) -> float:
     env = suite.make_env(suite.tasks()[0], IMAGE)
     try:
         u = env.unwrapped
-        (u.sim_env if hasattr(u, "sim_env") else u.rs).hard_reset = hard  # real LIBERO holds its own robosuite env
-        env.reset(options={"init_index": 0})
+        # Real LIBERO chooses for itself: a hard reset for a fresh placement (demo split), a soft one
+        # for an official state; the LIBERO-style suites take the flag.
+        split = "demo" if hard else "eval"
+        if not hasattr(u, "sim_env"):
+            u.rs.hard_reset, split = hard, "eval"
+        env.reset(options={"init_index": 0, "split": split})
         t = time.time()
         for i in range(n):
-            env.reset(options={"init_index": i + 1})
+            env.reset(options={"init_index": i + 1, "split": split})
         return (time.time() - t) / n
     finally:
         env.close()
@@ -132,7 +136,10 @@ def main(names: list[str]) -> None:
         )
         if _family(name) == "libero":
             hard, soft = reset_seconds(suite, True), reset_seconds(suite, False)
-            print(f"{'':16s} reset: hard_reset {hard:.2f} s, harness (hard_reset=False) {soft:.2f} s wall")
+            if name.startswith("libero-real"):  # the harness resets hard for a fresh placement only
+                print(f"{'':16s} reset: fresh placement (hard) {hard:.2f} s, official state (soft) {soft:.2f} s wall")
+            else:
+                print(f"{'':16s} reset: hard_reset {hard:.2f} s, harness (hard_reset=False) {soft:.2f} s wall")
     print(
         "render: steps per CPU-second, harness settings / simulator defaults, same image size "
         f"({IMAGE} px); overhead: bare env.step / harness evaluation - 1, constant policy"
