@@ -124,7 +124,7 @@ load_plugins()
 # settles LIBERO's scenes soonest; a placement without physics last (a region's check needs no contact).
 TRIES = [("", 0.01, 25), ("", 0.04, 25), ("x", 0.01, 25), ("zy", 0.01, 25), ("", 0.01, 0)]
 for name in sys.argv[1:]:
-    suite = SUITES.get(name).cls(LiberoRealConfig(settle_steps=0))
+    suite = SUITES.get(name).cls(LiberoRealConfig(settle_steps=0, visual_max_faces=0))  # no pictures: no twin
     for task in suite.tasks():
         env = suite.make_env(task, 32)
         _, info = env.reset(options={"init_index": 0, "split": "eval"})
