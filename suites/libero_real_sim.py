@@ -146,10 +146,10 @@ class LiberoPickPlaceExpert:
     max_retries = 2  # grasps tried again after a drop or a blocked descent
     narrow_opening = 0.022  # fingers' gap (m) for a descent tried again half open (fully open: ~0.08)
 
+    placements = ("on", "in")  # the goal predicates the expert does
+
     def __init__(self, task) -> None:
         self.task = task
-
-    placements = ("on", "in")
 
     def reset(self, env: gym.Env) -> None:
         e: LiberoRealEnv = env.unwrapped
@@ -213,7 +213,9 @@ class LiberoPickPlaceExpert:
     def _top(self, e: LiberoRealEnv, name: str) -> float:
         """Height of the highest point of ``name`` (a table region: its site's height)."""
         body = self._body(e, name)
-        return self._pos(e, name)[2] + (_extent(e.sim_env.sim, body)[2] if body >= 0 else 0.0)
+        if body < 0:
+            return float(e.sim_env.sim.data.get_site_xpos(name)[2])
+        return float(e.sim_env.sim.data.body_xpos[body][2]) + _extent(e.sim_env.sim, body)[2]
 
     def _grasp_offset(self) -> np.ndarray:
         # The akita bowl's collision wall stands at a radius of ~4.7 cm (its XML, scale 0.7): the

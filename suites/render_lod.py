@@ -120,9 +120,9 @@ def _barycentric(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     denom = np.where(np.abs(denom) < 1e-30, 1e-30, denom)  # a degenerate face reads its first corner
     w1 = (d11 * d20 - d01 * d21) / denom
     w2 = (d00 * d21 - d01 * d20) / denom
+    # the three weights sum to 1, so one is at least 1/3 and the clipped sum is never 0
     weights = np.clip(np.stack([1 - w1 - w2, w1, w2], 1), 0.0, None)
-    total = weights.sum(1, keepdims=True)
-    return np.where(total > 0, weights / np.where(total > 0, total, 1), [1.0, 0.0, 0.0])
+    return weights / weights.sum(1, keepdims=True)
 
 
 def twin_model(xml: str, model, max_faces: int):
@@ -136,10 +136,12 @@ def twin_model(xml: str, model, max_faces: int):
         i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MESH, mesh.name)
         if i not in coarse or model.mesh_facenum[i] <= max_faces:
             continue
-        key = (mesh.file, tuple(float(s) for s in mesh.scale), max_faces)
-        if key not in _CACHE:
-            _CACHE[key] = decimate(*_mesh_in_file_frame(model, i), max_faces)
-        verts, faces, uv = _CACHE[key]
+        # A mesh given inline in the MJCF has no file to key it by: decimated afresh each time.
+        key = (mesh.file, tuple(float(s) for s in mesh.scale), max_faces) if mesh.file else None
+        cached = _CACHE.get(key) if key else None
+        verts, faces, uv = cached or decimate(*_mesh_in_file_frame(model, i), max_faces)
+        if key:
+            _CACHE[key] = (verts, faces, uv)
         mesh.file = ""
         mesh.scale = [1.0, 1.0, 1.0]  # the vertices are scaled already
         mesh.uservert = verts.astype(np.float32).ravel()
