@@ -2,7 +2,8 @@
 
 (a) render: rendered env steps per CPU-second with the harness's settings against the simulator's
     default configuration at the same image size (MuJoCo suites: reflections, offscreen buffer and
-    shadow map; robosuite also resets with ``hard_reset``: reported separately);
+    shadow map; robosuite also resets with ``hard_reset``: reported separately, for real LIBERO on a
+    fresh placement);
 (b) eval overhead: the harness's closed-loop evaluation (vector env slots, bookkeeping, videos off)
     driving a constant policy through one episode, against bare ``make_env`` + ``reset`` +
     ``env.step`` with the same constant action for as many steps, both in this process.
@@ -98,14 +99,13 @@ def reset_seconds(suite, hard: bool, n: int = 3) -> float:
     env = suite.make_env(suite.tasks()[0], IMAGE)
     try:
         u = env.unwrapped
-        # Real LIBERO chooses for itself: a hard reset for a fresh placement (demo split), a soft one
-        # for an official state; the LIBERO-style suites take the flag.
-        split = "demo" if hard else "eval"
-        if not hasattr(u, "sim_env"):
-            u.rs.hard_reset, split = hard, "eval"
+        real = hasattr(u, "sim_env")  # real LIBERO: a fresh placement, as a demonstration draws it
+        sim_env, split = (u.sim_env, "demo") if real else (u.rs, "eval")
+        sim_env.hard_reset = hard
         env.reset(options={"init_index": 0, "split": split})
         t = time.time()
         for i in range(n):
+            # hard: the simulator's own reset (real LIBERO's rebuilt model then renders its full meshes)
             env.reset(options={"init_index": i + 1, "split": split})
         return (time.time() - t) / n
     finally:
@@ -136,10 +136,8 @@ def main(names: list[str]) -> None:
         )
         if _family(name) == "libero":
             hard, soft = reset_seconds(suite, True), reset_seconds(suite, False)
-            if name.startswith("libero-real"):  # the harness resets hard for a fresh placement only
-                print(f"{'':16s} reset: fresh placement (hard) {hard:.2f} s, official state (soft) {soft:.2f} s wall")
-            else:
-                print(f"{'':16s} reset: hard_reset {hard:.2f} s, harness (hard_reset=False) {soft:.2f} s wall")
+            what = "fresh placement: " if name.startswith("libero-real") else ""
+            print(f"{'':16s} reset: {what}hard_reset {hard:.2f} s, harness (hard_reset=False) {soft:.2f} s wall")
     print(
         "render: steps per CPU-second, harness settings / simulator defaults, same image size "
         f"({IMAGE} px); overhead: bare env.step / harness evaluation - 1, constant policy"

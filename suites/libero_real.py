@@ -74,7 +74,9 @@ class _LiberoRealSuite(TabletopSuite):
     perturbations = ()  # LIBERO's envs implement none of the harness's robustness perturbations
     default_cameras = ("agentview", "robot0_eye_in_hand")
     expert_version = "libero-real-pickplace-3"  # 3: half-open retry of a blocked descent; multi-atom goals
-    observation_version = "libero-real-2"  # 2: no multisampling
+    # 2: no multisampling; 3: fresh placements by a soft reset with the fixtures put back (a hard
+    # reset drew a drawer's opening once more per model build LIBERO had done in that env)
+    observation_version = "libero-real-3"
 
     def tasks(self) -> list[Task]:
         from suites import libero_compat

@@ -23,6 +23,25 @@ def _axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(quat_xyzw).as_rotvec()
 
 
+def _fixture_xml_poses(sim_env) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Each fixture's root body pose as the scene's MJCF has it (body id -> pos, quat wxyz)."""
+    import xml.etree.ElementTree as ET
+
+    from harness.api.errors import HarnessError
+
+    root = ET.fromstring(sim_env.model.get_xml())
+    poses = {}
+    for fixture in sim_env.fixtures_dict.values():
+        body = root.find(f".//body[@name='{fixture.root_body}']")
+        other = {"euler", "axisangle", "xyaxes", "zaxis"} & set(body.attrib)
+        if other:  # robosuite writes pos/quat; another orientation form would need MuJoCo's conversion
+            raise HarnessError(f"fixture body {fixture.root_body!r} has orientation {sorted(other)}; expected pos/quat")
+        pos = np.array(body.get("pos", "0 0 0").split(), float)
+        quat = np.array(body.get("quat", "1 0 0 0").split(), float)
+        poses[sim_env.sim.model.body_name2id(fixture.root_body)] = (pos, quat / np.linalg.norm(quat))
+    return poses
+
+
 class LiberoRealEnv(TabletopTaskEnv):
     """One LIBERO task: its scene and BDDL success predicate, reset to an official initial state
     (split ``eval``: index ``i`` of the task's 50) or to a fresh placement drawn by LIBERO's own
@@ -44,11 +63,12 @@ class LiberoRealEnv(TabletopTaskEnv):
             camera_names=list(self.cameras),
             camera_heights=image_size,
             camera_widths=image_size,
-            # A hard reset rebuilds the MuJoCo model and GL context at every episode (seconds);
-            # every episode sets its own state, so the model can stay.
+            # A hard reset rebuilds the MuJoCo model, GL context and render twin (~10 s); an official
+            # state is set on any model, and a fresh placement is drawn alike (_unplace_fixtures).
             hard_reset=False,
         )
         self._render_setup()
+        self._fixture_poses = _fixture_xml_poses(self.sim_env)
         self.raw_obs: dict[str, Any] = {}
 
     @property
@@ -66,6 +86,18 @@ class LiberoRealEnv(TabletopTaskEnv):
         if self.suite.cfg.visual_max_faces:  # after: the twin's context takes these settings
             render_lod.attach(sim, self.sim_env.model.get_xml(), self.suite.cfg.visual_max_faces)
 
+    def _unplace_fixtures(self) -> None:
+        # LIBERO places an object that starts on a fixture (a bowl on the stove, in a drawer) at the
+        # fixture's site as the simulator reads it, and moves the fixture itself afterwards. On a
+        # freshly compiled model (a hard reset, as LIBERO's own states were drawn) the fixture is at
+        # its XML origin; after a soft reset it is where the last episode put it, and the object lands
+        # off by that much (a bowl 0.9 m above the stove). With the XML poses back, a soft reset draws
+        # exactly what a hard one does, without rebuilding the model (~5 s) and the render twin.
+        model = self.sim_env.sim.model
+        for body, (pos, quat) in self._fixture_poses.items():
+            model.body_pos[body] = pos
+            model.body_quat[body] = quat
+
     def _make_current(self) -> None:
         make_current(self.sim_env.sim)
 
@@ -82,23 +114,14 @@ class LiberoRealEnv(TabletopTaskEnv):
         # and put it back, so nothing else in the process sees the change.
         saved = np.random.get_state()
         np.random.seed(seed % 2**32)
-        # A fresh placement needs a hard reset (the model rebuilt): after a soft one LIBERO's samplers
-        # place objects that start on a fixture (a bowl on the stove, in a drawer) against stale
-        # poses, off the table. An official state is set on whatever model is loaded.
-        fresh = split != "eval"
         try:
             self.env.seed(seed)
-            self.sim_env.hard_reset = fresh
+            self._unplace_fixtures()
             raw = self.env.reset()  # also clears robosuite's step counter (set_init_state does not)
-            if not fresh:
+            if split == "eval":
                 raw = self.env.set_init_state(self.official[self._index % len(self.official)])
         finally:
-            self.sim_env.hard_reset = False
             np.random.set_state(saved)
-        if fresh:
-            self._render_setup()  # a new model and render context
-            self._make_current()
-            raw = self.sim_env._get_observations(force_update=True)
         for _ in range(self.suite.cfg.settle_steps):  # objects come to rest, as LIBERO's evaluations wait
             raw, _, _, _ = self.env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
         return self._obs(raw)

@@ -75,7 +75,7 @@ for name in ("libero-real-spatial", "libero-real-object"):  # a table scene and 
     demo, _ = env.reset(options={"init_index": 3, "split": "demo"})
     placed = env.unwrapped.env.get_sim_state()
     assert min(np.abs(placed - s).max() for s in official) > 1e-3, "a demo state equals an official one"
-    sim = env.unwrapped.sim_env.sim  # rebuilt by the fresh placement's hard reset: the twin drawn again
+    sim = env.unwrapped.sim_env.sim  # a fresh placement keeps the model: the twin still drawn
     drawn = sim._render_context_offscreen.model._model
     assert drawn.mesh_facenum.sum() < sim.model._model.mesh_facenum.sum(), "pictures of the full meshes"
     env.close()
@@ -156,6 +156,57 @@ def test_every_task_is_not_done_at_its_official_start_and_done_at_a_teleported_g
     assert len(rows) == 40, out.stderr[-3000:]
     bad = [" ".join(r) for r in rows if r[3] != "False" or r[5] == "None"]
     assert not bad, "\n".join(bad)
+
+
+PLACEMENT_CHECK = r"""
+import numpy as np
+from harness.api.registry import SUITES, load_plugins
+from suites.libero_real import LiberoRealConfig
+load_plugins()
+suite = SUITES.get("libero-real-spatial").cls(LiberoRealConfig(settle_steps=0, visual_max_faces=0))
+tasks = suite.tasks()
+# Bowls that start on a fixture's site: in the cabinet's top drawer, on the stove
+for i in (4, 7):
+    env = suite.make_env(tasks[i], 32)
+    for seed in (5, 6):  # the second after an episode has moved the fixtures
+        _, info = env.reset(seed=seed, options={"split": "demo"})
+        s = info["init_seed"]
+        soft = env.unwrapped.env.get_sim_state().copy()
+        soft_fixtures = env.unwrapped.sim_env.sim.model.body_pos.copy()
+        for _ in range(5):
+            env.step(np.random.uniform(-1, 1, 7).astype(np.float32))
+        lib = env.unwrapped.sim_env
+        lib.hard_reset = True  # LIBERO's own way: the model compiled anew
+        # LIBERO appends its joint samplers (a drawer's opening) at every model build, so a second
+        # build draws each twice: compare with the sampler set of an env's first build
+        lib.object_property_initializers = []
+        saved = np.random.get_state()
+        np.random.seed(s % 2**32)
+        env.unwrapped.env.seed(s)
+        env.unwrapped.env.reset()
+        np.random.set_state(saved)
+        lib.hard_reset = False
+        hard = env.unwrapped.env.get_sim_state()
+        assert np.abs(soft - hard).max() < 1e-9, (i, seed, np.abs(soft - hard).max())
+        assert np.abs(soft_fixtures - lib.sim.model.body_pos).max() < 1e-9, (i, seed)
+    env.close()
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_a_fresh_placement_without_rebuilding_the_model_is_liberos_own(tmp_path):
+    # The harness draws demo and validation placements with a soft reset (seconds cheaper); with the
+    # fixtures put back first, it must give exactly the state LIBERO's hard reset gives for the seed.
+    out = subprocess.run(
+        [sys.executable, "-c", PLACEMENT_CHECK],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
+        timeout=900,
+    )
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
 
 
 def test_a_missing_libero_install_is_one_line(monkeypatch):
