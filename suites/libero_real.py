@@ -71,7 +71,9 @@ class _LiberoRealSuite(TabletopSuite):
     Config = LiberoRealConfig
     folder = ""  # LIBERO's suite folder (libero_spatial, ...)
     real_libero = True  # `harness list` marks the suite as the real benchmark
-    perturbations = ()  # LIBERO's envs implement none of the harness's robustness perturbations
+    # Perturbations of LIBERO's own scene through model fields; `object` and `distractor` would recolour
+    # or add LIBERO's assets (its BDDL and meshes), which the harness leaves as the benchmark has them.
+    perturbations = ("lighting", "camera")
     default_cameras = ("agentview", "robot0_eye_in_hand")
     expert_version = "libero-real-pickplace-3"  # 3: half-open retry of a blocked descent; multi-atom goals
     # 2: no multisampling; 3: fresh placements by a soft reset with the fixtures put back (a hard

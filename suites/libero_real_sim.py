@@ -14,6 +14,7 @@ import numpy as np
 from suites import libero_compat, render_lod
 from suites.rendering import fast_offscreen, make_current
 from suites.tabletop import TabletopTaskEnv
+from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
 
 def _axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
@@ -69,6 +70,12 @@ class LiberoRealEnv(TabletopTaskEnv):
         )
         self._render_setup()
         self._fixture_poses = _fixture_xml_poses(self.sim_env)
+        model = self.sim_env.sim.model
+        self.perturb = (
+            MujocoVariant(model._model, variant, cameras=[model.camera_name2id(c) for c in self.cameras])
+            if variant in PERTURBATIONS
+            else None
+        )
         self.raw_obs: dict[str, Any] = {}
 
     @property
@@ -117,6 +124,8 @@ class LiberoRealEnv(TabletopTaskEnv):
         try:
             self.env.seed(seed)
             self._unplace_fixtures()
+            if self.perturb is not None:  # model fields a soft reset keeps: drawn per episode, as the others
+                self.perturb.apply(variant_rng(seed, self.variant))
             raw = self.env.reset()  # also clears robosuite's step counter (set_init_state does not)
             if split == "eval":
                 raw = self.env.set_init_state(self.official[self._index % len(self.official)])

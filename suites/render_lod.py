@@ -191,6 +191,8 @@ def attach(sim, xml: str, max_faces: int) -> Any:
         td.qpos[:], td.mocap_pos[:], td.mocap_quat[:] = d.qpos, d.mocap_pos, d.mocap_quat
         for field in SYNCED_FIELDS:
             getattr(coarse, field)[:] = getattr(m, field)
+        for field in ("ambient", "diffuse", "specular"):  # the lighting variant scales the headlight too
+            getattr(coarse.vis.headlight, field)[:] = getattr(m.vis.headlight, field)
         mujoco.mj_kinematics(coarse, td)
         mujoco.mj_comPos(coarse, td)
         mujoco.mj_camlight(coarse, td)

@@ -23,7 +23,7 @@ def test_suites_hold_liberos_tasks_language_and_episode_limits():
     )
     ten = SUITES.get("libero-real-10").cls().tasks()  # LIBERO-10 names carry a scene prefix the language drops
     assert ten[0].id.startswith("LIVING_ROOM_SCENE") and not ten[0].instruction.lower().startswith("living")
-    assert SUITES.get("libero-real-spatial").cls().variants() == ("unseen-task",)
+    assert SUITES.get("libero-real-spatial").cls().variants() == ("unseen-task", "lighting", "camera")
 
 
 def test_source_tasks_are_libero_90_pick_and_place_tasks_disjoint_from_the_targets():
@@ -200,6 +200,47 @@ def test_a_fresh_placement_without_rebuilding_the_model_is_liberos_own(tmp_path)
     # fixtures put back first, it must give exactly the state LIBERO's hard reset gives for the seed.
     out = subprocess.run(
         [sys.executable, "-c", PLACEMENT_CHECK],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
+        timeout=900,
+    )
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
+
+
+VARIANT_CHECK = r"""
+import numpy as np
+from harness.api.registry import SUITES, load_plugins
+from suites.libero_real import LiberoRealConfig
+load_plugins()
+suite = SUITES.get("libero-real-spatial").cls(LiberoRealConfig(settle_steps=0))
+task = suite.tasks()[0]
+def first(variant, index=3):
+    env = suite.make_env(task, 32, variant)
+    shots = []
+    for _ in range(2):  # the same episode twice: the same perturbation
+        obs, _ = env.reset(options={"init_index": index, "split": "eval"})
+        shots.append((np.concatenate([obs["images"][c] for c in sorted(obs["images"])], 1).astype(float),
+                      env.unwrapped.env.get_sim_state().copy()))
+    env.close()
+    assert np.array_equal(shots[0][0], shots[1][0]), (variant, "not reproducible")
+    return shots[0]
+plain, state = first(None)
+for variant in ("lighting", "camera"):
+    img, s = first(variant)
+    assert np.array_equal(s, state), (variant, "the perturbation changed the physics")
+    diff = np.abs(img - plain).mean()
+    assert diff > 2.0, (variant, diff)  # the pictures change (pixel values of 255)
+    print(variant, round(diff, 2))
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_lighting_and_camera_variants_perturb_the_pictures_not_the_physics(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-c", VARIANT_CHECK],
         cwd=REPO,
         capture_output=True,
         text=True,
