@@ -75,7 +75,9 @@ class _LiberoRealSuite(TabletopSuite):
     # or add LIBERO's assets (its BDDL and meshes), which the harness leaves as the benchmark has them.
     perturbations = ("lighting", "camera")
     default_cameras = ("agentview", "robot0_eye_in_hand")
-    expert_version = "libero-real-pickplace-3"  # 3: half-open retry of a blocked descent; multi-atom goals
+    # 3: half-open retry of a blocked descent; multi-atom goals; 4: an object's region through its
+    # site, a plate pushed onto a table region
+    expert_version = "libero-real-pickplace-4"
     # 2: no multisampling; 3: fresh placements by a soft reset with the fixtures put back (a hard
     # reset drew a drawer's opening once more per model build LIBERO had done in that env)
     observation_version = "libero-real-3"

@@ -24,6 +24,13 @@ def _axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(quat_xyzw).as_rotvec()
 
 
+def _site_id(sim, name: str) -> int:
+    """The MuJoCo id of site ``name``, -1 when the scene has none."""
+    import mujoco
+
+    return mujoco.mj_name2id(sim.model._model, mujoco.mjtObj.mjOBJ_SITE, name)
+
+
 def _fixture_xml_poses(sim_env) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Each fixture's root body pose as the scene's MJCF has it (body id -> pos, quat wxyz)."""
     import xml.etree.ElementTree as ET
@@ -166,7 +173,9 @@ class LiberoPickPlaceExpert:
     """Scripted OSC_POSE pick-and-place for LIBERO's ``(On A B)`` / ``(In A B)`` goals: above A, down,
     close, lift, above B, down, open, up; a goal of several placements (LIBERO-10's "put both ...")
     is done one atom after the other, the next started once the current one holds and the hand is
-    up again. Goals of other predicates (open, close, turn on) have no expert yet: a clear error.
+    up again. A plate goes onto a region of the table by being pushed with the closed hand. A region
+    of an object (the stove's cook region) is aimed at through its site. Goals of other predicates
+    (open, close, turn on) have no expert yet: a clear error.
     Positions come from the simulator (privileged); the
     gripper keeps LIBERO's initial downward orientation. A bowl is taken by its rim (its centre
     is empty), anything else at its centre. Commands are a clipped proportional law on the
@@ -211,6 +220,10 @@ class LiberoPickPlaceExpert:
         others = [n for n in e.sim_env.objects_dict if n != self.obj] + [self.dest]
         tops = [self._top(e, n) for n in others]
         self.clear = max(tops) - self._pos(e, self.dest)[2] + below + 0.03
+        # A plate goes onto a region of the table by being pushed (LIBERO's "push the plate to the
+        # front of the stove"): flat and wide, it is no grasp for a rim-straddling hand.
+        self.push = "plate" in self.obj and self._body(e, self.dest) < 0
+        self.radius = _extent(sim, self._body(e, self.obj))[0]  # the plate's reach from its centre
 
     @staticmethod
     def _grip_towards(e: LiberoRealEnv, opening: float) -> float:
@@ -237,10 +250,16 @@ class LiberoPickPlaceExpert:
         return sim.sim.model.body_name2id(body)
 
     def _pos(self, e: LiberoRealEnv, name: str) -> np.ndarray:
+        sim = e.sim_env.sim
         body = self._body(e, name)
         if body < 0:  # a region of the table ("main_table_stove_front_region"): its site
-            return np.array(e.sim_env.sim.data.get_site_xpos(name))
-        return np.array(e.sim_env.sim.data.body_xpos[body])
+            return np.array(sim.data.get_site_xpos(name))
+        pos = np.array(sim.data.body_xpos[body])
+        if _site_id(sim, name) >= 0:
+            # A region of an object: its site's place at the object's height (the stove's cook
+            # region lies 15 cm from the stove's origin; a basket's is at its centre).
+            pos[:2] = sim.data.site_xpos[_site_id(sim, name)][:2]
+        return pos
 
     def _top(self, e: LiberoRealEnv, name: str) -> float:
         """Height of the highest point of ``name`` (a table region: its site's height)."""
@@ -255,8 +274,44 @@ class LiberoPickPlaceExpert:
         # ``side`` picks the rim's near or far side (the other one is tried when the hand cannot get down).
         return np.array([0.0, 0.047 * self.side, 0.0]) if "bowl" in self.obj else np.zeros(3)
 
+    def _push_target(self, e: LiberoRealEnv, eef: np.ndarray) -> tuple[np.ndarray, float | None]:
+        """Closed hand behind the plate's near rim, down to just above the table, then on along the
+        line from the plate to the region (recomputed each step, so a plate that turns aside is
+        pushed back onto it), then up. Returns the hand's target and the arrival tolerance."""
+        obj, dest = self._pos(e, self.obj), self._pos(e, self.dest)
+        u = dest[:2] - obj[:2]
+        u = u / (np.linalg.norm(u) + 1e-9)
+        behind = obj[:2] - u * (self.radius + 0.03)
+        low = obj[2] + 0.005  # the fingertips at the rim's height, just above the table
+        targets = [
+            (np.r_[behind, obj[2] + self.hover], 0.015),
+            (np.r_[behind, low], 0.01),
+            (np.r_[obj[:2] + u * 0.06, low], None),  # aimed past the centre: a steady push, not a touch
+            (np.r_[eef[:2], obj[2] + self.lift], None),
+        ]
+        return targets[min(self.phase, len(targets) - 1)]
+
+    def _push_act(self, e: LiberoRealEnv) -> np.ndarray:
+        eef = np.array(e.raw_obs["robot0_eef_pos"])
+        target, tol = self._push_target(e, eef)
+        err = target - eef
+        if self.phase == 2:
+            done = self._holds(e, self.atoms[self.stage]) or self.t_phase >= 200
+        else:
+            done = (np.linalg.norm(err) < tol) if tol is not None else False
+        done = done or (self.phase < 2 and self.t_phase >= 60)
+        self.phase, self.t_phase = (self.phase + 1, 0) if done and self.phase < 3 else (self.phase, self.t_phase + 1)
+        cmd = np.zeros(7)
+        cmd[:3] = np.clip(self.gain * err, -0.5 if self.phase == 2 else -1.0, 0.5 if self.phase == 2 else 1.0)
+        cmd[6] = 1.0  # closed: a flat fist pushes, open fingers would catch the rim
+        cmd[:6] = self.prev[:6] + np.clip(cmd[:6] - self.prev[:6], -0.3, 0.3)  # ramped
+        self.prev = cmd
+        return cmd.astype(np.float32)
+
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
         e: LiberoRealEnv = env.unwrapped
+        if self.push:
+            return self._push_act(e)
         up_again = self.phase == 7 and self.t_phase >= 12
         if up_again and self.stage + 1 < len(self.atoms) and self._holds(e, self.atoms[self.stage]):
             self._start(e, self.stage + 1)
