@@ -76,7 +76,7 @@ class _LiberoRealSuite(TabletopSuite):
     perturbations = ("lighting", "camera")
     default_cameras = ("agentview", "robot0_eye_in_hand")
     # 3: half-open retry of a blocked descent; multi-atom goals; 4: an object's region through its
-    # site, a plate pushed onto a table region
+    # site, a plate pushed onto a table region, a knob turned on
     expert_version = "libero-real-pickplace-4"
     # 2: no multisampling; 3: fresh placements by a soft reset with the fixtures put back (a hard
     # reset drew a drawer's opening once more per model build LIBERO had done in that env)

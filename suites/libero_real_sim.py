@@ -174,8 +174,9 @@ class LiberoPickPlaceExpert:
     close, lift, above B, down, open, up; a goal of several placements (LIBERO-10's "put both ...")
     is done one atom after the other, the next started once the current one holds and the hand is
     up again. A plate goes onto a region of the table by being pushed with the closed hand. A region
-    of an object (the stove's cook region) is aimed at through its site. Goals of other predicates
-    (open, close, turn on) have no expert yet: a clear error.
+    of an object (the stove's cook region) is aimed at through its site. ``(TurnOn A)`` sweeps the bar
+    of A's knob round its hinge with the closed hand. Goals of other predicates (open, close) have no
+    expert yet: a clear error.
     Positions come from the simulator (privileged); the
     gripper keeps LIBERO's initial downward orientation. A bowl is taken by its rim (its centre
     is empty), anything else at its centre. Commands are a clipped proportional law on the
@@ -188,6 +189,8 @@ class LiberoPickPlaceExpert:
     narrow_opening = 0.022  # fingers' gap (m) for a descent tried again half open (fully open: ~0.08)
 
     placements = ("on", "in")  # the goal predicates the expert does
+    turns = ("turnon",)  # a knob turned counter-clockwise (seen from above) by sweeping its grip
+    knob_radius = 0.035  # where the closed hand sweeps, from the knob's axis (m): inside the bar's reach
 
     def __init__(self, task) -> None:
         self.task = task
@@ -195,13 +198,14 @@ class LiberoPickPlaceExpert:
     def reset(self, env: gym.Env) -> None:
         e: LiberoRealEnv = env.unwrapped
         self.atoms = goal_predicates(env)
-        other = [a for a in self.atoms if a[0] not in self.placements]
+        other = [a for a in self.atoms if a[0] not in (*self.placements, *self.turns)]
         if other:
             from harness.api.errors import HarnessError
 
             raise HarnessError(
                 f"no expert for LIBERO task {self.task.id!r}: its goal {other[0]} is not a placement; "
-                f"the expert does {' / '.join(self.placements)} (pass data.tasks to run the tasks it covers)"
+                f"the expert does {' / '.join((*self.placements, *self.turns))} "
+                "(pass data.tasks to run the tasks it covers)"
             )
         self.prev = np.zeros(7)
         self._start(e, 0)
@@ -209,8 +213,13 @@ class LiberoPickPlaceExpert:
     def _start(self, e: LiberoRealEnv, stage: int) -> None:
         """Begin placing goal atom ``stage``."""
         self.stage = stage
-        self.predicate, self.obj, self.dest = self.atoms[stage]
         self.phase, self.t_phase = 0, 0
+        if self.atoms[stage][0] in self.turns:
+            self.predicate, self.obj = self.atoms[stage][:2]
+            self._start_turn(e)
+            return
+        self.predicate, self.obj, self.dest = self.atoms[stage]
+        self.turn = False
         self.hold, self.retries, self.side, self.narrow = None, 0, 1.0, False
         # Carried high enough that the object's lowest point clears the destination's top and every
         # other object's (a tall bottle over a basket's rim and the cartons beside it), from the
@@ -224,6 +233,78 @@ class LiberoPickPlaceExpert:
         # front of the stove"): flat and wide, it is no grasp for a rim-straddling hand.
         self.push = "plate" in self.obj and self._body(e, self.dest) < 0
         self.radius = _extent(sim, self._body(e, self.obj))[0]  # the plate's reach from its centre
+
+    def _start_turn(self, e: LiberoRealEnv) -> None:
+        # The knob: the body of the first hinge in the fixture's tree; its grip: the highest
+        # colliding geom on it, kept as a direction in the knob's frame so it turns with it.
+        import mujoco
+
+        self.turn, self.push = True, False
+        sim = e.sim_env.sim
+        m, d = sim.model._model, sim.data._data
+        root = self._body(e, self.obj)
+        hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        below = [j for j in hinges if self._under(m, int(m.jnt_bodyid[j]), root)]
+        if not below:
+            from harness.api.errors import HarnessError
+
+            raise HarnessError(f"no knob to turn on {self.obj!r} (task {self.task.id!r}): it has no hinge")
+        self.hinge, self.knob = below[0], int(m.jnt_bodyid[below[0]])
+        geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == self.knob and m.geom_contype[g]]
+        grip = max(geoms, key=lambda g: d.geom_xpos[g][2])  # the bar across the knob
+        along = d.geom_xmat[grip].reshape(3, 3)[:, int(np.argmax(m.geom_size[grip]))]  # its long axis
+        self.grip_local = d.xmat[self.knob].reshape(3, 3).T @ along
+        # The fingertips (~1.2 cm below the hand's site) at the bar's middle height, above the knob's disk.
+        self.sweep_z = float(d.geom_xpos[grip][2]) + 0.016
+
+    @staticmethod
+    def _under(m, body: int, root: int) -> bool:
+        while body not in (0, root):
+            body = int(m.body_parentid[body])
+        return body == root
+
+    def _turn_act(self, e: LiberoRealEnv) -> np.ndarray:
+        """Closed hand down beyond the bar's end (45 degrees clockwise of it), then swept counter-clockwise
+        round the knob's axis, the target always 0.4 rad ahead of the hand, so it pushes the grip
+        round; up once LIBERO's check holds."""
+        d = e.sim_env.sim.data._data
+        eef = np.array(e.raw_obs["robot0_eef_pos"])
+        centre = d.xanchor[self.hinge]  # the knob's axis
+        grip = d.xmat[self.knob].reshape(3, 3) @ self.grip_local
+        grip_angle = np.arctan2(grip[1], grip[0])
+        hand = eef[:2] - centre[:2]
+        hand_angle = np.arctan2(hand[1], hand[0])
+        r = self.knob_radius
+        if self.phase <= 1:
+            # Down clear of the bar (the fingers reach ~3 cm sideways): beyond its end, 45 degrees behind
+            start = grip_angle - np.pi / 4
+            xy = centre[:2] + 0.06 * np.array([np.cos(start), np.sin(start)])
+            target, tol = np.r_[xy, self.sweep_z + (self.hover if self.phase == 0 else 0.0)], 0.01
+        elif self.phase == 2:
+            ahead = hand_angle + 0.4
+            target, tol = np.r_[centre[:2] + r * np.array([np.cos(ahead), np.sin(ahead)]), self.sweep_z], None
+        else:
+            target, tol = np.r_[eef[:2], self.sweep_z + self.hover], None
+        err = target - eef
+        if self.phase == 2:
+            done = self._holds(e, self.atoms[self.stage]) or self.t_phase >= 200
+        else:
+            done = tol is not None and np.linalg.norm(err) < tol or (self.phase < 2 and self.t_phase >= 60)
+        if self.phase == 3 and self.t_phase >= 12 and self.stage + 1 < len(self.atoms):
+            self._start(e, self.stage + 1)
+        elif done and self.phase < 3:
+            self.phase, self.t_phase = self.phase + 1, 0
+        else:
+            self.t_phase += 1
+        return self._command(err, 1.0, 0.5 if self.phase == 2 else 1.0)
+
+    def _command(self, err: np.ndarray, grip: float, limit: float = 1.0) -> np.ndarray:
+        cmd = np.zeros(7)
+        cmd[:3] = np.clip(self.gain * err, -limit, limit)
+        cmd[6] = grip
+        cmd[:6] = self.prev[:6] + np.clip(cmd[:6] - self.prev[:6], -0.3, 0.3)  # ramped
+        self.prev = cmd
+        return cmd.astype(np.float32)
 
     @staticmethod
     def _grip_towards(e: LiberoRealEnv, opening: float) -> float:
@@ -310,11 +391,15 @@ class LiberoPickPlaceExpert:
 
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
         e: LiberoRealEnv = env.unwrapped
+        if self.turn:
+            return self._turn_act(e)
         if self.push:
             return self._push_act(e)
         up_again = self.phase == 7 and self.t_phase >= 12
         if up_again and self.stage + 1 < len(self.atoms) and self._holds(e, self.atoms[self.stage]):
             self._start(e, self.stage + 1)
+            if self.turn:
+                return self._turn_act(e)
         eef = np.array(e.raw_obs["robot0_eef_pos"])
         obj = self._pos(e, self.obj)
         dest = self._pos(e, self.dest)

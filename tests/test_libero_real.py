@@ -250,6 +250,35 @@ def test_lighting_and_camera_variants_perturb_the_pictures_not_the_physics(tmp_p
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
 
 
+GOAL_EXPERT_CHECK = r"""
+from harness.api.registry import SUITES, load_plugins
+from harness.data import demos
+from suites.libero_real import LiberoRealConfig
+load_plugins()
+suite = SUITES.get("libero-real-goal").cls(LiberoRealConfig(cameras=("agentview",)))
+tasks = suite.tasks()
+for i in (1, 5, 7):  # the bowl on the stove's cook region, push the plate, turn on the stove
+    kept, tries = demos._task_demos(suite, tasks[i], 1, 32, stop_at_tries=1)
+    print(tasks[i].id, len(kept), tries, flush=True)
+    assert len(kept) == 1, tasks[i].id
+print("ok")
+"""
+
+
+@pytest.mark.slow
+def test_the_expert_places_on_a_region_pushes_a_plate_and_turns_a_knob(tmp_path):
+    # One fresh placement each (LIBERO's own success check decides): the v4 skills beyond pick-and-place.
+    out = subprocess.run(
+        [sys.executable, "-c", GOAL_EXPERT_CHECK],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
+        timeout=900,
+    )
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stdout + out.stderr[-3000:]
+
+
 def test_a_missing_libero_install_is_one_line(monkeypatch):
     from harness.api.errors import HarnessError
     from suites import libero_compat
