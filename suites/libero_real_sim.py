@@ -299,6 +299,7 @@ class LiberoPickPlaceExpert:
         return self._command(err, 1.0, 0.5 if self.phase == 2 else 1.0)
 
     def _command(self, err: np.ndarray, grip: float, limit: float = 1.0) -> np.ndarray:
+        """The clipped proportional move towards the target, ramped from the last command, and the grip."""
         cmd = np.zeros(7)
         cmd[:3] = np.clip(self.gain * err, -limit, limit)
         cmd[6] = grip
@@ -382,12 +383,8 @@ class LiberoPickPlaceExpert:
             done = (np.linalg.norm(err) < tol) if tol is not None else False
         done = done or (self.phase < 2 and self.t_phase >= 60)
         self.phase, self.t_phase = (self.phase + 1, 0) if done and self.phase < 3 else (self.phase, self.t_phase + 1)
-        cmd = np.zeros(7)
-        cmd[:3] = np.clip(self.gain * err, -0.5 if self.phase == 2 else -1.0, 0.5 if self.phase == 2 else 1.0)
-        cmd[6] = 1.0  # closed: a flat fist pushes, open fingers would catch the rim
-        cmd[:6] = self.prev[:6] + np.clip(cmd[:6] - self.prev[:6], -0.3, 0.3)  # ramped
-        self.prev = cmd
-        return cmd.astype(np.float32)
+        # closed: a flat fist pushes, open fingers would catch the rim; slower while pushing
+        return self._command(err, 1.0, 0.5 if self.phase == 2 else 1.0)
 
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
         e: LiberoRealEnv = env.unwrapped
@@ -454,12 +451,7 @@ class LiberoPickPlaceExpert:
             self.t_phase += 1
         if self.narrow and self.phase <= 1:
             grip = self._grip_towards(e, self.narrow_opening)
-        cmd = np.zeros(7)
-        cmd[:3] = np.clip(self.gain * err, -1.0, 1.0)
-        cmd[6] = grip
-        cmd[:6] = self.prev[:6] + np.clip(cmd[:6] - self.prev[:6], -0.3, 0.3)  # ramped
-        self.prev = cmd
-        return cmd.astype(np.float32)
+        return self._command(err, grip)
 
 
 _JOINT_GOALS = {
