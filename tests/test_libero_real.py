@@ -13,6 +13,18 @@ load_plugins()
 LIMITS = {"libero-real-spatial": 220, "libero-real-object": 280, "libero-real-goal": 300, "libero-real-10": 520}
 
 
+def run_script(script: str, tmp_path, *args: str, prefix: tuple[str, ...] = (), timeout: int = 900):
+    """Run a check script in a fresh interpreter (LIBERO's imports and GL state stay out of pytest's)."""
+    return subprocess.run(
+        [*prefix, sys.executable, "-c", script, *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
+        timeout=timeout,
+    )
+
+
 def test_suites_hold_liberos_tasks_language_and_episode_limits():
     for name, limit in LIMITS.items():
         tasks = SUITES.get(name).cls().tasks()
@@ -103,14 +115,7 @@ def test_envs_reset_to_official_states_render_and_step_without_network(tmp_path)
         if shutil.which("unshare") and subprocess.run(["unshare", "-rn", "true"]).returncode == 0
         else []
     )
-    out = subprocess.run(
-        [*prefix, sys.executable, "-c", ENV_CHECK],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
-        timeout=600,
-    )
+    out = run_script(ENV_CHECK, tmp_path, prefix=tuple(prefix), timeout=600)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
 
 
@@ -144,14 +149,7 @@ for name in sys.argv[1:]:
 def test_every_task_is_not_done_at_its_official_start_and_done_at_a_teleported_goal(tmp_path):
     # Every task of the four suites: the success predicate is False at an official initial state and
     # True once the goal's objects and joints are put in place by hand (the predicates are wired).
-    out = subprocess.run(
-        [sys.executable, "-c", GOAL_CHECK, *LIMITS],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
-        timeout=1800,
-    )
+    out = run_script(GOAL_CHECK, tmp_path, *LIMITS, timeout=1800)
     rows = [line.split() for line in out.stdout.splitlines() if line.startswith("libero-real-")]
     assert len(rows) == 40, out.stderr[-3000:]
     bad = [" ".join(r) for r in rows if r[3] != "False" or r[5] == "None"]
@@ -198,14 +196,7 @@ print("ok")
 def test_a_fresh_placement_without_rebuilding_the_model_is_liberos_own(tmp_path):
     # The harness draws demo and validation placements with a soft reset (seconds cheaper); with the
     # fixtures put back first, it must give exactly the state LIBERO's hard reset gives for the seed.
-    out = subprocess.run(
-        [sys.executable, "-c", PLACEMENT_CHECK],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
-        timeout=900,
-    )
+    out = run_script(PLACEMENT_CHECK, tmp_path)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
 
 
@@ -239,14 +230,7 @@ print("ok")
 
 @pytest.mark.slow
 def test_lighting_and_camera_variants_perturb_the_pictures_not_the_physics(tmp_path):
-    out = subprocess.run(
-        [sys.executable, "-c", VARIANT_CHECK],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
-        timeout=900,
-    )
+    out = run_script(VARIANT_CHECK, tmp_path)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-3000:]
 
 
@@ -268,14 +252,7 @@ print("ok")
 @pytest.mark.slow
 def test_the_expert_places_on_a_region_pushes_a_plate_and_turns_a_knob(tmp_path):
     # One fresh placement each (LIBERO's own success check decides): the v4 skills beyond pick-and-place.
-    out = subprocess.run(
-        [sys.executable, "-c", GOAL_EXPERT_CHECK],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        env={**__import__("os").environ, "HARNESS_HOME": str(tmp_path)},
-        timeout=900,
-    )
+    out = run_script(GOAL_EXPERT_CHECK, tmp_path)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stdout + out.stderr[-3000:]
 
 
