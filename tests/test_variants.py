@@ -1,5 +1,6 @@
-"""Robustness variants: every simulated suite offers them all (the real LIBERO suites only
-``unseen-task``: LIBERO's envs implement no perturbation); each perturbs evaluation only, reproducibly."""
+"""Robustness variants: every simulated suite offers them all (the real LIBERO suites
+``unseen-task``, ``lighting`` and ``camera`` only: the harness leaves LIBERO's assets as the
+benchmark has them); each perturbs evaluation only, reproducibly."""
 
 import numpy as np
 import pytest
@@ -21,9 +22,9 @@ def test_every_suite_offers_every_variant_and_refuses_others():
     for entry in SUITES:
         suite = entry.cls()
         if getattr(suite, "real_libero", False):
-            assert suite.variants() == ("unseen-task",)
-            with pytest.raises(UsageError, match="unknown variant 'lighting'.*valid: unseen-task$"):
-                suite.check_variant("lighting")
+            assert suite.variants() == ("unseen-task", "lighting", "camera")
+            with pytest.raises(UsageError, match="unknown variant 'distractor'.*valid: unseen-task, lighting, camera$"):
+                suite.check_variant("distractor")
         else:
             assert suite.variants() == VARIANTS
         held = suite.heldout_tasks()
