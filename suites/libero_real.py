@@ -135,6 +135,8 @@ class LiberoRealGoal(_LiberoRealSuite):
 
     folder = "libero_goal"
     default_max_steps = 300
+    # 5: drawers opened and closed (Spatial and Object have no open or close goal: they keep 4's demos)
+    expert_version = "libero-real-pickplace-5"
     sources = SPATIAL_SOURCES + OBJECT_SOURCES
 
 
@@ -144,4 +146,5 @@ class LiberoReal10(_LiberoRealSuite):
 
     folder = "libero_10"
     default_max_steps = 520
+    expert_version = "libero-real-pickplace-5"  # as Goal's
     sources = SPATIAL_SOURCES + OBJECT_SOURCES

@@ -24,6 +24,21 @@ def _axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(quat_xyzw).as_rotvec()
 
 
+def _rotation(quat_xyzw: np.ndarray) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (robosuite's x, y, z, w order)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(quat_xyzw).as_matrix()
+
+
+def _turn(target: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
+    """The rotation vector (world frame, as OSC_POSE takes its rotation deltas) from the pose
+    ``quat_xyzw`` to the orientation ``target`` (a rotation matrix)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(target @ _rotation(quat_xyzw).T).as_rotvec()
+
+
 def _site_id(sim, name: str) -> int:
     """The MuJoCo id of site ``name``, -1 when the scene has none."""
     import mujoco
@@ -175,10 +190,13 @@ class LiberoPickPlaceExpert:
     is done one atom after the other, the next started once the current one holds and the hand is
     up again. A plate goes onto a region of the table by being pushed with the closed hand. A region
     of an object (the stove's cook region) is aimed at through its site. ``(TurnOn A)`` sweeps the bar
-    of A's knob round its hinge with the closed hand. Goals of other predicates (open, close) have no
-    expert yet: a clear error.
+    of A's knob round its hinge with the closed hand. ``(Open R)`` of a drawer's region pulls its
+    handle out with the hand turned to point at the cabinet (fingers opening up and down, so the hand
+    stays clear of the handles above and below); a placement into a drawer that is shut opens it
+    first; the hand turns back down before the next atom. Goals of other predicates (close, a hinged
+    door, turn off) have no expert yet: a clear error.
     Positions come from the simulator (privileged); the
-    gripper keeps LIBERO's initial downward orientation. A bowl is taken by its rim (its centre
+    gripper keeps LIBERO's initial downward orientation except while it works a drawer. A bowl is taken by its rim (its centre
     is empty), anything else at its centre. Commands are a clipped proportional law on the
     end-effector position error, ramped so they do not jump at phase switches."""
 
@@ -191,6 +209,9 @@ class LiberoPickPlaceExpert:
     placements = ("on", "in")  # the goal predicates the expert does
     turns = ("turnon",)  # a knob turned counter-clockwise (seen from above) by sweeping its grip
     knob_radius = 0.035  # where the closed hand sweeps, from the knob's axis (m): inside the bar's reach
+    slides = ("open",)  # a drawer (a slide joint carries the region) pulled out by its handle
+    handle_opening = 0.035  # fingers' gap (m) around a drawer's handle (wooden cabinet: a 1.6 cm bar)
+    turn_gain = 3.0  # rotation action per radian of orientation error (OSC_POSE: 1 turns up to 0.5 rad a step)
 
     def __init__(self, task) -> None:
         self.task = task
@@ -198,22 +219,33 @@ class LiberoPickPlaceExpert:
     def reset(self, env: gym.Env) -> None:
         e: LiberoRealEnv = env.unwrapped
         self.atoms = goal_predicates(env)
-        other = [a for a in self.atoms if a[0] not in (*self.placements, *self.turns)]
+        other = [a for a in self.atoms if a[0] not in (*self.placements, *self.turns, *self.slides)]
         if other:
             from harness.api.errors import HarnessError
 
             raise HarnessError(
                 f"no expert for LIBERO task {self.task.id!r}: its goal {other[0]} is not a placement; "
-                f"the expert does {' / '.join((*self.placements, *self.turns))} "
+                f"the expert does {' / '.join((*self.placements, *self.turns, *self.slides))} "
                 "(pass data.tasks to run the tasks it covers)"
             )
+        # Into a drawer that is shut ("open the top drawer and put the bowl inside" has the placement
+        # as its only goal): open it first.
+        self.atoms = [
+            pre for atom in self.atoms for pre in ([["open", atom[2]], atom] if self._shut_drawer(e, atom) else [atom])
+        ]
         self.prev = np.zeros(7)
+        self.down = _rotation(e.raw_obs["robot0_eef_quat"])  # LIBERO's start: pointing down
         self._start(e, 0)
 
     def _start(self, e: LiberoRealEnv, stage: int) -> None:
         """Begin placing goal atom ``stage``."""
         self.stage = stage
         self.phase, self.t_phase = 0, 0
+        self.slide = False
+        if self.atoms[stage][0] in self.slides:
+            self.predicate, self.obj = self.atoms[stage][:2]
+            self._start_slide(e)
+            return
         if self.atoms[stage][0] in self.turns:
             self.predicate, self.obj = self.atoms[stage][:2]
             self._start_turn(e)
@@ -257,6 +289,100 @@ class LiberoPickPlaceExpert:
         # The fingertips (~1.2 cm below the hand's site) at the bar's middle height, above the knob's disk.
         self.sweep_z = float(d.geom_xpos[grip][2]) + 0.016
 
+    def _shut_drawer(self, e: LiberoRealEnv, atom: list[str]) -> bool:
+        """Whether ``atom`` puts something in a region of a drawer that LIBERO does not count open."""
+        if atom[0] != "in" or _site_id(e.sim_env.sim, atom[2]) < 0:
+            return False
+        m = e.sim_env.sim.model._model
+        body = int(m.site_bodyid[_site_id(e.sim_env.sim, atom[2])])
+        slides = [j for j in range(m.njnt) if m.jnt_bodyid[j] == body and m.jnt_type[j] == 2]  # mjJNT_SLIDE
+        return bool(slides) and not self._holds(e, ["open", atom[2]])
+
+    def _start_slide(self, e: LiberoRealEnv) -> None:
+        # The drawer: LIBERO's site object of the region names its joint and its owner's ranges;
+        # ``out`` is the way it comes out, its handle the colliding geom that stands out furthest
+        # that way, and ``q_goal`` a quarter into LIBERO's range for the goal (the drawer is pulled no
+        # further than it needs: fully out, it is in the way of the hand going down beside it).
+        import mujoco
+
+        from harness.api.errors import HarnessError
+
+        self.slide, self.turn, self.push = True, False, False
+        s = e.sim_env
+        m, d = s.sim.model._model, s.sim.data._data
+        site = s.object_sites_dict.get(self.obj)
+        owner = s.get_object(site.parent_name) if site is not None else None
+        ranges = getattr(owner, "object_properties", {}).get("articulation", {}).get(_JOINT_GOALS[self.predicate])
+        joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in (site.joints if site else [])]
+        joints = [j for j in joints if j >= 0 and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE]
+        if not joints or ranges is None:
+            raise HarnessError(
+                f"no drawer to {self.predicate} at {self.obj!r} (task {self.task.id!r}): no slide joint carries "
+                "that region; the expert opens drawers only (pass data.tasks to run the tasks it covers)"
+            )
+        self.joint = joints[0]
+        lo, hi = m.jnt_range[self.joint]
+        self.q_sign = 1.0 if abs(hi) > abs(lo) else -1.0  # dq per metre the drawer comes out
+        self.out = d.xmat[m.jnt_bodyid[self.joint]].reshape(3, 3) @ m.jnt_axis[self.joint] * self.q_sign
+        a, b = sorted(ranges)
+        inside = b - a
+        self.q_goal = (b - 0.25 * inside) if self.q_sign < 0 else (a + 0.25 * inside)  # nearer the way in
+        body = int(m.jnt_bodyid[self.joint])
+        geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body and m.geom_contype[g]]
+        self.handle = max(geoms, key=lambda g: float(d.geom_xpos[g] @ self.out))
+        # Pointing at the cabinet (the hand's z against ``out``), the fingers' axis (its y) vertical
+        # to take the handle between them; the hand, ~20 cm long along that axis, then stays clear of
+        # the handles above and below (from above, it cannot get past the one above).
+        z, y = -self.out, np.array([0.0, 0.0, 1.0])
+        self.point = np.stack([np.cross(y, z), y, z], axis=1)
+
+    def _slide_act(self, e: LiberoRealEnv) -> np.ndarray:
+        """Turn to point at the handle 10 cm out at its height, in around it, close on it, pull it out
+        to ``q_goal``, let go, back off, and turn down again."""
+        eef = np.array(e.raw_obs["robot0_eef_pos"])
+        d = e.sim_env.sim.data._data
+        bar = np.array(d.geom_xpos[self.handle])
+        left = (self.q_goal - float(d.qpos[e.sim_env.sim.model._model.jnt_qposadr[self.joint]])) * self.q_sign
+        rot, grip, limit, tol = self.point, 1.0, 1.0, 0.02
+        if self.phase == 0:  # lined up closely: the fingers pass 5 mm above and below the handle
+            target, tol = bar + self.out * 0.10, 0.006
+        elif self.phase == 1:
+            target, tol, limit = bar + self.out * 0.005, 0.006, 0.6
+        elif self.phase == 2:  # the fingers close on it
+            target = bar + self.out * 0.005
+        elif self.phase == 3:  # out with it, the target a little ahead (a faster pull slips off the handle)
+            target, limit = bar + self.out * np.clip(left + 0.02, 0.0, 0.06), 0.3
+        elif self.phase == 4:  # let go
+            target, grip = eef, -1.0
+        else:  # back off, then turn down again
+            if self.phase == 5 and self.t_phase == 0:
+                self.back = eef + self.out * 0.08
+            target, grip = self.back + (0, 0, 0.05 if self.phase == 6 else 0), -1.0
+            rot = self.point if self.phase == 5 else self.down
+        if self.phase <= 1:
+            # Fingers a little wider than the handle is thick: wide open, the lower one catches what
+            # stands in front of the drawer below it (a bowl on the table).
+            grip = self._grip_towards(e, self.handle_opening)
+        err = target - eef
+        turn = _turn(rot, e.raw_obs["robot0_eef_quat"])
+        turned = float(np.linalg.norm(turn))
+        if self.phase == 3:
+            done = self._holds(e, self.atoms[self.stage]) and abs(left) < 0.01 or self.t_phase >= 150
+        elif self.phase in (2, 4):
+            done = self.t_phase >= (10 if self.phase == 2 else 6)
+        elif self.phase == 6:  # turned down is what matters (the arm may not reach the spot at that pose)
+            done = turned < 0.1 or self.t_phase >= 40
+        else:
+            done = (np.linalg.norm(err) < tol and turned < 0.08) or self.t_phase >= 80
+        if done and self.phase == 6 and self.stage + 1 < len(self.atoms):
+            self._start(e, self.stage + 1)
+            return self._act(e)
+        if done and self.phase < 6:
+            self.phase, self.t_phase = self.phase + 1, 0
+        else:
+            self.t_phase += 1
+        return self._command(err, grip, limit, self.turn_gain * turn)
+
     @staticmethod
     def _under(m, body: int, root: int) -> bool:
         while body not in (0, root):
@@ -298,10 +424,13 @@ class LiberoPickPlaceExpert:
             self.t_phase += 1
         return self._command(err, 1.0, 0.5 if self.phase == 2 else 1.0)
 
-    def _command(self, err: np.ndarray, grip: float, limit: float = 1.0) -> np.ndarray:
-        """The clipped proportional move towards the target, ramped from the last command, and the grip."""
+    def _command(self, err: np.ndarray, grip: float, limit: float = 1.0, turn: np.ndarray | None = None) -> np.ndarray:
+        """The clipped proportional move towards the target, ramped from the last command, and the grip;
+        ``turn``: a rotation command (zero: the orientation is held)."""
         cmd = np.zeros(7)
         cmd[:3] = np.clip(self.gain * err, -limit, limit)
+        if turn is not None:
+            cmd[3:6] = np.clip(turn, -1.0, 1.0)
         cmd[6] = grip
         cmd[:6] = self.prev[:6] + np.clip(cmd[:6] - self.prev[:6], -0.3, 0.3)  # ramped
         self.prev = cmd
@@ -387,7 +516,11 @@ class LiberoPickPlaceExpert:
         return self._command(err, 1.0, 0.5 if self.phase == 2 else 1.0)
 
     def act(self, env: gym.Env, obs: dict[str, Any]) -> np.ndarray:
-        e: LiberoRealEnv = env.unwrapped
+        return self._act(env.unwrapped)
+
+    def _act(self, e: LiberoRealEnv) -> np.ndarray:
+        if self.slide:
+            return self._slide_act(e)
         if self.turn:
             return self._turn_act(e)
         if self.push:
@@ -395,8 +528,8 @@ class LiberoPickPlaceExpert:
         up_again = self.phase == 7 and self.t_phase >= 12
         if up_again and self.stage + 1 < len(self.atoms) and self._holds(e, self.atoms[self.stage]):
             self._start(e, self.stage + 1)
-            if self.turn:
-                return self._turn_act(e)
+            if self.slide or self.turn:
+                return self._act(e)
         eef = np.array(e.raw_obs["robot0_eef_pos"])
         obj = self._pos(e, self.obj)
         dest = self._pos(e, self.dest)

@@ -245,13 +245,17 @@ for i in (1, 5, 7):  # the bowl on the stove's cook region, push the plate, turn
     kept, tries = demos._task_demos(suite, tasks[i], 1, 32, stop_at_tries=1)
     print(tasks[i].id, len(kept), tries, flush=True)
     assert len(kept) == 1, tasks[i].id
+# open the middle drawer: 4/10 fresh placements (a bowl in front of the cabinet can stop the hand)
+kept, tries = demos._task_demos(suite, tasks[0], 1, 32, stop_at_tries=3)
+print(tasks[0].id, len(kept), tries, flush=True)
+assert len(kept) == 1, tasks[0].id
 print("ok")
 """
 
 
 @pytest.mark.slow
-def test_the_expert_places_on_a_region_pushes_a_plate_and_turns_a_knob(tmp_path):
-    # One fresh placement each (LIBERO's own success check decides): the v4 skills beyond pick-and-place.
+def test_the_expert_places_on_a_region_pushes_a_plate_turns_a_knob_and_opens_a_drawer(tmp_path):
+    # LIBERO's own success check decides: the v4 and v5 skills beyond pick-and-place.
     out = run_script(GOAL_EXPERT_CHECK, tmp_path)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stdout + out.stderr[-3000:]
 
