@@ -289,38 +289,43 @@ class LiberoPickPlaceExpert:
         # The fingertips (~1.2 cm below the hand's site) at the bar's middle height, above the knob's disk.
         self.sweep_z = float(d.geom_xpos[grip][2]) + 0.016
 
-    def _shut_drawer(self, e: LiberoRealEnv, atom: list[str]) -> bool:
-        """Whether ``atom`` puts something in a region of a drawer that LIBERO does not count open."""
-        if atom[0] != "in" or _site_id(e.sim_env.sim, atom[2]) < 0:
-            return False
-        m = e.sim_env.sim.model._model
-        body = int(m.site_bodyid[_site_id(e.sim_env.sim, atom[2])])
-        slides = [j for j in range(m.njnt) if m.jnt_bodyid[j] == body and m.jnt_type[j] == 2]  # mjJNT_SLIDE
-        return bool(slides) and not self._holds(e, ["open", atom[2]])
-
-    def _start_slide(self, e: LiberoRealEnv) -> None:
-        # The drawer: LIBERO's site object of the region names its joint and its owner's ranges;
-        # ``out`` is the way it comes out, its handle the colliding geom that stands out furthest
-        # that way, and ``q_goal`` a quarter into LIBERO's range for the goal (the drawer is pulled no
-        # further than it needs: fully out, it is in the way of the hand going down beside it).
+    @staticmethod
+    def _drawer(e: LiberoRealEnv, region: str) -> tuple[int, dict] | None:
+        """The slide joint that carries ``region`` (LIBERO's site object of the region names it) and
+        its owner's articulation ranges; None when no slide joint carries it."""
         import mujoco
 
+        s = e.sim_env
+        m = s.sim.model._model
+        site = s.object_sites_dict.get(region)
+        if site is None:
+            return None
+        joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in site.joints]
+        joints = [j for j in joints if j >= 0 and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE]
+        ranges = getattr(s.get_object(site.parent_name), "object_properties", {}).get("articulation")
+        return (joints[0], ranges) if joints and ranges else None
+
+    def _shut_drawer(self, e: LiberoRealEnv, atom: list[str]) -> bool:
+        """Whether ``atom`` puts something in a region of a drawer that LIBERO does not count open."""
+        return atom[0] == "in" and self._drawer(e, atom[2]) is not None and not self._holds(e, ["open", atom[2]])
+
+    def _start_slide(self, e: LiberoRealEnv) -> None:
+        # The drawer's slide joint and LIBERO's range for the goal; ``out`` is the way it comes out,
+        # its handle the colliding geom that stands out furthest that way, and ``q_goal`` a quarter
+        # into the range (the drawer is pulled no further than it needs: fully out, it is in the way
+        # of the hand going down beside it).
         from harness.api.errors import HarnessError
 
         self.slide, self.turn, self.push = True, False, False
-        s = e.sim_env
-        m, d = s.sim.model._model, s.sim.data._data
-        site = s.object_sites_dict.get(self.obj)
-        owner = s.get_object(site.parent_name) if site is not None else None
-        ranges = getattr(owner, "object_properties", {}).get("articulation", {}).get(_JOINT_GOALS[self.predicate])
-        joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in (site.joints if site else [])]
-        joints = [j for j in joints if j >= 0 and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_SLIDE]
-        if not joints or ranges is None:
+        m, d = e.sim_env.sim.model._model, e.sim_env.sim.data._data
+        drawer = self._drawer(e, self.obj)
+        if drawer is None:
             raise HarnessError(
                 f"no drawer to {self.predicate} at {self.obj!r} (task {self.task.id!r}): no slide joint carries "
                 "that region; the expert opens drawers only (pass data.tasks to run the tasks it covers)"
             )
-        self.joint = joints[0]
+        self.joint, articulation = drawer
+        ranges = articulation[_JOINT_GOALS[self.predicate]]
         lo, hi = m.jnt_range[self.joint]
         self.q_sign = 1.0 if abs(hi) > abs(lo) else -1.0  # dq per metre the drawer comes out
         self.out = d.xmat[m.jnt_bodyid[self.joint]].reshape(3, 3) @ m.jnt_axis[self.joint] * self.q_sign
