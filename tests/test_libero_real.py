@@ -92,15 +92,17 @@ for name in ("libero-real-spatial", "libero-real-object"):  # a table scene and 
     assert drawn.mesh_facenum.sum() < sim.model._model.mesh_facenum.sum(), "pictures of the full meshes"
     env.close()
 from harness.api.errors import HarnessError
-goal = SUITES.get("libero-real-goal").cls(LiberoRealConfig(settle_steps=0))
-task = goal.tasks()[0]  # open the middle drawer: not a placement
-env = goal.make_env(task, 32)
+long = SUITES.get("libero-real-10").cls(LiberoRealConfig(settle_steps=0))
+# Closing is a goal the expert does not do (it opens drawers, turns knobs and places): refused
+# with a clear error before it moves, not run into a demo that cannot succeed.
+task = next(t for t in long.tasks() if "microwave and close it" in t.instruction)
+env = long.make_env(task, 32)
 env.reset(options={"init_index": 0, "split": "eval"})
 try:
-    goal.expert(task).reset(env)
+    long.expert(task).reset(env)
     raise AssertionError("the expert took a goal it cannot do")
 except HarnessError as err:
-    assert "'open'" in str(err) and "data.tasks" in str(err), err
+    assert "'close'" in str(err) and "data.tasks" in str(err), err
 env.close()
 print("ok")
 """
