@@ -63,3 +63,64 @@ def test_demo_files_do_not_depend_on_workers(tmp_path):
     assert r0 == r2 and [x[:2] for x in t0] == [x[:2] for x in t2]
     for a, b in zip(t0, t2):
         np.testing.assert_array_equal(a[2], b[2])
+
+
+_ENDLESS_DEMOS = """
+import signal, sys
+from pathlib import Path
+from harness.cli import _sigterm
+from harness.api.registry import SUITES
+from harness.data import demos
+signal.signal(signal.SIGTERM, _sigterm)  # as `harness run` does: a kill ends the run like Ctrl-C
+suite = SUITES.get("dmc-point-mass").cls()
+demos.generate(suite, suite.tasks()[:2], 10**6, 16, Path(sys.argv[1]), workers=2)
+"""
+
+
+def _start_endless_demos(path):
+    """A process generating demos in two workers that would roll for hours; returns it and its workers."""
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+    from conftest import REPO
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _ENDLESS_DEMOS, str(path)], cwd=REPO, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.time() + 120
+    workers = []
+    while len(workers) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+        workers = [p for p in psutil.Process(proc.pid).children() if "spawn_main" in " ".join(p.cmdline())]
+    assert len(workers) == 2, proc.stderr.read() if proc.poll() is not None else "no workers started"
+    time.sleep(5)  # both inside their task now
+    return proc, workers
+
+
+def test_a_sigterm_during_demo_generation_stops_its_workers_at_once(tmp_path):
+    # A pool that waits for its running tasks on exit kept a killed cell alive until every task in
+    # flight had all its demos (here: never); the workers must stop with it.
+    import signal
+
+    import psutil
+
+    proc, workers = _start_endless_demos(tmp_path / "d.hdf5")
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode != 0 and "KeyboardInterrupt" in err, err[-2000:]
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive
+
+
+def test_demo_workers_die_with_a_killed_parent(tmp_path):
+    import signal
+
+    import psutil
+
+    proc, workers = _start_endless_demos(tmp_path / "d.hdf5")
+    proc.send_signal(signal.SIGKILL)  # no handler runs: the workers must go without being told
+    proc.communicate(timeout=30)
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive

@@ -13,6 +13,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import signal
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -123,15 +125,33 @@ def _rolled(
             yield (task, *_task_demos(suite, task, count, image_size, stop_at_tries))
         return
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
 
     from harness.evaluation.vector import worker_env
 
     ctx = multiprocessing.get_context("spawn")  # a fork would copy GL contexts and torch's threads
-    with worker_env(), ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:
-        futures = [pool.submit(_task_demos, suite, task, count, image_size, stop_at_tries) for task in tasks]
-        for task, fut in zip(tasks, futures):
-            yield (task, *fut.result())
+    with worker_env():
+        pool = ctx.Pool(min(workers, len(tasks)), initializer=_die_with_parent)
+    try:
+        results = [pool.apply_async(_task_demos, (suite, task, count, image_size, stop_at_tries)) for task in tasks]
+        for task, res in zip(tasks, results):
+            yield (task, *res.get())
+        pool.close()
+    except BaseException:
+        # A Ctrl-C, a SIGTERM or a failed task stops the workers now: a ProcessPoolExecutor's exit
+        # waited for every running task's demos (a CALVIN-style task: ~10 min) before the cell could end.
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def _die_with_parent() -> None:
+    """A demo worker dies with the process that spawned it (Linux), so a cell killed with SIGKILL
+    leaves no worker rolling the expert on its own."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def generate(
