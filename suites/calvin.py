@@ -95,6 +95,10 @@ class CalvinStyle(_LiberoSuite):
         "data.demos_per_task": 10,
         "suite.expert": "funnel",
         "suite.object_yaw": 0.0,
+        # Pictures 2.3x cheaper (54 -> 23 ms per rendered step at 64 px, both cameras): a chain's
+        # demonstration is ~600 steps, so demos and evaluation are mostly rendering.
+        "suite.visual_max_faces": 1000,
+        "suite.antialias": False,
     }
 
     def _chain_task(self, k: int, chain: list[dict]) -> Task:

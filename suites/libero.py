@@ -34,6 +34,11 @@ class LiberoConfig(TabletopConfig):
     """Settings of the LIBERO-style suites (cameras default to agentview + eye-in-hand)."""
 
     fast_render: bool = True  # reflections off, offscreen buffer sized to the image, 512 shadow map
+    # Faces of each visual-only mesh in the pictures at most (suites.render_lod: the Panda alone has
+    # ~180k); 0: full meshes. Physics and success checks always use the full model. The LIBERO-style
+    # suites were measured with full meshes and anti-aliasing, so that stays their default.
+    visual_max_faces: int = 0
+    antialias: bool = True  # the offscreen buffer's multisampling (MuJoCo's 4 samples); False: none
     # Also the end effector's linear velocity over the last control step (3 more state values): a
     # single frame and pose do not say whether the arm is moving, which a smooth expert's next
     # command depends on.
@@ -49,6 +54,8 @@ class LiberoConfig(TabletopConfig):
         from harness.api.errors import UsageError
 
         super().validate()
+        if self.visual_max_faces < 0:
+            raise UsageError(f"suite.visual_max_faces {self.visual_max_faces} must be >= 0 (0: full meshes)")
         if self.expert not in ("funnel", "waypoints"):
             raise UsageError(f"suite.expert {self.expert!r} is not an expert approach; valid: funnel, waypoints")
         if self.plate_colour not in PLATE_COLOURS:

@@ -185,12 +185,16 @@ def attach(sim, xml: str, max_faces: int) -> Any:
     ctx.scn.flags[:] = flags
     ctx._set_mujoco_context_and_buffers()
     full_render = type(ctx).render
+    # The size variant of the LIBERO-style suites resizes cubes and cylinders on the live model; a
+    # primitive's size is its shape, a mesh's is not (the twin's meshes are the decimated ones).
+    primitives = np.flatnonzero(sim.model._model.geom_type != mujoco.mjtGeom.mjGEOM_MESH)
 
     def render(width, height, camera_id=None, segmentation=False):
         m, d, td = sim.model._model, sim.data._data, twin.data._data
         td.qpos[:], td.mocap_pos[:], td.mocap_quat[:] = d.qpos, d.mocap_pos, d.mocap_quat
         for field in SYNCED_FIELDS:
             getattr(coarse, field)[:] = getattr(m, field)
+        coarse.geom_size[primitives] = m.geom_size[primitives]
         for field in ("ambient", "diffuse", "specular"):  # the lighting variant scales the headlight too
             getattr(coarse.vis.headlight, field)[:] = getattr(m.vis.headlight, field)
         mujoco.mj_kinematics(coarse, td)

@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from suites import render_lod
 from suites.base import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.rendering import ensure_mujoco_gl, fast_offscreen, make_current
@@ -197,7 +198,10 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
         self._last_pos = np.zeros(3)
 
     def _fast_render(self) -> None:
-        fast_offscreen(self.rs.sim, self.image_size)
+        cfg = self.suite.cfg
+        fast_offscreen(self.rs.sim, self.image_size, multisamples=None if cfg.antialias else 0)
+        if cfg.visual_max_faces:  # after: the twin's context takes these settings
+            render_lod.attach(self.rs.sim, self.rs.model.get_xml(), cfg.visual_max_faces)
 
     def _perturbation(self, task) -> MujocoVariant:
         sim = self.rs.sim

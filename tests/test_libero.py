@@ -245,3 +245,37 @@ def test_average_length_counts_the_subtasks_before_the_first_failure():
     assert m["chain_success/1"] == (1.0 + 0.5) / 2 and m["chain_success/3"] == (0.5 + 0.0) / 2
     assert m["chain_success/5"] == 0.25 and m["completed/chain-0/2"] == 1.0 and m["completed/chain-1/0"] == 1.0
     assert "avg_len" not in success_metrics(records)
+
+
+def test_coarse_meshes_change_the_pictures_only():
+    """calvin-style draws its pictures with the render twin (suites.render_lod) and no anti-aliasing:
+    the same actions give the same states as with full meshes, and nearly the same pictures."""
+    entry = SUITES.get("calvin-style")
+    assert entry.cls.defaults["suite.visual_max_faces"] == 1000 and entry.cls.defaults["suite.antialias"] is False
+    suite = entry.cls(entry.config_cls(visual_max_faces=1000, antialias=False))
+    plain = entry.cls(entry.config_cls(visual_max_faces=0, antialias=True))
+    task = suite.tasks()[0]
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (12, 7)).astype(np.float32)
+    runs = {}
+    for name, s in (("coarse", suite), ("full", plain)):
+        env = s.make_env(task, 48)
+        try:
+            obs, _ = env.reset(options={"init_index": 0})
+            frames, states = [obs["images"]], [obs["state"]]
+            for a in actions:
+                obs, *_ = env.step(a)
+                frames.append(obs["images"])
+                states.append(obs["state"])
+            sim = env.unwrapped.rs.sim
+            twin = getattr(sim._render_context_offscreen, "_lod_twin", None)
+            runs[name] = (frames, np.array(states), twin, sim.model._model.nmeshface)
+        finally:
+            env.close()
+    (cf, cs, ctwin, faces), (ff, fs, ftwin, _) = runs["coarse"], runs["full"]
+    assert ctwin is not None and ftwin is None
+    assert ctwin.model._model.nmeshface < faces / 2  # 48.7k of the Panda's and scene's 181.9k
+    np.testing.assert_array_equal(cs, fs)  # physics never sees the twin
+    for c in cf[0]:
+        diff = np.mean([np.abs(a[c].astype(float) - b[c].astype(float)).mean() for a, b in zip(cf, ff)])
+        assert 0 < diff < 8.0, (c, diff)

@@ -97,16 +97,30 @@ def scene(tmp_path):
     return SCENE.format(texture=tmp_path / "globe.png", mesh=tmp_path / "ball.obj")
 
 
+@pytest.fixture()
+def freed():
+    """Sims to free at the end of the test, each with its own GL context current: robosuite's sim and
+    render context reference each other, so a sim left to the garbage collector frees its GL objects
+    by id in whichever context is current when the collector runs, such as a later test's env's."""
+    sims = []
+    yield sims
+    for sim in sims:
+        sim._render_context_offscreen.gl_ctx.make_current()
+        sim.free()
+
+
 def _picture(sim) -> np.ndarray:
+    sim._render_context_offscreen.gl_ctx.make_current()  # robosuite draws into whichever context is current
     return sim.render(camera_name="front", width=96, height=96).astype(float)
 
 
-def test_the_twin_draws_coarser_meshes_in_the_same_pictures_and_follows_the_live_model(scene):
+def test_the_twin_draws_coarser_meshes_in_the_same_pictures_and_follows_the_live_model(scene, freed):
     ensure_mujoco_gl()
     from robosuite.utils.binding_utils import MjRenderContextOffscreen, MjSim
 
     sim = MjSim.from_xml_string(scene)
     MjRenderContextOffscreen(sim, device_id=-1)
+    freed.append(sim)
     full = _picture(sim)
     twin = render_lod.attach(sim, scene, max_faces=300)
     assert sim.model._model.mesh_facenum[0] == 5120 and twin.mesh_facenum[0] <= 310
@@ -121,20 +135,21 @@ def test_the_twin_draws_coarser_meshes_in_the_same_pictures_and_follows_the_live
     assert np.abs(moved - coarse).mean() > 4.0
     reference = MjSim.from_xml_string(scene)
     MjRenderContextOffscreen(reference, device_id=-1)
+    freed.append(reference)
     reference.model._model.body_pos[2] = (-0.25, 0.0, 0.05)
     reference.data._data.qpos[:3] = (0.1, 0.0, 0.3)
     reference.forward()
     assert np.abs(moved - _picture(reference)).mean() < 4.0
-    sim._render_context_offscreen.gl_ctx.make_current()
 
 
-def test_the_twin_never_reaches_the_physics(scene):
+def test_the_twin_never_reaches_the_physics(scene, freed):
     ensure_mujoco_gl()
     from robosuite.utils.binding_utils import MjRenderContextOffscreen, MjSim
 
     plain, drawn = MjSim.from_xml_string(scene), MjSim.from_xml_string(scene)
     for sim in (plain, drawn):
         MjRenderContextOffscreen(sim, device_id=-1)
+    freed.extend((plain, drawn))
     render_lod.attach(drawn, scene, max_faces=300)
     for sim in (plain, drawn):
         sim.data._data.qvel[:3] = (0.3, -0.2, 0.5)
@@ -150,3 +165,28 @@ def test_a_twin_of_another_scene_is_refused(scene):
     other = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='sphere' size='0.1'/></worldbody></mujoco>")
     with pytest.raises(RuntimeError, match="does not match"):
         render_lod.twin_model(scene, other, max_faces=300)
+
+
+def test_the_twin_draws_a_resized_primitive_resized(scene, freed):
+    # The LIBERO-style size variant grows cubes on the live model after it is compiled.
+    ensure_mujoco_gl()
+    from robosuite.utils.binding_utils import MjRenderContextOffscreen, MjSim
+
+    boxed = scene.replace(
+        '<body name="fixture"',
+        '<geom name="box" type="box" pos="-0.3 0 0.05" size="0.03 0.03 0.03" rgba="0.9 0.9 0.1 1"/>\n    <body name="fixture"',
+    )
+    sim, reference = MjSim.from_xml_string(boxed), MjSim.from_xml_string(boxed)
+    for s in (sim, reference):
+        MjRenderContextOffscreen(s, device_id=-1)
+    freed.extend((sim, reference))
+    render_lod.attach(sim, boxed, max_faces=300)
+    before = _picture(sim)
+    coarser = np.abs(before - _picture(reference)).mean()  # what the decimated ball alone changes
+    box = sim.model.geom_name2id("box")
+    for s in (sim, reference):
+        s.model._model.geom_size[box] = (0.08, 0.08, 0.08)
+        s.forward()
+    grown, expected = _picture(sim), _picture(reference)
+    assert np.abs(grown - before).mean() > 2.0
+    assert np.abs(grown - expected).mean() == pytest.approx(coarser, abs=0.3)
