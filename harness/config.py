@@ -259,6 +259,9 @@ class RunConfig:
         del flat["train.device"], flat["train.precision"]
         if device.type != "cpu" or precision != "fp32":
             flat["train.device"], flat["train.precision"] = device.type, precision
+        for key, before in SINCE_ADDED.items():
+            if key in flat and flat[key] == before:
+                del flat[key]
         return flat
 
     def config_hash(self) -> str:
@@ -279,6 +282,11 @@ class RunConfig:
             for k, v in sorted(self.flat().items())
             if self.provenance.get(k) == "--set" and k not in NON_RESULT_KEYS
         )
+
+# Settings added after cells were logged, with the value that does what the harness did before
+# they existed: at that value they stay out of the key, so finished cells (and carried stores)
+# still count. Another value is another cell.
+SINCE_ADDED = {"suite.visual_max_faces": 0, "suite.antialias": True}
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -73,6 +73,16 @@ def test_config_hash_ignores_presentation_only():
     assert resolve(flags={"seed": 1}).config_hash() != resolve(flags={"seed": 2}).config_hash()
 
 
+def test_a_setting_added_later_keeps_the_keys_of_cells_logged_before_it():
+    # The carried headroom store (docs/runs) holds this cell under this key, logged before the
+    # LIBERO-style suites had suite.visual_max_faces and suite.antialias.
+    flags = {"method.name": "supervised", "suite.name": "libero-spatial", "data.label_ratio": 1.0, "seed": 0}
+    cell = resolve(profile="default", flags=flags)
+    assert cell.config_hash() == "a02b2d1dde45151c"
+    coarse = resolve(profile="default", flags=flags, overrides={"suite.visual_max_faces": "1000"})
+    assert coarse.config_hash() != cell.config_hash()
+
+
 def test_suite_defaults_sit_between_the_dataclass_and_the_profile():
     from harness.api.registry import SUITES
 
