@@ -283,6 +283,7 @@ class RunConfig:
             if self.provenance.get(k) == "--set" and k not in NON_RESULT_KEYS
         )
 
+
 # Settings added after cells were logged, with the value that does what the harness did before
 # they existed: at that value they stay out of the key, so finished cells (and carried stores)
 # still count. Another value is another cell.
