@@ -23,6 +23,7 @@ import gymnasium as gym
 
 from harness.api.registry import SUITES
 from harness.api.specs import Task
+from suites.rendering import check_visual_max_faces
 from suites.tabletop import TabletopConfig, TabletopSuite
 
 # The colours robosuite_sim.COLOURS defines (kept here as names so no simulator is imported to validate).
@@ -54,8 +55,7 @@ class LiberoConfig(TabletopConfig):
         from harness.api.errors import UsageError
 
         super().validate()
-        if self.visual_max_faces < 0:
-            raise UsageError(f"suite.visual_max_faces {self.visual_max_faces} must be >= 0 (0: full meshes)")
+        check_visual_max_faces(self.visual_max_faces)
         if self.expert not in ("funnel", "waypoints"):
             raise UsageError(f"suite.expert {self.expert!r} is not an expert approach; valid: funnel, waypoints")
         if self.plate_colour not in PLATE_COLOURS:

@@ -18,6 +18,7 @@ import gymnasium as gym
 from harness.api.registry import SUITES
 from harness.api.specs import Task
 from suites.base import SuiteConfig
+from suites.rendering import check_visual_max_faces
 from suites.tabletop import TabletopSuite
 
 
@@ -32,10 +33,7 @@ class LiberoRealConfig(SuiteConfig):
     settle_steps: int = 10  # no-op steps after a reset while objects come to rest (LIBERO's evaluations wait 10)
 
     def validate(self) -> None:
-        if self.visual_max_faces < 0:
-            from harness.api.errors import UsageError
-
-            raise UsageError(f"suite.visual_max_faces {self.visual_max_faces} must be >= 0 (0: full meshes)")
+        check_visual_max_faces(self.visual_max_faces)
         if self.settle_steps < 0:
             from harness.api.errors import UsageError
 

@@ -29,6 +29,24 @@ def fast_offscreen(sim, image_size: int, multisamples: int | None = None) -> Non
     ctx.update_offscreen_size(image_size, image_size)
 
 
+def set_offscreen_samples(sim, samples: int) -> None:
+    """Set the anti-aliasing samples of a robosuite ``MjSim``'s offscreen buffer (0: none) and
+    rebuild the buffer: MuJoCo reads the samples only when it makes one."""
+    sim.model._model.vis.quality.offsamples = samples
+    ctx = sim._render_context_offscreen
+    ctx.gl_ctx.make_current()
+    ctx.con.free()
+    ctx._set_mujoco_context_and_buffers()
+
+
+def check_visual_max_faces(max_faces: int) -> None:
+    """The one-line error for a bad ``suite.visual_max_faces`` (suites.render_lod's face budget)."""
+    if max_faces < 0:
+        from harness.api.errors import UsageError
+
+        raise UsageError(f"suite.visual_max_faces {max_faces} must be >= 0 (0: full meshes)")
+
+
 def make_current(sim) -> None:
     """Make a robosuite ``MjSim``'s GL context current before it renders or frees buffers: robosuite
     renders into whichever context is current, and with several envs in one process (an eval

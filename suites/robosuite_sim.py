@@ -18,7 +18,7 @@ import numpy as np
 from suites import render_lod
 from suites.base import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
-from suites.rendering import ensure_mujoco_gl, fast_offscreen, make_current
+from suites.rendering import ensure_mujoco_gl, fast_offscreen, make_current, set_offscreen_samples
 from suites.tabletop import TabletopTaskEnv
 from suites.variants import PERTURBATIONS, MujocoVariant, variant_rng
 
@@ -189,19 +189,23 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
             hard_reset=False,  # a hard reset rebuilds the model and GL context: 2-7 s instead of 0.2-1 s
             renderer="mujoco",
         )
-        if suite.cfg.fast_render:
-            self._fast_render()
+        self._render_setup()
         self.perturb = self._perturbation(task) if variant in PERTURBATIONS else None
         self.raw_obs: dict[str, Any] = {}
         self._sub_t = 0
         self._velocity = np.zeros(3)  # end-effector linear velocity over the last control step (m/s)
         self._last_pos = np.zeros(3)
 
-    def _fast_render(self) -> None:
-        cfg = self.suite.cfg
-        fast_offscreen(self.rs.sim, self.image_size, multisamples=None if cfg.antialias else 0)
+    def _render_setup(self) -> None:
+        # Anti-aliasing and coarse meshes are their own settings, honoured with or without fast_render.
+        cfg, sim = self.suite.cfg, self.rs.sim
+        samples = None if cfg.antialias else 0
+        if cfg.fast_render:
+            fast_offscreen(sim, self.image_size, multisamples=samples)
+        elif samples is not None:
+            set_offscreen_samples(sim, samples)
         if cfg.visual_max_faces:  # after: the twin's context takes these settings
-            render_lod.attach(self.rs.sim, self.rs.model.get_xml(), cfg.visual_max_faces)
+            render_lod.attach(sim, self.rs.model.get_xml(), cfg.visual_max_faces)
 
     def _perturbation(self, task) -> MujocoVariant:
         sim = self.rs.sim

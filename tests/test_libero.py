@@ -279,3 +279,33 @@ def test_coarse_meshes_change_the_pictures_only():
     for c in cf[0]:
         diff = np.mean([np.abs(a[c].astype(float) - b[c].astype(float)).mean() for a, b in zip(cf, ff)])
         assert 0 < diff < 8.0, (c, diff)
+
+
+def test_render_settings_hold_without_fast_render():
+    """suite.antialias and suite.visual_max_faces are their own settings: with fast_render off they
+    still take the buffer's samples to 0 and draw the pictures with the coarse twin."""
+    entry = SUITES.get("libero-spatial")
+    seen = {}
+    for name, cfg in (
+        ("default", entry.config_cls(fast_render=False)),
+        ("coarse", entry.config_cls(fast_render=False, antialias=False, visual_max_faces=1000)),
+    ):
+        env = entry.cls(cfg).make_env(entry.cls(cfg).tasks()[0], 32)
+        try:
+            obs, _ = env.reset(options={"init_index": 0})
+            ctx = env.unwrapped.rs.sim._render_context_offscreen
+            seen[name] = (ctx.model._model.vis.quality.offsamples, getattr(ctx, "_lod_twin", None), obs["images"])
+        finally:
+            env.close()
+    (d_samples, d_twin, d_img), (c_samples, c_twin, c_img) = seen["default"], seen["coarse"]
+    assert d_samples > 0 and d_twin is None
+    assert c_samples == 0 and c_twin is not None
+    assert any(np.abs(d_img[c].astype(float) - c_img[c].astype(float)).mean() > 0 for c in d_img)
+
+
+@pytest.mark.parametrize("suite", ["libero-spatial", "libero-real-spatial"])
+def test_a_negative_face_budget_is_a_one_line_error(suite):
+    from harness.api.errors import UsageError
+
+    with pytest.raises(UsageError, match=r"suite.visual_max_faces -1 must be >= 0 \(0: full meshes\)"):
+        SUITES.get(suite).config_cls(visual_max_faces=-1).validate()
