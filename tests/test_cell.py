@@ -49,8 +49,12 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
             "version.robosuite",
             "version.dm-control",
             "version.mani-skill",
+            "machine.cpu",
+            "machine.cores",
+            "machine.torch_threads",
         ):
             assert key in tags, key
+        assert tags["machine.device"] == "cpu" and int(tags["machine.cores"]) >= 1
         assert tags["suite"] == "dmc-reacher" and tags["labels"] == "ratio=0.5"
         assert params["train.steps"] == "40" and params["backbone.name"] == "openvla"
         assert "protocol.control_hz" in params

@@ -181,3 +181,16 @@ def test_the_average_length_table_covers_chain_suites_only():
     assert row[5] == "87.5" and row[6] == "37.5"  # first 1 done: 3/4 and 4/4; first 2: 3/4 and 0/4
     assert summary["header"][:3] == ["row", "suite", "avg_len"] and row[-1] == "2"
     assert chain_summary([run("dmc-reacher", "supervised", [0])]) is None
+
+
+def test_the_appendix_names_the_machines_and_flags_a_mix():
+    from types import SimpleNamespace
+
+    from harness.results.report.render import machines_line
+
+    amd = {"machine.cpu": "AMD EPYC", "machine.cores": "2", "machine.torch_threads": "2", "machine.device": "cpu"}
+    one = machines_line([SimpleNamespace(tags=amd), SimpleNamespace(tags=amd)])
+    assert one == "Machines: AMD EPYC (2 cores, 2 threads, cpu): 2 run(s)"
+    mixed = machines_line([SimpleNamespace(tags=amd), SimpleNamespace(tags={"version.torch": "2.13.0"})])
+    assert "AMD EPYC (2 cores, 2 threads, cpu): 1 run(s); not recorded: 1 run(s)" in mixed
+    assert "more than one machine" in mixed

@@ -26,7 +26,7 @@ from harness.device import model_device, resolve_device, resolve_precision, to_d
 from harness.evaluation.closed_loop import EpisodeRecord, evaluate
 from harness.evaluation.stats import wilson
 from harness.experiments.build import apply_peft, make_method, make_policy, make_suite, policy_spec
-from harness.tracking.provenance import git_commit, package_versions
+from harness.tracking.provenance import git_commit, machine, package_versions
 from harness.tracking.store import Tracker
 from harness.training.loop import train
 from methods.base import Method
@@ -120,6 +120,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         "git_commit": commit,
         "git_dirty": str(dirty),
         **{f"version.{k}": v for k, v in package_versions().items()},
+        **{f"machine.{k}": v for k, v in machine(device).items()},
     }
     vname = f"-{variant}" if variant else ""
     run_id = tracker.start(

@@ -37,3 +37,24 @@ def git_commit() -> tuple[str, bool]:
         return commit.stdout.strip(), bool(status.stdout.strip())
     except (OSError, subprocess.TimeoutExpired):
         return "unknown", False
+
+
+def machine(device: str = "cpu") -> dict[str, str]:
+    """What computed a run: the CPU model, its cores, torch's threads and the training device. Seeds
+    reproduce a run on one machine, not across CPUs (the README measured a cell moving 9 points), so
+    a report says which machines its rows came from."""
+    import os
+    import platform
+
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    dev = str(device)
+    if dev.startswith("cuda") and torch.cuda.is_available():
+        dev = f"{dev} ({torch.cuda.get_device_name(torch.device(dev))})"
+    return {"cpu": cpu, "cores": str(os.cpu_count()), "torch_threads": str(torch.get_num_threads()), "device": dev}

@@ -342,12 +342,14 @@ def appendix(runs: list[CellRun]) -> tuple[list[str], str]:
     commits = sorted(
         {r.tags.get("git_commit", "?") + (" (dirty)" if r.tags.get("git_dirty") == "True" else "") for r in runs}
     )
+    machines = machines_line(runs)
     md += ["", "| Suite | constant | value |", "|---|---|---|"]
     md += [f"| {s} | {k} | {v} |" for s, c in sorted(consts.items()) for k, v in c.items()]
     md += [
         "",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())),
         "Harness commit(s): " + ", ".join(commits),
+        machines,
     ]
     html_out = (
         "<table id='runs'><tr><th>Row</th><th>Column</th><th>Suite</th><th>Seed</th><th>MLflow run id</th>"
@@ -361,5 +363,25 @@ def appendix(runs: list[CellRun]) -> tuple[list[str], str]:
         + "</table>"
         f"<p>Versions: {esc(', '.join(f'{k} {v}' for k, v in sorted(versions.items())))}</p>"
         f"<p>Harness commit(s): {esc(', '.join(commits))}</p>"
+        f"<p>{esc(machines)}</p>"
     )
     return md, html_out
+
+
+def machines_line(runs: list) -> str:
+    """Which machines computed the runs, with how many each: the same seed gives other numbers on
+    another CPU, so a comparison across machines carries that spread too."""
+    counts: dict[str, int] = {}
+    for r in runs:
+        t = r.tags
+        name = (
+            f"{t['machine.cpu']} ({t.get('machine.cores', '?')} cores, {t.get('machine.torch_threads', '?')} threads, "
+            f"{t.get('machine.device', '?')})"
+            if "machine.cpu" in t
+            else "not recorded"
+        )
+        counts[name] = counts.get(name, 0) + 1
+    line = "Machines: " + "; ".join(f"{k}: {n} run(s)" for k, n in sorted(counts.items()))
+    if len(counts) > 1:
+        line += " (runs from more than one machine: seeds reproduce a run on one CPU, not across CPUs)"
+    return line
