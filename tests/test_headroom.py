@@ -86,3 +86,35 @@ def test_headroom_preset_and_report_write_headroom_csv(empty_home, tmp_path):
 def test_headroom_table_orders_suites_as_run():
     runs = [_run("zero-shot", 0.1, 0, lambda s, t, i: False)]
     assert [h.suite for h in headroom_table(runs)] == ["dmc-reacher"]
+
+
+def test_a_chain_suite_is_judged_on_the_share_of_its_chain_completed():
+    """calvin-style is scored by sub-tasks completed: a whole chain of five is rare, so its headroom is
+    judged on completed / 5 (the average length over the chain), not on whole-chain success."""
+    from harness.experiments.headroom import chain_length
+    from harness.experiments.presets import CellSpec
+
+    assert chain_length("calvin-style") == 5 and chain_length("libero-long") == 0 and chain_length("dmc-reacher") == 0
+
+    def run(method, ratio, seed, completed_of):
+        spec = CellSpec(method, "openvla", "calvin-style", label_ratio=ratio, seed=seed)
+        eps = [
+            {
+                "task": t,
+                "init_index": i,
+                "seed": 0,
+                "success": float(completed_of(i) == 5),
+                "completed": completed_of(i),
+            }
+            for t in ("chain-0", "chain-1")
+            for i in range(10)
+        ]
+        return CellRun(spec, f"{method}{ratio}{seed}", "h", {}, {}, {}, eps)
+
+    zero = [run("zero-shot", 0.1, 0, lambda i: 0)]
+    low = [run("supervised", 0.1, 0, lambda i: 1 if i < 5 else 0)]  # average length 0.5 -> 10% of the chain
+    full = [run("supervised", 1.0, 0, lambda i: 3 if i < 5 else 4)]  # average length 3.5 -> 70%, no chain of 5
+    h = judge("calvin-style", zero, low, full)
+    assert h.zero_shot == pytest.approx(0.0) and h.sup_low == pytest.approx(10.0) and h.sup_full == pytest.approx(70.0)
+    assert h.full_minus_low == pytest.approx(60.0) and h.low_minus_zero == pytest.approx(10.0)
+    assert h.verdict == "yes", h.reasons  # on whole-chain success every row would be 0: no headroom to see

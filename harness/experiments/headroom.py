@@ -10,7 +10,9 @@ with every label, adapted from one pretrained checkpoint) and measures, on the s
   episode on the same task and initial state (zero-shot trains nothing: one run stands for every seed);
 
 each with a bootstrap interval that resamples the pairs within each task (:func:`harness.evaluation.stats.paired_difference`).
-Success and differences are in percent.
+Success and differences are in percent. A suite scored by sub-tasks completed (calvin-style) is judged
+on the share of its chain an episode completes (average length / chain length): a whole chain of five
+is too rare at the default scale for its success to tell a pretrained policy from an adapted one.
 """
 
 from __future__ import annotations
@@ -63,12 +65,34 @@ class Headroom:
         return [self.suite, *("" if v is None else f"{v:.1f}" for v in vals), self.verdict]
 
 
+def chain_length(suite: str) -> int:
+    """Sub-tasks per episode of a suite scored by sub-tasks completed (its primary metric the average
+    length); 0 for a suite scored by success (libero-long reports its average length beside success)."""
+    from harness.api.registry import SUITES
+
+    if suite not in SUITES.names() or SUITES.get(suite).cls.primary_metric != "avg_len":
+        return 0
+    return SUITES.get(suite).cls.chain_length
+
+
 def _episodes(run) -> dict[tuple[str, int], float]:
+    """(task, initial state) -> the episode's score: success, or the share of its chain completed."""
+    n = chain_length(run.spec.suite)
+    if n:
+        return {(e["task"], e["init_index"]): min(e["completed"], n) / n for e in run.episodes}
     return {(e["task"], e["init_index"]): e["success"] for e in run.episodes}
 
 
 def _mean_success(runs: list) -> float:
     """Mean over seeds of the mean over tasks (every task weighs the same, as in the tables)."""
+    if runs and chain_length(runs[0].spec.suite):
+        per_run = []
+        for r in runs:
+            by_task: dict[str, list[float]] = {}
+            for (t, _), v in _episodes(r).items():
+                by_task.setdefault(t, []).append(v)
+            per_run.append(np.mean([np.mean(v) for v in by_task.values()]))
+        return 100 * float(np.mean(per_run))
     return 100 * float(np.mean([np.mean(list(r.rates().values())) for r in runs]))
 
 
@@ -125,7 +149,8 @@ def summary(runs: list) -> dict[str, Any]:
     """The table a report puts first and writes as ``headroom.csv``."""
     rows = headroom_table(runs)
     note = (
-        "Success % on the evaluation states; differences paired on seed, task and initial state, with the "
+        "Success % on the evaluation states (a suite scored by sub-tasks completed: % of its chain completed, "
+        "the average length / chain length); differences paired on seed, task and initial state, with the "
         "lower end of their 95% bootstrap interval. Verdict yes: sup_full >= 50, full_minus_low >= 15 with "
         "its CI low > 0, low_minus_zero CI low >= 0, zero_shot <= sup_full - 20."
     )
