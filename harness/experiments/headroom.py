@@ -85,15 +85,13 @@ def _episodes(run) -> dict[tuple[str, int], float]:
 
 def _mean_success(runs: list) -> float:
     """Mean over seeds of the mean over tasks (every task weighs the same, as in the tables)."""
-    if runs and chain_length(runs[0].spec.suite):
-        per_run = []
-        for r in runs:
-            by_task: dict[str, list[float]] = {}
-            for (t, _), v in _episodes(r).items():
-                by_task.setdefault(t, []).append(v)
-            per_run.append(np.mean([np.mean(v) for v in by_task.values()]))
-        return 100 * float(np.mean(per_run))
-    return 100 * float(np.mean([np.mean(list(r.rates().values())) for r in runs]))
+    per_run = []
+    for r in runs:
+        by_task: dict[str, list[float]] = {}
+        for (t, _), v in _episodes(r).items():
+            by_task.setdefault(t, []).append(v)
+        per_run.append(np.mean([np.mean(v) for v in by_task.values()]))
+    return 100 * float(np.mean(per_run))
 
 
 def judge(suite: str, zero: list, low: list, full: list) -> Headroom:
