@@ -8,13 +8,23 @@ SemiVLA runs with ``tau_r = 0`` (every frame accepted): its cost grows with its 
 distillation pass skips rejected frames), so this is its upper bound; a real cell's
 ``train_time_s`` against supervised's is the measured ratio.
 
+Batches carry dataset rows, drawn uniformly from a dataset of ``--frames-per-step`` frames per
+training step (a default dmc-reacher cell: 4901 frames, 1500 steps, about 3.3), 10% of them
+labelled: SemiVLA caches its frozen encoder's features by row, and how often a row comes back is
+what decides how much that saves. The per-step ratio is a median step (the cache fills within the
+first few); the per-cell ratio fills it as a cell does. Methods take turns step by step (and
+schedule by schedule) and each figure is a median: timings on a shared VM drift too much for
+methods timed one after another to be compared.
+
 Run: .venv/bin/python benchmarks/bench_methods.py [--steps 30] [--image-size 64] [--device cpu|cuda|cuda:N]
+     [--only semivla,fixmatch] [--frames-per-step 3.27]
 (on a CUDA device the peak GPU memory of each method's last-stage steps is reported too)
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import numpy as np
@@ -72,6 +82,25 @@ def make(method_name: str, backbone: str, steps: int, size: int, last_stage: boo
     return m_entry.cls(model, cfg, OptimConfig(total_steps=steps)).to(DEVICE)
 
 
+FRAMES_PER_STEP = 4901 / 1500  # set from --frames-per-step
+
+
+def _rows(batches: list[dict], steps: int, seed: int = 0):
+    """Batch ``s`` of a run, with dataset rows: labelled rows from the first 10% of
+    ``FRAMES_PER_STEP * steps`` frames, unlabelled ones from the rest (numbered apart)."""
+    rng = np.random.default_rng(seed)
+    n = max(20, round(FRAMES_PER_STEP * steps))
+    n_l = max(2, n // 10)
+
+    def at(s: int, labeled: bool) -> dict:
+        b = batches[s % len(batches)]
+        size = n_l if labeled else n - n_l
+        rows = rng.integers(0, size, len(b["images"]))
+        return {**b, "frame": rows, "next_frame": np.minimum(rows + 1, size - 1)}
+
+    return at
+
+
 def _batches(size: int) -> tuple[list[dict], list[dict]]:
     g = torch.Generator().manual_seed(0)
     return (
@@ -80,37 +109,58 @@ def _batches(size: int) -> tuple[list[dict], list[dict]]:
     )
 
 
-def step_time(method_name: str, backbone: str, steps: int, size: int, repeats: int = 3) -> float:
-    """Seconds per last-stage step, best of ``repeats``."""
-    method = make(method_name, backbone, steps, size, last_stage=True)
-    lab, unl = _batches(size)
-    method.train_step(lab[0], unl[0], 0)  # warm caches
-    best = float("inf")
-    for _ in range(repeats):  # best of a few: this machine's timings scatter by 10-20% run to run
-        _sync()
-        t = time.perf_counter()
-        for s in range(1, steps + 1):
-            method.train_step(lab[s % 4], unl[s % 4] if method.uses_unlabeled else None, s)
-        _sync()
-        best = min(best, (time.perf_counter() - t) / steps)
-    return best
+def _feed(method, lab_at, unl_at, s: int) -> None:
+    method.train_step(lab_at(s, True), unl_at(s, False) if method.uses_unlabeled else None, s)
 
 
-def cell_time(method_name: str, backbone: str, steps: int, size: int, repeats: int = 3) -> float:
-    """Seconds for a whole ``steps``-step schedule with the method's own stages, best of ``repeats``
-    (a fresh method each time: the stages run from step 0)."""
+def step_times(names: list[str], backbone: str, steps: int, size: int) -> dict[str, float]:
+    """Median seconds per last-stage step of each method. The methods take turns step by step:
+    this machine's speed drifts by up to 2x within a minute (a shared VM), and taking turns puts
+    every method under the same drift, so their ratios hold where sequential timings did not."""
     lab, unl = _batches(size)
-    make(method_name, backbone, steps, size, last_stage=False).train_step(lab[0], None, 0)  # warm caches
-    best = float("inf")
+    methods = {n: make(n, backbone, steps, size, last_stage=True) for n in names}
+    rows = {n: (_rows(lab, steps), _rows(unl, steps)) for n in names}
+    for m in methods.values():
+        m.train_step(lab[0], unl[0], 0)  # warm caches
+    times: dict[str, list[float]] = {n: [] for n in names}
+    for s in range(1, steps + 1):
+        for n, m in methods.items():
+            _sync()
+            t = time.perf_counter()
+            _feed(m, *rows[n], s)
+            _sync()
+            times[n].append(time.perf_counter() - t)
+    return {n: statistics.median(v) for n, v in times.items()}
+
+
+def cell_times(names: list[str], backbone: str, steps: int, size: int, repeats: int = 3) -> dict[str, float]:
+    """Median seconds for a whole ``steps``-step schedule with each method's own stages (a fresh
+    method each repeat: the stages run from step 0), the methods taking turns schedule by schedule."""
+    lab, unl = _batches(size)
+    for n in names:
+        make(n, backbone, steps, size, last_stage=False).train_step(lab[0], None, 0)  # warm caches
+    times: dict[str, list[float]] = {n: [] for n in names}
     for _ in range(repeats):
-        method = make(method_name, backbone, steps, size, last_stage=False)
-        _sync()
-        t = time.perf_counter()
-        for s in range(steps):
-            method.train_step(lab[s % 4], unl[s % 4] if method.uses_unlabeled else None, s)
-        _sync()
-        best = min(best, time.perf_counter() - t)
-    return best
+        for n in names:
+            method = make(n, backbone, steps, size, last_stage=False)
+            rows = _rows(lab, steps), _rows(unl, steps)  # the same rows every repeat: a fresh cell
+            _sync()
+            t = time.perf_counter()
+            for s in range(steps):
+                _feed(method, *rows, s)
+            _sync()
+            times[n].append(time.perf_counter() - t)
+    return {n: statistics.median(v) for n, v in times.items()}
+
+
+def peak_memory(name: str, backbone: str, steps: int, size: int) -> float:
+    """Peak GPU memory (MB) of a few last-stage steps (CUDA only; not a timing, so alone)."""
+    lab, unl = _batches(size)
+    method = make(name, backbone, steps, size, last_stage=True)
+    torch.cuda.reset_peak_memory_stats(DEVICE)
+    for s in range(3):
+        _feed(method, _rows(lab, steps), _rows(unl, steps), s)
+    return torch.cuda.max_memory_allocated(DEVICE) / 2**20
 
 
 if __name__ == "__main__":
@@ -119,22 +169,28 @@ if __name__ == "__main__":
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--backbone", default="openvla")
     p.add_argument("--device", default="cpu", help="auto | cpu | cuda | cuda:N")
+    p.add_argument(
+        "--frames-per-step", type=float, default=FRAMES_PER_STEP, help="dataset frames per training step (rows)"
+    )
+    p.add_argument("--only", help="comma-separated methods to time (default: every method that trains)")
     args = p.parse_args()
+    FRAMES_PER_STEP = args.frames_per_step
     load_plugins()
+    only = set(args.only.split(",")) if args.only else set()
+    unknown = only - set(METHODS.names())
+    if unknown:
+        raise SystemExit(f"unknown method(s) {', '.join(sorted(unknown))}; valid: {', '.join(METHODS.names())}")
     torch.set_num_threads(2)
     DEVICE = resolve_device(args.device)
     cuda = DEVICE.type == "cuda"
     print(f"device: {DEVICE}" + (f" ({torch.cuda.get_device_name(DEVICE)})" if cuda else ""))
-    base = step_time("supervised", args.backbone, args.steps, args.image_size)
-    base_cell = cell_time("supervised", args.backbone, args.steps, args.image_size)
+    names = ["supervised"] + [
+        n for n in METHODS.names() if n != "supervised" and METHODS.get(n).cls.trains and (not only or n in only)
+    ]
+    step = step_times(names, args.backbone, args.steps, args.image_size)
+    cell = cell_times(names, args.backbone, args.steps, args.image_size)
     print(f"{'method':<14} {'last-stage step':>16} {'step ratio':>10} {'cell ratio':>10}")
-    print(f"{'supervised':<14} {1000 * base:13.1f} ms {1.0:9.2f}x {1.0:9.2f}x")
-    for name in METHODS.names():
-        if name == "supervised" or not METHODS.get(name).cls.trains:
-            continue
-        if cuda:
-            torch.cuda.reset_peak_memory_stats(DEVICE)
-        t = step_time(name, args.backbone, args.steps, args.image_size)
-        peak = f"  peak GPU {torch.cuda.max_memory_allocated(DEVICE) / 2**20:.0f} MB" if cuda else ""
-        c = cell_time(name, args.backbone, args.steps, args.image_size)
-        print(f"{name:<14} {1000 * t:13.1f} ms {t / base:9.2f}x {c / base_cell:9.2f}x{peak}", flush=True)
+    for n in names:
+        peak = f"  peak GPU {peak_memory(n, args.backbone, args.steps, args.image_size):.0f} MB" if cuda else ""
+        ratio, cell_ratio = step[n] / step["supervised"], cell[n] / cell["supervised"]
+        print(f"{n:<14} {1000 * step[n]:13.1f} ms {ratio:9.2f}x {cell_ratio:9.2f}x{peak}", flush=True)

@@ -52,7 +52,8 @@ Choices the paper leaves open, and why:
   Shared by both groups: it is a property of the predictions, not of a parameter group.
 - Cost: the student's distillation pass sees the accepted frames only (a rejected frame weighs
   M r = 0 in L_sd: the same loss and gradient), and BPA skips a step that accepted nothing (there
-  is no feedback to align the teacher with).
+  is no feedback to align the teacher with). h(.) is frozen after warm-up, so each dataset frame
+  is encoded once and its features reused (``methods.frame_cache``; checkpointed with the run).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ from torch import nn
 from harness.api.errors import UsageError
 from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
+from methods.frame_cache import FrameCache
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
 from methods.views import ViewConfig, cat_batches, next_frame, strong_view, take, weak_view, with_images
 
@@ -311,6 +313,7 @@ class SemiVLA(Method):
         self.terms = cfg.terms()
         self.teacher = None
         self.h_model = None
+        self.h_cache = FrameCache()  # h is frozen once warm-up ends: each dataset frame is encoded once
         self.delta_mean: dict[str, torch.Tensor] = {}
         groups = student.param_groups()
         by_id = {id(p): name for name, p in student.named_parameters()}
@@ -326,6 +329,20 @@ class SemiVLA(Method):
     def _h(self, images: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             return self.h_model.image_features(images).mean(1)
+
+    def _h_step(self, labeled: dict, unlabeled: dict) -> list[torch.Tensor]:
+        """h(.) of every frame a step needs (raw frames: one view per term): o_t, o_t+1 of the
+        unlabelled and of the labelled batch. Frames seen before come from the cache (h is frozen),
+        the rest in one frozen-encoder pass; a batch without dataset rows is encoded whole."""
+        parts = [
+            (name, batch.get(rows), batch[key])
+            for name, batch in (("u", unlabeled), ("l", labeled))
+            for rows, key in (("frame", "images"), ("next_frame", "next_images"))
+        ]
+        if any(rows is None for _, rows, _ in parts):
+            h = self._h(torch.cat([imgs for _, _, imgs in parts]))
+            return list(h.split([imgs.shape[0] for _, _, imgs in parts]))
+        return self.h_cache.lookup(parts, self._h)
 
     def _x(self, h: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """F_psi's view of a frame: h(o), with the proprio state when configured."""
@@ -405,12 +422,8 @@ class SemiVLA(Method):
         next_weak = next_frame(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
         next_weak["next_images"] = next_weak["images"]
         strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
-        # h(.) of every frame this step needs (raw frames: one view per term), in one frozen-encoder pass
-        n_u, n_l = weak["images"].shape[0], labeled["images"].shape[0]
-        h = self._h(
-            torch.cat([unlabeled["images"], unlabeled["next_images"], labeled["images"], labeled["next_images"]])
-        )
-        h_t, h_next, h_l, h_l_next = h.split([n_u, n_u, n_l, n_l])
+        n_l = labeled["images"].shape[0]
+        h_t, h_next, h_l, h_l_next = self._h_step(labeled, unlabeled)
         rel = self.reliability(weak, next_weak, unlabeled, with_grad_predictor=True, h=(h_t, h_next))
         w = (rel["mask"] * rel["r"]).detach()
 
@@ -531,6 +544,7 @@ class SemiVLA(Method):
             "vl_proj": self.vl_proj.state_dict(),
             "teacher": None if self.teacher is None else self.teacher.state_dict(),
             "h_model": None if self.h_model is None else self.h_model.state_dict(),
+            "h_cache": self.h_cache.state_dict(),
             "delta_mean": dict(self.delta_mean),
         }
 
@@ -542,4 +556,5 @@ class SemiVLA(Method):
             self.teacher.load_state_dict(state["teacher"])
             self.h_model.load_state_dict(state["h_model"])
         device = next(self.student.parameters()).device  # a checkpoint is read onto the CPU
+        self.h_cache.load_state_dict(state.get("h_cache", {}), device)  # a checkpoint from before the cache has none
         self.delta_mean = {k: v.to(device) for k, v in state["delta_mean"].items()}

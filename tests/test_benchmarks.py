@@ -12,9 +12,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 def test_bench_methods_times_a_step_and_a_whole_schedule():
     import bench_methods
 
-    for name in ("supervised", "semivla"):
-        assert bench_methods.step_time(name, "openvla", steps=2, size=32, repeats=1) > 0
-        assert bench_methods.cell_time(name, "openvla", steps=4, size=32, repeats=1) > 0
+    names = ["supervised", "semivla"]
+    step = bench_methods.step_times(names, "openvla", steps=2, size=32)
+    cell = bench_methods.cell_times(names, "openvla", steps=4, size=32, repeats=1)
+    assert set(step) == set(cell) == set(names) and all(v > 0 for v in (*step.values(), *cell.values()))
 
 
 def test_bench_backbones_measures_latency_and_overhead():

@@ -2,6 +2,7 @@
 
 import copy
 
+import numpy as np
 import pytest
 import torch
 from test_backbone import _batch
@@ -332,3 +333,33 @@ def test_bpa_leaves_the_teacher_alone_on_a_step_that_accepted_nothing():
         if out["stage"] == 3.0:
             assert out["bpa/skipped"] == 1.0 and out["bpa/rho_sem"] == out["bpa/rho_act"] == 0.0
             assert all(torch.equal(v, before[k]) for k, v in m.teacher.state_dict().items())
+
+
+def _with_rows(batch):
+    rows = np.arange(len(batch["images"]))
+    return {**batch, "frame": rows, "next_frame": np.roll(rows, 1)}  # the test batches' next frame is a roll
+
+
+def test_h_cache_gives_the_uncached_features_encodes_each_frame_once_and_resumes():
+    lab, unl = _with_rows(_batch()), _with_rows(_unl())
+    rows = lab["frame"]
+    cached, plain = _semivla(tau_r=0.0), _semivla(tau_r=0.0)
+    plain.load_state_dict(cached.state_dict())
+    encoded = []
+    original = cached._h
+    cached._h = lambda images: (encoded.append(len(images)), original(images))[1]
+    for step in range(6):
+        torch.manual_seed(step)
+        a = cached.train_step(lab, unl, step)
+        torch.manual_seed(step)
+        b = plain.train_step(_batch(), _unl(), step)  # no rows: h of every frame, every step
+        assert a.keys() == b.keys() and all(abs(a[k] - b[k]) < 1e-5 for k in a), step
+    assert encoded == [32]  # o_t and o_t+1 of both batches, once, when the teacher started
+    resumed = _semivla(tau_r=0.0)
+    resumed.load_state_dict(cached.state_dict())
+
+    def fail(images):
+        raise AssertionError("a resumed run re-encoded frames the checkpoint carried")
+
+    (h_resumed,) = resumed.h_cache.lookup([("u", rows, unl["images"])], fail)
+    assert torch.equal(h_resumed, cached._h_step(lab, unl)[0])

@@ -123,6 +123,9 @@ class FrameDataset:
             "next_state": torch.from_numpy(self.state[nxt]),
             "traj_index": self.traj_index[idx],
             "t": self.t[idx],
+            # dataset rows of o_t and o_t+1: a method with a frozen encoder caches features by them
+            "frame": idx,
+            "next_frame": nxt,
         }
         if self.window > 1:
             out["history"] = torch.from_numpy(self._history(idx))
