@@ -106,12 +106,13 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     assert all(row.split(",")[10] == "1" for row in rows)
 
 
-def test_killed_cell_resumes_to_the_same_metrics(home):
+@pytest.mark.parametrize("method", ["pseudoaction", "semivla"])  # semivla: its checkpoint carries the h(.) cache
+def test_killed_cell_resumes_to_the_same_metrics(home, method):
     args = [
         "run",
         *SMOKE,
         "--method",
-        "pseudoaction",
+        method,
         "--set",
         "train.steps=240",
         "--set",
