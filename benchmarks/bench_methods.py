@@ -86,8 +86,9 @@ FRAMES_PER_STEP = 4901 / 1500  # set from --frames-per-step
 
 
 def _rows(batches: list[dict], steps: int, seed: int = 0):
-    """Batch ``s`` of a run, with dataset rows: labelled rows from the first 10% of
-    ``FRAMES_PER_STEP * steps`` frames, unlabelled ones from the rest (numbered apart)."""
+    """Batch ``s`` of a run, with dataset rows: of ``FRAMES_PER_STEP * steps`` frames, 10% form
+    the labelled dataset and the rest the unlabelled one, each numbered from 0 (as the harness's
+    two datasets are; SemiVLA keeps a cache per dataset)."""
     rng = np.random.default_rng(seed)
     n = max(20, round(FRAMES_PER_STEP * steps))
     n_l = max(2, n // 10)
