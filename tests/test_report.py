@@ -92,6 +92,19 @@ def test_report_table_statistics_plots_and_appendix(empty_home, tmp_path):
     assert "control rate (Hz) | 50" in md and "torch 2.13.0" in md
 
 
+def test_components_ablation_shows_pseudo_action_quality_beside_success(empty_home, tmp_path):
+    from harness.results.report import write_report
+
+    cells = expand("ablation-components", Options(suites=("dmc-reacher",), seeds=1))
+    _fake_runs(tmp_path, cells, rate_of=lambda cell: 0.25 if cell.method == "supervised" else 0.5)
+    out = tmp_path / "report"
+    write_report("ablation-components", cells, "smoke", {}, out, empty_home)
+    md = (out / "report.md").read_text()
+    # The fake runs log error 1 - rate and acceptance rate / 2; none logs a selection score, so no rho column.
+    assert "| Method | Labels | dmc-reacher | Pseudo-action error | Accept. ratio |" in md
+    assert "| Naive pseudo-action | 10% | **50.0** [31.2, 65.6] | 0.500 | 25.0 |" in md
+
+
 def test_html_report_renders_table_and_plots_in_headless_chromium(empty_home, tmp_path):
     import imageio.v3 as iio
 
