@@ -260,11 +260,12 @@ def gap_table(table: Table, runs: list[CellRun]) -> dict[tuple[str, str], float]
 
 
 # Spearman(score, true pseudo-action error) of the method's per-frame score: negative is good.
+ACCEPT_COLUMN = ("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}")
 SELECTION_COLUMNS = [("Selection rho", "pseudo/selection_spearman", lambda v: f"{v:+.2f}")]
 
 PSEUDO_COLUMNS = [
     ("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
-    ("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"),
+    ACCEPT_COLUMN,
     *SELECTION_COLUMNS,
 ]
 
@@ -276,12 +277,12 @@ EXTRA_METRICS = {  # per preset kind: (header, metric, formatter)
         ("Weights", "model_mb", lambda v: f"{v:.2f} MB"),
         ("Peak RSS", "peak_rss_mb", lambda v: f"{v / 1024:.2f} GB"),
     ],
-    "reliability": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"), *SELECTION_COLUMNS],
+    "reliability": [ACCEPT_COLUMN, *SELECTION_COLUMNS],
     "teacher": PSEUDO_COLUMNS,
     # The components ablation adds a filter and a teacher update: how good and how well selected the
     # pseudo-actions are is what each row changes.
     "avg": PSEUDO_COLUMNS,
-    "suite": [("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}"), *SELECTION_COLUMNS],
+    "suite": [ACCEPT_COLUMN, *SELECTION_COLUMNS],
 }
 
 
