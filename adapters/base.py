@@ -126,7 +126,14 @@ class Backbone(nn.Module, ABC):
 
     @abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
-        """Named parameter groups: ``semantic`` (vision / vision-language) and ``action``."""
+        """Named parameter groups that partition the parameters: ``semantic`` (vision /
+        vision-language), ``action`` (the head: what a linear probe trains) and, where the backbone
+        has them, ``policy`` (the late policy layers between the two)."""
+
+    @property
+    def action_limit(self) -> float:
+        """The largest |normalised action| the head can output (1 for tanh and clamped heads)."""
+        return 1.0
 
     def num_trainable(self) -> int:
         return sum(p.numel() for p in self.parameters() if p.requires_grad)

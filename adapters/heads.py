@@ -120,7 +120,8 @@ class ChunkBackbone(Backbone):
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
         trunk = {id(p) for p in self.trunk.parameters()}
         return {
-            "semantic": list(self.trunk.parameters()),
+            "semantic": self.trunk.semantic_parameters(),
+            "policy": self.trunk.policy_parameters(),
             "action": [p for p in self.parameters() if id(p) not in trunk],
         }
 

@@ -131,7 +131,11 @@ class TokenBackbone(Backbone):
 
     def param_groups(self) -> dict[str, list[nn.Parameter]]:
         action = [*self.token_embed.parameters(), self.token_pos, *self.decoder.parameters(), *self.head.parameters()]
-        return {"semantic": list(self.trunk.parameters()), "action": action}
+        return {
+            "semantic": self.trunk.semantic_parameters(),
+            "policy": self.trunk.policy_parameters(),
+            "action": action,
+        }
 
 
 @dataclass
@@ -164,6 +168,10 @@ class OpenVLABackbone(TokenBackbone):
         """Suite-unit actions (..., A) -> bin ids (..., A)."""
         x = (self.normalizer.normalize(actions) + 1) / 2 * self.cfg.n_bins
         return x.long().clamp(0, self.cfg.n_bins - 1)
+
+    @property
+    def action_limit(self) -> float:
+        return 1.0 - 1.0 / self.cfg.n_bins  # the outermost bin centre
 
     def from_tokens(self, tokens: torch.Tensor) -> torch.Tensor:
         """Bin ids -> normalised bin centres in [-1, 1]."""

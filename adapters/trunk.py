@@ -205,8 +205,15 @@ class Trunk(nn.Module):
         """z_q (K, d) of instruction ids alone (the same embedding ``forward`` returns)."""
         return _mean_words(*self.language(instruction))
 
+    def policy_parameters(self) -> list[nn.Parameter]:
+        """The late policy layers: the last fusion layer and the output norm (SemiVLA's BPA puts
+        them in the action group)."""
+        return [*self.fusion.layers[-1].parameters(), *self.norm.parameters()]
+
     def semantic_parameters(self) -> list[nn.Parameter]:
-        return list(self.parameters())
+        """Vision, language, proprio and the earlier fusion layers: every parameter but the late ones."""
+        late = {id(p) for p in self.policy_parameters()}
+        return [p for p in self.parameters() if id(p) not in late]
 
 
 def _mean_words(embedded: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:

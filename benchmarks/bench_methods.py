@@ -44,6 +44,9 @@ def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
         "next_images": torch.roll(images, 1, 0),
         "state": state,
         "next_state": torch.roll(state, 1, 0),
+        "prev_images": torch.roll(images, -1, 0),
+        "prev_state": torch.roll(state, -1, 0),
+        "has_prev": torch.ones(n, dtype=torch.bool),
         "instruction": torch.randint(0, 8, (n,), generator=g),
     }
     if labeled:

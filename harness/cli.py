@@ -122,6 +122,7 @@ def _selection_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suites", help="comma-separated suites (default: the preset's)")
     p.add_argument("--backbones", help="comma-separated backbones to keep")
     p.add_argument("--methods", help="comma-separated methods to keep")
+    p.add_argument("--rows", help="comma-separated table rows to keep (by their label, e.g. 'State-Pseudo')")
     p.add_argument("--seeds", type=int, default=1, help="seeds per cell (0 .. N-1)")
     p.add_argument("--profile", default="default", help="smoke | default | paper")
 
@@ -130,7 +131,7 @@ def _selection(args):
     from harness.experiments.presets import Options, expand
 
     split = lambda v: tuple(x.strip() for x in v.split(",") if x.strip()) if v else ()  # noqa: E731
-    opts = Options(split(args.suites), split(args.backbones), split(args.methods), args.seeds)
+    opts = Options(split(args.suites), split(args.backbones), split(args.methods), args.seeds, split(args.rows))
     return expand(args.preset, opts)
 
 
@@ -373,6 +374,13 @@ def cmd_run(args) -> int:
         console.print(
             f"average length {m['avg_len']:.2f} [{m['avg_len_ci_low']:.2f}, {m['avg_len_ci_high']:.2f}]  "
             f"first k sub-tasks done: {chain}"
+        )
+    if "lam/codes_used" in m:
+        state = "COLLAPSED: one code after warm-up, the latent carries nothing" if result.collapsed else "in use"
+        console.print(
+            f"latent codebook {state} (codes used {m['lam/codes_used']:.0f}, perplexity {m['lam/perplexity']:.2f}; "
+            f"latent probe error {m.get('lam/latent_probe_error', float('nan')):.3f} against the state's "
+            f"{m.get('lam/state_probe_error', float('nan')):.3f})"
         )
     return 0
 

@@ -287,7 +287,14 @@ class RunConfig:
 # Settings added after cells were logged, with the value that does what the harness did before
 # they existed: at that value they stay out of the key, so finished cells (and carried stores)
 # still count. Another value is another cell.
-SINCE_ADDED = {"suite.visual_max_faces": 0, "suite.antialias": True}
+SINCE_ADDED = {
+    "suite.visual_max_faces": 0,
+    "suite.antialias": True,
+    "suite.shift": "cold",
+    # the latent action models' first objective and action decoder (issue 33)
+    "method.objective": "frame",
+    "method.decoder_inputs": "latent+state",
+}
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -343,9 +350,14 @@ def resolve(
 
     # A suite's own defaults for harness keys (its demonstrations, steps ...) sit under every profile:
     # the smoke and paper profiles still decide their sizes.
-    suite_defaults = dict(getattr(SUITES.get(names["suite"]).cls, "defaults", {}) or {})
+    suite_cls = SUITES.get(names["suite"]).cls
+    suite_defaults = dict(getattr(suite_cls, "defaults", {}) or {})
+    # ... and so do its target shift's (``suite.shift``, from a flag, --set or the suite's defaults).
+    shift = str(flags.get("suite.shift", overrides.get("suite.shift", suite_defaults.get("suite.shift", "cold"))))
+    shift_defaults = dict((getattr(suite_cls, "shift_defaults", {}) or {}).get(shift, {}))
     layers: list[tuple[str, dict[str, Any], bool]] = [
         (f"suite:{names['suite']}", suite_defaults, False),
+        (f"suite:{names['suite']}:{shift}", shift_defaults, False),
         (f"profile:{profile}", dict(PROFILE_OVERRIDES[profile]), False),
     ]
     for kind, cls in plugin_classes.items():
@@ -489,6 +501,10 @@ def validate(cfg: RunConfig) -> None:
             check()
     suite = SUITES.get(cfg.suite).cls(cfg.suite_cfg)  # plain data: no simulator is loaded
     suite.check_variant(e.variant)
+    shift = getattr(cfg.suite_cfg, "shift", "cold")
+    _require(
+        shift in suite.shifts, f"unknown suite.shift {shift!r} for suite {cfg.suite}; valid: {', '.join(suite.shifts)}"
+    )
     cell_tasks(cfg, suite)
     _require(
         cfg.pretrain.use or not METHODS.get(cfg.method).cls.needs_pretrained,

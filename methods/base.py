@@ -56,6 +56,16 @@ class PseudoLabels:
     score: torch.Tensor | None = None
 
 
+@dataclass
+class LatentCodes:
+    """A latent action method's latents for an unlabelled batch (for the harness's diagnostics: how
+    many codes are in use, and how much of the hidden action a small regressor reads off them)."""
+
+    latent: torch.Tensor  # (B, d) the latent each frame pair is given (quantised where there is a codebook)
+    index: torch.Tensor | None  # (B,) code indices; None for a continuous latent
+    codes: int = 0  # codebook size (0: continuous)
+
+
 def probe_batch(backbone: Backbone) -> dict:
     """A one-frame dummy batch of the backbone's observation spec (to read feature widths)."""
     spec = backbone.spec
@@ -117,6 +127,11 @@ class Method(ABC):
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         """The method's current pseudo-actions for an unlabelled batch (for the harness's
         diagnostics against the hidden actions); None when it has none yet."""
+        return None
+
+    def latent_codes(self, unlabeled: dict) -> LatentCodes | None:
+        """The latent actions of an unlabelled batch, for methods built on a latent action model
+        (None otherwise)."""
         return None
 
     # -- helpers shared by methods --------------------------------------------------------------

@@ -102,25 +102,58 @@ class VectorQuantizer(nn.Module):
         return len(dead)
 
 
+LAM_OBJECTIVES = ("change", "frame")
+DECODER_INPUTS = ("latent", "latent+state")
+
+
 class LatentActionModel(nn.Module):
-    """VQ inverse-dynamics encoder + forward decoder on low-resolution frames, plus latent -> action."""
+    """VQ inverse-dynamics encoder + forward decoder on low-resolution frames, plus latent -> action.
+
+    ``objective`` is what the forward decoder is scored on:
+
+    - ``"change"``: the squared error of the predicted frame change o_t+1 - o_t over the batch's mean
+      squared change, so predicting "nothing moves" scores 1 whatever the frame size. The code must
+      say how the scene moves to score better.
+    - ``"frame"``: the plain MSE of the predicted next frame (the first version): one step of a
+      16 px reacher changes a few pixels, so copying o_t already scored ~1e-4 and the codebook
+      collapsed to one code in every run (issue 33).
+
+    ``decoder_inputs`` is what the action decoder reads: ``"latent"`` (the latent action alone, so a
+    pseudo-action can only be as good as the latent), or ``"latent+state"`` (also the proprio
+    state: with a collapsed code it is a state regressor, the row ``state-pseudo`` measures).
+    """
 
     def __init__(
-        self, cameras: int, state_dim: int, action_dim: int, codes: int = 16, dim: int = 16, size: int = 16
+        self,
+        cameras: int,
+        state_dim: int,
+        action_dim: int,
+        codes: int = 16,
+        dim: int = 16,
+        size: int = 16,
+        objective: str = "change",
+        decoder_inputs: str = "latent",
     ) -> None:
         super().__init__()
-        self.size, self.cameras = size, cameras
+        if objective not in LAM_OBJECTIVES:
+            raise ValueError(f"unknown LAM objective {objective!r}; valid: {', '.join(LAM_OBJECTIVES)}")
+        if decoder_inputs not in DECODER_INPUTS:
+            raise ValueError(f"unknown decoder inputs {decoder_inputs!r}; valid: {', '.join(DECODER_INPUTS)}")
+        self.size, self.cameras, self.objective = size, cameras, objective
+        self.with_state = decoder_inputs == "latent+state"
         self.encoder = PairEncoder(3 * cameras, dim, size)
         self.vq = VectorQuantizer(codes, dim)
         c = 3 * cameras
-        self.decoder = nn.Sequential(  # (o_t, code) -> o_{t+1} as a residual image
+        self.decoder = nn.Sequential(  # (o_t, code) -> o_{t+1} - o_t
             nn.Conv2d(c + dim, 64, 3, padding=1),
             nn.GELU(),
             nn.Conv2d(64, 64, 3, padding=1),
             nn.GELU(),
             nn.Conv2d(64, c, 3, padding=1),
         )
-        self.to_action = nn.Sequential(nn.Linear(dim + state_dim, 128), nn.GELU(), nn.Linear(128, action_dim))
+        self.to_action = nn.Sequential(
+            nn.Linear(dim + (state_dim if self.with_state else 0), 128), nn.GELU(), nn.Linear(128, action_dim)
+        )
 
     def encode(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Pre-quantisation latent, quantised latent, code index, VQ loss."""
@@ -131,9 +164,12 @@ class LatentActionModel(nn.Module):
     def reconstruction_loss(self, batch: dict, q: torch.Tensor) -> torch.Tensor:
         now, nxt = _frames(batch["images"], self.size), _frames(batch["next_images"], self.size)
         cond = q[:, :, None, None].expand(-1, -1, self.size, self.size)
-        pred = now + self.decoder(torch.cat([now, cond], 1))
-        return F.mse_loss(pred, nxt)
+        change = self.decoder(torch.cat([now, cond], 1))
+        if self.objective == "frame":
+            return F.mse_loss(now + change, nxt)
+        target = nxt - now
+        return (change - target).pow(2).mean() / target.pow(2).mean().clamp(min=1e-8)
 
     def decode_action(self, q: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """Normalised action (B, A) from a latent action and the proprio state."""
-        return torch.tanh(self.to_action(torch.cat([q, state], -1)))
+        """Normalised action (B, A) from a latent action (and the proprio state, when configured)."""
+        return torch.tanh(self.to_action(torch.cat([q, state], -1) if self.with_state else q))

@@ -1,4 +1,13 @@
-"""Inverse-dynamics pseudo-labelling (the VPT recipe), a strong baseline the paper omits."""
+"""Pseudo-labelling with a labeller fitted on the labelled frames alone:
+
+- :class:`IDMPseudo`: an inverse-dynamics model on (o_t, o_t+1) (the VPT recipe), a strong
+  baseline the paper omits;
+- :class:`StatePseudo`: an MLP on the proprio state (s_t, or s_t and s_t+1), no images at all. It is
+  the reference row every study carries: on a torque- or delta-driven robot whose proprio state
+  holds joint velocities, the state predicts much of a smooth expert's action, so a method that
+  pseudo-labels with anything that sees the state (a latent action decoder fed s_t, an IDM fed
+  s_t, s_t+1) can win by being this regressor in disguise. This row measures what that buys.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +16,59 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from harness.api.errors import UsageError
 from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels
 from methods.dynamics import IDM_INPUTS, InverseDynamics
 from methods.ssl import pseudo_batch
+
+
+class _LabellerPseudo(Method):
+    """Shared: a labeller trained on labelled frames throughout (its own optimiser) labels the
+    unlabelled batch once the warm-up ends; the student trains on L_sup + lambda_u L_pseudo."""
+
+    uses_unlabeled = True
+    state_key = "labeller"  # the checkpoint key of the labeller and of its optimiser (+ "_opt")
+
+    def __init__(self, student, cfg, optim, labeller: nn.Module, lr: float) -> None:
+        super().__init__(student, cfg, optim)
+        self.labeller = labeller
+        self.labeller_opt = torch.optim.AdamW(labeller.parameters(), lr=lr, weight_decay=1e-4)
+        self.warmup_steps = int(round(cfg.warmup_fraction * optim.total_steps))
+
+    def _label(self, unlabeled: dict) -> torch.Tensor:
+        self.labeller.eval()
+        with torch.no_grad():
+            actions = self.student.normalizer.unnormalize(self.labeller(unlabeled))
+        self.labeller.train()
+        return actions.unsqueeze(1)
+
+    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
+        target = self.student.normalizer.normalize(labeled["actions"][:, 0])
+        labeller_loss = F.l1_loss(self.labeller(labeled), target)
+        self.labeller_opt.zero_grad(set_to_none=True)
+        labeller_loss.backward()
+        self.labeller_opt.step()
+
+        pseudo = None
+        if unlabeled is not None and step >= self.warmup_steps:
+            pseudo = pseudo_batch(unlabeled, self._label(unlabeled), self.student.action_horizon)
+        out = {f"loss_{self.state_key}": float(labeller_loss.detach())}
+        return self.supervised_plus_pseudo(labeled, pseudo, self.cfg.lambda_u, out)
+
+    def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
+        actions = self._label(unlabeled)[:, 0]
+        return PseudoLabels(actions, torch.ones(actions.shape[0], dtype=torch.bool))
+
+    def extra_state(self) -> dict[str, Any]:
+        k = self.state_key
+        return {k: self.labeller.state_dict(), f"{k}_opt": self.labeller_opt.state_dict()}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self.labeller.load_state_dict(state[self.state_key])
+        self.labeller_opt.load_state_dict(state[f"{self.state_key}_opt"])
 
 
 @dataclass
@@ -31,7 +87,7 @@ class IDMPseudoConfig:
 
 
 @METHODS.register("idm-pseudo")
-class IDMPseudo(Method):
+class IDMPseudo(_LabellerPseudo):
     """IDM-Pseudo: an inverse-dynamics model on labelled (o_t, o_t+1, a_t) labels the unlabelled trajectories.
 
     Unlike a policy, the IDM sees the next observation, so the action is far easier to infer
@@ -39,43 +95,58 @@ class IDMPseudo(Method):
     """
 
     Config = IDMPseudoConfig
-    uses_unlabeled = True
+    state_key = "idm"
 
     def __init__(self, student, cfg: IDMPseudoConfig, optim) -> None:
-        super().__init__(student, cfg, optim)
         spec = student.spec
-        self.idm = InverseDynamics(
+        idm = InverseDynamics(
             len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim, cfg.idm_image_size, inputs=cfg.inputs
         )
-        self.idm_opt = torch.optim.AdamW(self.idm.parameters(), lr=cfg.idm_lr, weight_decay=1e-4)
-        self.warmup_steps = int(round(cfg.warmup_fraction * optim.total_steps))
+        super().__init__(student, cfg, optim, idm, cfg.idm_lr)
 
-    def _label(self, unlabeled: dict) -> torch.Tensor:
-        self.idm.eval()
-        with torch.no_grad():
-            actions = self.student.normalizer.unnormalize(self.idm(unlabeled))
-        self.idm.train()
-        return actions.unsqueeze(1)
 
-    def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
-        target = self.student.normalizer.normalize(labeled["actions"][:, 0])
-        idm_loss = F.l1_loss(self.idm(labeled), target)
-        self.idm_opt.zero_grad(set_to_none=True)
-        idm_loss.backward()
-        self.idm_opt.step()
+STATE_INPUTS = ("state", "state+next")
 
-        pseudo = None
-        if unlabeled is not None and step >= self.warmup_steps:
-            pseudo = pseudo_batch(unlabeled, self._label(unlabeled), self.student.action_horizon)
-        return self.supervised_plus_pseudo(labeled, pseudo, self.cfg.lambda_u, {"loss_idm": float(idm_loss.detach())})
 
-    def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
-        actions = self._label(unlabeled)[:, 0]
-        return PseudoLabels(actions, torch.ones(actions.shape[0], dtype=torch.bool))
+@dataclass
+class StatePseudoConfig:
+    """What the regressor sees, its width and learning rate, warm-up and the pseudo-label weight."""
 
-    def extra_state(self) -> dict[str, Any]:
-        return {"idm": self.idm.state_dict(), "idm_opt": self.idm_opt.state_dict()}
+    inputs: str = "state"  # "state" (s_t) or "state+next" (s_t, s_t+1: inverse dynamics on proprio)
+    hidden: int = 128
+    regressor_lr: float = 1e-3
+    warmup_fraction: float = 0.3  # the regressor and the policy learn from labels only first
+    lambda_u: float = 1.0
 
-    def load_extra_state(self, state: dict[str, Any]) -> None:
-        self.idm.load_state_dict(state["idm"])
-        self.idm_opt.load_state_dict(state["idm_opt"])
+    def validate(self) -> None:
+        if self.inputs not in STATE_INPUTS:
+            raise UsageError(f"unknown method.inputs {self.inputs!r}; valid: {', '.join(STATE_INPUTS)}")
+
+
+class StateRegressor(nn.Module):
+    """Normalised a_t (tanh, like the other labellers) from s_t, or from (s_t, s_t+1); no images."""
+
+    def __init__(self, state_dim: int, action_dim: int, hidden: int, with_next: bool) -> None:
+        super().__init__()
+        self.with_next = with_next
+        d = 2 * state_dim if with_next else state_dim
+        self.net = nn.Sequential(
+            nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, action_dim)
+        )
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        x = torch.cat([batch["state"], batch["next_state"]], -1) if self.with_next else batch["state"]
+        return torch.tanh(self.net(x.float()))
+
+
+@METHODS.register("state-pseudo")
+class StatePseudo(_LabellerPseudo):
+    """State-Pseudo: an MLP on the proprio state, fitted on labelled frames, labels the unlabelled ones (the reference row)."""
+
+    Config = StatePseudoConfig
+    state_key = "regressor"
+
+    def __init__(self, student, cfg: StatePseudoConfig, optim) -> None:
+        spec = student.spec
+        regressor = StateRegressor(spec.obs.state_dim, spec.action.dim, cfg.hidden, cfg.inputs == "state+next")
+        super().__init__(student, cfg, optim, regressor, cfg.regressor_lr)

@@ -9,21 +9,33 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from harness.api.errors import UsageError
 from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels, probe_batch
-from methods.dynamics import LatentActionModel
+from methods.base import LatentCodes, Method, PseudoLabels, probe_batch
+from methods.dynamics import DECODER_INPUTS, LAM_OBJECTIVES, LatentActionModel
 from methods.ssl import pseudo_batch, sigmoid_rampup
 
 
 @dataclass
 class LatentConfig:
-    """The latent action model: codebook, latent width, frame size, learning rate, code restarts."""
+    """The latent action model: codebook, latent width, frame size, objective, what the action
+    decoder reads, learning rate, code restarts."""
 
     codes: int = 16
     code_dim: int = 16
-    recon_size: int = 16
+    recon_size: int = 32
+    objective: str = "change"  # forward decoder scored on the frame change ("frame": the collapsing first version)
+    decoder_inputs: str = "latent"  # the action decoder reads the latent alone, or "latent+state"
     lam_lr: float = 1e-3
     restart_every: int = 50  # steps between restarts of unused codes
+
+    def validate(self) -> None:
+        if self.objective not in LAM_OBJECTIVES:
+            raise UsageError(f"unknown method.objective {self.objective!r}; valid: {', '.join(LAM_OBJECTIVES)}")
+        if self.decoder_inputs not in DECODER_INPUTS:
+            raise UsageError(
+                f"unknown method.decoder_inputs {self.decoder_inputs!r}; valid: {', '.join(DECODER_INPUTS)}"
+            )
 
 
 def _pairs(*batches: dict | None) -> dict:
@@ -40,7 +52,14 @@ class _LatentActions(Method):
     def __init__(self, student, cfg: LatentConfig, optim) -> None:
         spec = student.spec
         self.lam = LatentActionModel(
-            len(spec.obs.cameras), spec.obs.state_dim, spec.action.dim, cfg.codes, cfg.code_dim, cfg.recon_size
+            len(spec.obs.cameras),
+            spec.obs.state_dim,
+            spec.action.dim,
+            cfg.codes,
+            cfg.code_dim,
+            cfg.recon_size,
+            cfg.objective,
+            cfg.decoder_inputs,
         )
         super().__init__(student, cfg, optim)
         self.lam_opt = torch.optim.AdamW(self.lam.parameters(), lr=cfg.lam_lr, weight_decay=1e-4)
@@ -65,20 +84,25 @@ class _LatentActions(Method):
         counts = torch.bincount(idx, minlength=self.cfg.codes).float()
         p = counts / counts.sum()
         perplexity = float(torch.exp(-(p[p > 0] * p[p > 0].log()).sum()))
+        # On the training batch; the harness's diagnostics log lam/codes_used and lam/perplexity on a
+        # fixed set of unlabelled frames at every checkpoint.
         return {
             "lam/recon": float(recon.detach()),
             "lam/vq": float(vq_loss.detach()),
             "lam/action_l1": float(act_loss.detach()),
-            "lam/perplexity": perplexity,
-            "lam/codes_used": float((counts > 0).sum()),
+            "lam/batch_perplexity": perplexity,
+            "lam/batch_codes_used": float((counts > 0).sum()),
             "lam/restarted": float(restarted),
         }
 
     def latent(self, batch: dict) -> torch.Tensor:
+        return self.latent_codes(batch).latent
+
+    def latent_codes(self, unlabeled: dict) -> LatentCodes:
         self.lam.eval()
         with torch.no_grad():
-            _, q, _, _ = self.lam.encode(batch)
-        return q
+            _, q, idx, _ = self.lam.encode(unlabeled)
+        return LatentCodes(q, idx, self.cfg.codes)
 
     def decoded_actions(self, batch: dict) -> torch.Tensor:
         with torch.no_grad():

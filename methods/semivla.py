@@ -3,28 +3,32 @@ a vision-language-action reliability controller and the Bottleneck-Projected Ali
 
 Choices the paper leaves open, and why:
 
-- The temporal neighbour for r_act is o_{t+1} (the batch already carries it), not o_{t-1}:
-  smoothness is symmetric in time. Actions are compared in the head's normalised [-1, 1] units so
-  ``tau_a`` and ``delta_a`` mean the same on every suite. A chunk predicted at t+1 is compared with
-  the one predicted at t shifted by one step (both predict steps t+1 .. t+H-1), and the L1 distance
-  is averaged over those steps, so ``tau_a`` is per step whatever the chunk length H.
-- The action bound is relative to the action range and inclusive: r_act = 0 only for an action
-  outside ``delta_a`` times the range (normalised |a| > delta_a). A saturated action (a clamped
-  head's ±1, a gripper's open/close) lies on the range, not outside it; a strict ``< 1`` rejected
-  93% of a reacher expert's own actions.
+- r_act compares the pseudo-action at t with the one at t-1, as the paper writes it (the batch
+  carries o_t-1; at a trajectory's first frame there is no neighbour and the smoothness term is 1).
+  Actions are compared in the head's normalised [-1, 1] units so ``tau_a`` and ``delta_a`` mean the
+  same on every suite. A chunk predicted at t-1 is compared with the one predicted at t shifted by
+  one step (both predict steps t .. t+H-2), and the L1 distance is averaged over those steps, so
+  ``tau_a`` is per step whatever the chunk length H.
+- The action bound is the paper's strict ``||a||_inf < delta_a``, with ``delta_a`` relative to the
+  largest action the head can output (``Backbone.action_limit``: 1 - 1/256 for the 256-bin token
+  head, 1 for tanh and clamped heads). Normalised actions are q01/q99-scaled, so the head's limit
+  is an action beyond the 1st-99th percentile of the actions the head was fitted on: at the
+  default ``delta_a = 1`` r_act rejects a pseudo-action that sits on that limit in any dimension.
+  A bound on the raw [-1, 1] range (the first version) could never reject on the token head,
+  whose bin centres stop at 0.996.
 - Token heads (``Prediction.entropy`` present) multiply r_act by (1 - normalised entropy): the
   paper's "entropy of the action-token distribution plus neighbour consistency".
 - h(.) is a frozen snapshot of the student's pre-fusion visual encoder taken when warm-up ends
   (trained on target images, never updated again), mean-pooled over tokens, always of the raw
-  frames (o_t and o_{t+1} in the same view). F_psi predicts the next (h, proprio state) from the
-  current one, the action and z_q: with the frames alone the next image features barely depend on
-  one step's action (their error was the same with the true, a shuffled or a zero action), while
-  the proprio state's change is what the action causes. Its error is the squared error per
-  dimension over the batch's mean squared change of that dimension, averaged within h and within
-  the state and then over the two, so r_temp = exp(-err / tau_temp) is scale free.
-  ``transition_inputs="frames"`` keeps the image features only. F_psi also trains on labelled
-  frames with their true actions; ``reliability/action_sensitivity`` logs its labelled error with
-  shuffled actions over that with the true ones (1: F_psi ignores the action).
+  frames (o_t and o_{t+1} in the same view). F_psi predicts h(o_t+1) from h(o_t), the action and
+  z_q, as the paper writes it (``transition_inputs="frames"``, the default). With
+  ``"frames+state"`` it also predicts the next proprio state from the current one: one step's
+  action barely moves the image features of a 64 px frame, while the proprio state's change is what
+  the action causes (``reliability/action_sensitivity`` logs F_psi's labelled error with shuffled
+  actions over that with the true ones; 1: F_psi ignores the action). Its error is the squared
+  error per dimension over the batch's mean squared change of that dimension, averaged within h
+  (and within the state) and then over the groups, so r_temp = exp(-err / tau_temp) is scale free.
+  F_psi also trains on labelled frames with their true actions.
 - r_vl contrasts a frame with every instruction of the suite: the paper's sigma(sim / tau_vl), with
   sim the margin cos(g(h(o)), z_q) - mean_{k != q} cos(g(h(o)), z_q^k), g a linear map of the
   language-free h(o) into the instruction space. Computed on fused features the instruction leaks
@@ -37,6 +41,14 @@ Choices the paper leaves open, and why:
 - L_align: (1 - r_vl) trains g and the student's instruction embeddings (h is frozen); r_temp's
   term trains F_psi; r_act is a function of the teacher's output, so its term is a logged constant
   with no gradient (there is nothing differentiable to move).
+- tau_r: ``accept_target`` (default the paper's 36.8%, its full controller's acceptance) sets the
+  mask's threshold per batch at the (1 - target) quantile of r, so that share of the frames is
+  accepted, those the controller trusts most; ``accept_target=none`` uses the fixed ``tau_r``.
+  Either way ``pseudo/train_accept_ratio`` and the diagnostics' ``pseudo/accept_ratio`` report
+  what was accepted.
+- The BPA groups follow the paper: G_sem is the vision and vision-language part of the trunk,
+  G_act the action head with the late policy layers (the trunk's last fusion layer and its output
+  norm: ``Backbone.param_groups()["policy"]``).
 - BPA gates: per view, over the accepted frames (weak: the teacher's tokens, which the
   pseudo-labelling pass already made; strong: the student's, from the distillation pass), the channel energy profile A = diag(Cov(tokens)) / max diag; the channel
   gate is 1 - |A_w - A_s| (channels whose energy survives the perturbation), r_ib =
@@ -70,10 +82,10 @@ from harness.api.registry import METHODS
 from methods.base import Method, PseudoLabels, probe_batch
 from methods.frame_cache import FrameCache
 from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
-from methods.views import ViewConfig, cat_batches, next_frame, strong_view, take, weak_view, with_images
+from methods.views import ViewConfig, cat_batches, prev_frame, strong_view, take, weak_view, with_images
 
 RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")
-TRANSITION_INPUTS = ("frames+state", "frames")
+TRANSITION_INPUTS = ("frames", "frames+state")
 TEACHER_UPDATES = ("frozen", "ema", "reliability-ema", "bpa")
 
 
@@ -92,12 +104,13 @@ class SemiVLAConfig(ViewConfig):
     lambda_a: float = 1.0
     lambda_t: float = 1.0
     rampup_fraction: float = 0.2  # R_u ramps over this share of the steps after warm-up
-    tau_r: float = 0.1
+    tau_r: float = 0.1  # the fixed threshold, used when accept_target is None
+    accept_target: float | None = 0.368  # accept this share of each batch (the paper's 36.8%); None: tau_r
     tau_vl: float = 0.2
     tau_a: float = 0.5
     delta_a: float = 1.0
     tau_temp: float = 1.0
-    transition_inputs: str = "frames+state"  # what F_psi predicts: next image features and proprio, or frames only
+    transition_inputs: str = "frames"  # what F_psi predicts: next image features (the paper), or also proprio
     ema_decay: float = 0.99  # for ema and reliability-ema
     rho_max: float = 0.05
     rho_rampup_fraction: float = 0.1
@@ -122,7 +135,9 @@ class SemiVLAConfig(ViewConfig):
                 f"method.transition_inputs {self.transition_inputs!r} is unknown; valid: {', '.join(TRANSITION_INPUTS)}"
             )
         if self.delta_a <= 0:
-            raise UsageError(f"method.delta_a {self.delta_a:g} must be > 0 (1: the action range)")
+            raise UsageError(f"method.delta_a {self.delta_a:g} must be > 0 (1: the head's largest action)")
+        if self.accept_target is not None and not 0.0 < self.accept_target <= 1.0:
+            raise UsageError(f"method.accept_target {self.accept_target:g} must be in (0, 1], or none for tau_r")
         if self.teacher_update not in TEACHER_UPDATES:
             raise UsageError(
                 f"method.teacher_update {self.teacher_update!r} is unknown; valid: {', '.join(TEACHER_UPDATES)}"
@@ -160,24 +175,42 @@ def r_vl(g: torch.Tensor, z_all: torch.Tensor, own: torch.Tensor, tau: float) ->
 
 
 def r_act(
-    a_t: torch.Tensor, a_next: torch.Tensor, tau: float, delta: float, entropy: torch.Tensor | None = None
+    a_t: torch.Tensor,
+    a_prev: torch.Tensor,
+    tau: float,
+    bound: float,
+    entropy: torch.Tensor | None = None,
+    has_prev: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """exp(-d / tau) * 1[||a_t||_inf <= delta] (* (1 - entropy) for token heads), on normalised
-    (B, H, A) chunks predicted at t and t+1: d is the per-step L1 distance averaged over the H-1
-    steps both chunks predict (the first step when H = 1); the bound is inclusive (a saturated
-    action lies on the range)."""
+    """exp(-d / tau) * 1[||a_t||_inf < bound] (* (1 - entropy) for token heads), on normalised
+    (B, H, A) chunks predicted at t and t-1: d is the per-step L1 distance between the chunk at t
+    and the chunk at t-1 shifted by one step, averaged over the H-1 steps both predict (the first
+    step when H = 1). ``bound`` is ``delta_a`` times the head's largest action. A frame without a
+    t-1 (``has_prev`` False: a trajectory's first) has no neighbour to be jerky against: d = 0."""
     if a_t.dim() == 2:
-        a_t, a_next = a_t.unsqueeze(1), a_next.unsqueeze(1)
+        a_t, a_prev = a_t.unsqueeze(1), a_prev.unsqueeze(1)
     if a_t.shape[1] > 1:
-        d = (a_t[:, 1:] - a_next[:, :-1]).abs().sum(-1).mean(-1)
+        d = (a_prev[:, 1:] - a_t[:, :-1]).abs().sum(-1).mean(-1)
     else:
-        d = (a_t[:, 0] - a_next[:, 0]).abs().sum(-1)
+        d = (a_t[:, 0] - a_prev[:, 0]).abs().sum(-1)
+    if has_prev is not None:
+        d = d * has_prev.to(d.dtype)
     smooth = torch.exp(-d / tau)
-    bounded = (a_t.abs().flatten(1).amax(-1) <= delta * (1 + 1e-6)).float()
+    bounded = (a_t.abs().flatten(1).amax(-1) < bound).float()
     out = smooth * bounded
     if entropy is not None:
         out = out * (1 - entropy.clamp(0, 1))
     return out
+
+
+def accept_mask(r: torch.Tensor, tau_r: float, accept_target: float | None) -> torch.Tensor:
+    """M = 1[r >= threshold]: the fixed ``tau_r``, or with ``accept_target`` the batch's (1 - target)
+    quantile of r, so about that share of the frames (those with the highest r) is accepted."""
+    if accept_target is None:
+        return (r >= tau_r).float()
+    k = max(1, int(round(accept_target * r.shape[0])))
+    threshold = torch.topk(r.detach(), k).values[-1]
+    return (r >= threshold).float()
 
 
 def transition_error(
@@ -317,9 +350,10 @@ class SemiVLA(Method):
         self.delta_mean: dict[str, torch.Tensor] = {}
         groups = student.param_groups()
         by_id = {id(p): name for name, p in student.named_parameters()}
+        # G_sem: vision and vision-language; G_act: the action head and the late policy layers.
         self.groups = {
             "sem": [by_id[id(p)] for p in groups["semantic"] if p.requires_grad],
-            "act": [by_id[id(p)] for p in groups["action"] if p.requires_grad],
+            "act": [by_id[id(p)] for p in [*groups.get("policy", []), *groups["action"]] if p.requires_grad],
         }
 
     def trainable_parameters(self) -> list[nn.Parameter]:
@@ -362,7 +396,7 @@ class SemiVLA(Method):
     def reliability(
         self,
         weak: dict,
-        next_weak: dict | None,
+        prev_weak: dict | None,
         raw: dict,
         with_grad_predictor: bool = False,
         h: tuple[torch.Tensor, torch.Tensor] | None = None,
@@ -370,13 +404,13 @@ class SemiVLA(Method):
         """The teacher's pseudo-actions on the weak view and every reliability term; h(o_t) and
         h(o_t+1) (``h`` when the caller has them already) are of the ``raw`` frames."""
         b = weak["state"].shape[0]
-        # o_t and o_t+1 in two calls of the same shape: a sampling head draws the same seeded noise
+        # o_t and o_t-1 in two calls of the same shape: a sampling head draws the same seeded noise
         # for both, so r_act's neighbour comparison sees the policy's change, not two noise draws.
         confidence = "confidence" in self.terms
         pred = self.teacher.predict(weak, with_features=True, with_confidence=confidence)
         a_t = self._normalized(pred)
-        a_next = (
-            a_t if next_weak is None else self._normalized(self.teacher.predict(next_weak, with_confidence=confidence))
+        a_prev = (
+            a_t if prev_weak is None else self._normalized(self.teacher.predict(prev_weak, with_confidence=confidence))
         )
         feats = pred.features
         h_t, h_next = h if h is not None else (self._h(raw["images"]), self._h(raw["next_images"]))
@@ -384,7 +418,8 @@ class SemiVLA(Method):
         with torch.no_grad():
             terms["vl"] = self._r_vl(self.teacher, h_t, raw["instruction"])
         entropy = pred.entropy
-        terms["act"] = r_act(a_t, a_next, self.cfg.tau_a, self.cfg.delta_a, entropy)
+        bound = self.cfg.delta_a * self.teacher.action_limit
+        terms["act"] = r_act(a_t, a_prev, self.cfg.tau_a, bound, entropy, raw.get("has_prev"))
         if confidence:  # only where it is a term: otherwise the K-sample spread was not computed
             terms["confidence"] = pred.confidence if pred.confidence is not None else torch.ones(b, device=a_t.device)
         x_t, x_next = self._x(h_t, raw["state"]), self._x(h_next, raw["next_state"])
@@ -395,7 +430,7 @@ class SemiVLA(Method):
         r = torch.ones(b, device=a_t.device)
         for t in self.terms:
             r = r * terms[t]
-        mask = (r >= self.cfg.tau_r).float()
+        mask = accept_mask(r, self.cfg.tau_r, self.cfg.accept_target)
         return {
             "actions": pred.actions,
             "terms": terms,
@@ -419,12 +454,11 @@ class SemiVLA(Method):
         out: dict[str, float] = {"stage": 3.0 if stage3 else 2.0}
         g = self.generator
         weak = with_images(unlabeled, weak_view(unlabeled["images"], self.cfg, g))
-        next_weak = next_frame(unlabeled, weak_view(unlabeled["next_images"], self.cfg, g))
-        next_weak["next_images"] = next_weak["images"]
+        prev_weak = prev_frame(unlabeled, weak_view(unlabeled["prev_images"], self.cfg, g))
         strong = with_images(unlabeled, strong_view(unlabeled["images"], self.cfg, g, unlabeled["next_images"]))
         n_l = labeled["images"].shape[0]
         h_t, h_next, h_l, h_l_next = self._h_step(labeled, unlabeled)
-        rel = self.reliability(weak, next_weak, unlabeled, with_grad_predictor=True, h=(h_t, h_next))
+        rel = self.reliability(weak, prev_weak, unlabeled, with_grad_predictor=True, h=(h_t, h_next))
         w = (rel["mask"] * rel["r"]).detach()
 
         # One student pass over the labelled frames and the accepted frames of the strong view with
@@ -533,8 +567,7 @@ class SemiVLA(Method):
     def pseudo_actions(self, unlabeled: dict) -> PseudoLabels | None:
         if self.teacher is None:
             return None
-        nxt = next_frame(unlabeled)
-        rel = self.reliability(unlabeled, nxt, unlabeled)
+        rel = self.reliability(unlabeled, prev_frame(unlabeled), unlabeled)
         return PseudoLabels(rel["actions"][:, 0], rel["mask"].bool(), rel["r"])
 
     # -- checkpointing ------------------------------------------------------------------------------

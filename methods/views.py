@@ -115,14 +115,16 @@ def with_images(batch: dict, images: torch.Tensor) -> dict:
 OBS_KEYS = ("images", "state", "instruction", "history")  # what a backbone reads of a batch
 
 
-def next_frame(batch: dict, images: torch.Tensor | None = None) -> dict:
-    """The observation one step later: ``next_images`` (or the given view of them), ``next_state``,
-    and the observation window shifted by one frame."""
+def prev_frame(batch: dict, images: torch.Tensor | None = None) -> dict:
+    """The observation one step earlier: ``prev_images`` (or the given view of them), ``prev_state``,
+    and the observation window shifted back by one frame (its oldest frame repeated: the frame
+    before it is not in the batch). At a trajectory's first frame it is that frame itself
+    (``has_prev`` False)."""
     out = dict(batch)
-    out["images"] = batch["next_images"] if images is None else images
-    out["state"] = batch["next_state"]
+    out["images"] = batch["prev_images"] if images is None else images
+    out["state"] = batch["prev_state"]
     if "history" in batch:
-        out["history"] = torch.cat([batch["history"][:, 1:], batch["images"].unsqueeze(1)], 1)
+        out["history"] = torch.cat([batch["history"][:, :1], batch["history"][:, :-1]], 1)
     return out
 
 

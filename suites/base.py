@@ -119,6 +119,12 @@ class Suite(ABC):
     default_cameras: tuple[str, ...] = ()  # cameras unless suite.cameras says otherwise
     # Robustness perturbations the suite's envs apply to themselves (see suites.variants.PERTURBATIONS).
     perturbations: tuple[str, ...] = ()
+    # Target shifts (``suite.shift``) the suite defines: how far its targets lie from what the
+    # pretrained policy knows. ``cold``: a new robot or new objects, zero-shot near 0; ``warm``: a
+    # shift a pretrained policy partly survives (the paper's regime). ``shift_defaults`` holds each
+    # shift's own harness config values (its pretraining, say), layered over ``defaults``.
+    shifts: tuple[str, ...] = ("cold",)
+    shift_defaults: dict[str, dict[str, Any]] = {}
 
     def config_key(self, tasks: list[Task]) -> dict[str, Any]:
         """The suite's config as it bears on ``tasks`` (a cache key part): fields that change
@@ -127,6 +133,8 @@ class Suite(ABC):
         from dataclasses import asdict
 
         cfg = asdict(self.cfg)
+        if cfg.get("shift") == "cold":  # the target before shifts existed: demo and pretraining caches keep their keys
+            del cfg["shift"]
         sources = {t.id for t in self.source_tasks()}
         if all(t.id in sources for t in tasks):
             cfg = {k: v for k, v in cfg.items() if k not in self.target_only_fields}
@@ -181,8 +189,9 @@ class Suite(ABC):
         return tasks[len(tasks) - max(1, len(tasks) // 4) :]
 
     def all_instructions(self) -> tuple[str, ...]:
-        """Every instruction a policy of this suite may see: targets first, then sources."""
-        return tuple(t.instruction for t in [*self.tasks(), *self.source_tasks()])
+        """Every instruction a policy of this suite may see, once: targets first, then sources (a
+        source task may share its target's instruction, in another scene)."""
+        return tuple(dict.fromkeys(t.instruction for t in [*self.tasks(), *self.source_tasks()]))
 
     @abstractmethod
     def action_spec(self) -> ActionSpec:

@@ -42,8 +42,12 @@ class DMCConfig(SuiteConfig):
     """Settings of the dm-control suites."""
 
     fast_render: bool = True  # offscreen buffer sized to the image and small shadow map
-    # The robot the target tasks run on: "rewired" (its actuators read the action dimensions in
-    # another order and sign: see the suite's ``rewiring``) or "source" (the pretraining robot).
+    # How far the targets lie from pretraining: "cold" (the target tasks on the robot
+    # ``embodiment`` names) or "warm" (the target tasks on the pretraining robot, from a stronger
+    # pretraining: see ``_DMCSuite.shift_defaults``).
+    shift: str = "cold"
+    # The robot the cold target tasks run on: "rewired" (its actuators read the action dimensions
+    # in another order and sign: see the suite's ``rewiring``) or "source" (the pretraining robot).
     embodiment: str = "rewired"
 
     def validate(self) -> None:
@@ -160,19 +164,23 @@ class _DMCSuite(Suite):
 
     # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
     rewiring: ActionMap | None = None
-    target_only_fields = ("embodiment",)
+    target_only_fields = ("embodiment", "shift")
+    shifts = ("cold", "warm")
 
     def action_map(self, task: Task) -> ActionMap:
-        """The actuator interface ``task`` runs on: source tasks always on the pretraining robot."""
+        """The actuator interface ``task`` runs on: source tasks always on the pretraining robot,
+        warm targets too."""
         dim = self.action_spec().dim
-        if self.cfg.embodiment == "source" or self.rewiring is None or task.id in {t.id for t in self.source_tasks()}:
+        source = task.id in {t.id for t in self.source_tasks()}
+        if self.cfg.shift == "warm" or self.cfg.embodiment == "source" or self.rewiring is None or source:
             return ActionMap.identity(dim)
         return self.rewiring
 
     def protocol(self) -> dict[str, Any]:
         return {
             **super().protocol(),
-            "embodiment": self.cfg.embodiment,
+            "shift": self.cfg.shift,
+            "embodiment": "source" if self.cfg.shift == "warm" else self.cfg.embodiment,
             "rewiring": None if self.rewiring is None else {"perm": self.rewiring.perm, "signs": self.rewiring.signs},
         }
 

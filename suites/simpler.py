@@ -29,6 +29,10 @@ class SimplerConfig(TabletopConfig):
     # or "fixed": one layout (every object in its own slot, jitter only).
     arrangements: str = "all"
     object_yaw: float = 0.3
+    # How far the targets lie from pretraining (``Suite.shifts``): "cold" (pretrained on other
+    # objects' colours and another scene) or, where the suite has it, "warm" (pretrained on the same
+    # tasks with the objects in other slots).
+    shift: str = "cold"
 
     def validate(self) -> None:
         from harness.api.errors import UsageError
@@ -105,6 +109,11 @@ class SimplerPick(_SimplerSuite):
     """
 
     default_max_steps = 70
+    shifts = ("cold", "warm")
+    # Warm: the pretraining scenes hold the target's five objects, each rotated to another object's
+    # slot (4 layouts x 5 objects, 5 demonstrations each); pretraining those 20 tasks needs more steps.
+    warm_rotations = (1, 2, 3, 4)
+    shift_defaults = {"warm": {"pretrain.demos_per_task": 5, "pretrain.steps": 3000}}
     defaults = {
         "train.steps": 3000,
         "train.schedule": "cosine",
@@ -113,6 +122,23 @@ class SimplerPick(_SimplerSuite):
         "suite.arrangements": "fixed",
         "suite.object_yaw": 0.0,
     }
+
+    def source_tasks(self) -> list[Task]:
+        if self.cfg.shift != "warm":
+            return super().source_tasks()
+        out = []
+        for k in self.warm_rotations:  # object i in slot i + k: the same words, other places
+            objs = [dict(o, xy=_PICK_OBJECTS[(i + k) % len(_PICK_OBJECTS)]["xy"]) for i, o in enumerate(_PICK_OBJECTS)]
+            out += [
+                self._task(
+                    f"source-pick-{o['name'].replace('_', '-')}-r{k}",
+                    f"pick up the {o['colour']} {o['kind']}",
+                    objs,
+                    [("lift", o["name"])],
+                )
+                for o in objs
+            ]
+        return out
 
     def tasks(self) -> list[Task]:
         names = [o["name"] for o in _PICK_OBJECTS]

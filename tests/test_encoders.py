@@ -101,16 +101,16 @@ def test_observation_window_reads_the_history(name):
     assert torch.isfinite(m.loss(dict(b, history=other["history"]))).all()
 
 
-def test_next_frame_shifts_the_window_and_uses_the_next_state():
-    from methods.views import next_frame
+def test_prev_frame_shifts_the_window_back_and_uses_the_previous_state():
+    from methods.views import prev_frame
 
     b = {
         "images": torch.full((2, 1, 4, 4, 3), 3, dtype=torch.uint8),
-        "next_images": torch.full((2, 1, 4, 4, 3), 4, dtype=torch.uint8),
+        "prev_images": torch.full((2, 1, 4, 4, 3), 2, dtype=torch.uint8),
         "history": torch.stack([torch.full((2, 1, 4, 4, 3), v, dtype=torch.uint8) for v in (1, 2)], 1),
         "state": torch.zeros(2, 2),
-        "next_state": torch.ones(2, 2),
+        "prev_state": torch.ones(2, 2),
     }
-    n = next_frame(b)
-    assert n["images"].eq(4).all() and n["state"].eq(1).all()
-    assert n["history"][:, 0].eq(2).all() and n["history"][:, 1].eq(3).all()
+    p = prev_frame(b)
+    assert p["images"].eq(2).all() and p["state"].eq(1).all()
+    assert p["history"][:, 0].eq(1).all() and p["history"][:, 1].eq(1).all()  # the oldest frame repeated

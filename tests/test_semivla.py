@@ -57,18 +57,54 @@ def test_reliability_terms_lie_in_unit_interval():
     assert (r_act(a * 3, a * 3, 0.5, 1.0) == 0).any()  # out of bounds -> 0
 
 
-def test_r_act_keeps_saturated_actions_and_rejects_only_outside_the_range():
-    sat = torch.tensor([[[1.0, -1.0, 0.3]], [[1.0, 1.0, 1.0]]])  # a clamped head's and a gripper's +-1
-    assert torch.allclose(r_act(sat, sat, 0.5, 1.0), torch.ones(2))
-    assert r_act(sat * 1.1, sat * 1.1, 0.5, 1.0).eq(0).all()  # beyond the range
-    assert r_act(sat * 1.1, sat * 1.1, 0.5, 1.2).eq(1).all()  # delta_a is relative to the range
+def test_r_act_bound_is_strict_and_relative_to_the_heads_largest_action():
+    from test_backbone import _model
+
+    inside = torch.tensor([[[0.5, -0.2, 0.3]]])
+    sat = torch.tensor([[[1.0, -1.0, 0.3]], [[1.0, 1.0, 1.0]]])  # a clamped head's limit
+    assert torch.allclose(r_act(inside, inside, 0.5, 1.0), torch.ones(1))
+    assert r_act(sat, sat, 0.5, 1.0).eq(0).all()  # on the limit: beyond the actions' 1-99% range
+    assert r_act(sat, sat, 0.5, 1.2).eq(1).all()  # delta_a relative to the limit
+    # the 256-bin token head's outermost bin centre (0.996) is its limit: a bound of 1 never rejected it
+    m = _model()
+    limit = m.action_limit
+    assert limit == pytest.approx(1 - 1 / 256)
+    edge = m.from_tokens(torch.tensor([[[255, 10, 128]]]))
+    assert float(edge.abs().max()) == pytest.approx(limit)
+    assert r_act(edge, edge, 0.5, 1.0 * limit).eq(0).all()
+    assert r_act(edge, edge, 0.5, 1.0).eq(1).all()  # the raw range would keep it
+
+
+def test_semivla_rejects_a_teacher_action_on_the_token_heads_limit():
+    m = _semivla(tau_r=0.0, accept_target=None, reliability="act")
+    for step in range(3):
+        m.train_step(_batch(), _unl(), step)
+    unl = _unl()
+    b = unl["images"].shape[0]
+    edge = torch.full((b, 1, 3), m.teacher.action_limit)
+    real = m.teacher.predict
+
+    def at_the_limit(batch, **kw):
+        pred = real(batch, **kw)
+        pred.normalized = edge
+        return pred
+
+    m.teacher.predict = at_the_limit
+    assert float(m.reliability(unl, None, unl)["terms"]["act"].max()) == 0.0
+
+
+def test_r_act_compares_with_the_previous_frame_and_has_no_neighbour_at_a_start():
+    a_prev, a_t = torch.zeros(4, 1, 2), torch.full((4, 1, 2), 0.1)
+    first = torch.tensor([False, True, True, True])
+    r = r_act(a_t, a_prev, 0.5, 1.0, has_prev=first)
+    assert r[0] == 1.0 and torch.allclose(r[1:], torch.exp(torch.tensor(-0.2 / 0.5)).expand(3))
 
 
 def test_r_act_compares_chunks_shifted_by_one_step_with_tau_per_step():
     g = torch.Generator().manual_seed(0)
     a = torch.rand(16, 8, 3, generator=g) * 2 - 1
     continued = torch.cat([a[:, 1:], torch.rand(16, 1, 3, generator=g) * 2 - 1], 1)  # the same plan one step on
-    assert torch.allclose(r_act(a, continued, 0.5, 1.0), torch.ones(16))
+    assert torch.allclose(r_act(continued, a, 0.5, 1.0), torch.ones(16))  # the chunk at t after the one at t-1
     assert (r_act(a, a, 0.5, 1.0) < 1).all()  # unshifted, a moving plan looks jerky
     # a constant per-step offset costs the same for any chunk length
     off = torch.tensor([0.1, 0.0, 0.0])
@@ -170,6 +206,7 @@ def test_bpa_gate_blocks_closed_channels():
 
 
 def _semivla(**kw):
+    kw.setdefault("accept_target", None)  # the tests below set tau_r themselves
     cfg = SemiVLAConfig(warmup_fraction=0.2, bpa_start_fraction=0.5, **kw)
     return SemiVLA(_student(), cfg, OptimConfig(lr=1e-3, total_steps=10))
 
@@ -363,3 +400,46 @@ def test_h_cache_gives_the_uncached_features_encodes_each_frame_once_and_resumes
 
     (h_resumed,) = resumed.h_cache.lookup([("u", rows, unl["images"])], fail)
     assert torch.equal(h_resumed, cached._h_step(lab, unl)[0])
+
+
+def test_semivla_paper_defaults_transition_from_frames_and_late_layers_in_the_action_group():
+    cfg = SemiVLAConfig()
+    assert cfg.transition_inputs == "frames" and cfg.accept_target == pytest.approx(0.368)
+    m = SemiVLA(_student(), cfg, OptimConfig(total_steps=10))
+    assert len(m.x_groups) == 1  # F_psi sees h(o) (with the action and z_q), not the proprio state
+    with_state = SemiVLA(_student(), SemiVLAConfig(transition_inputs="frames+state"), OptimConfig(total_steps=10))
+    assert len(with_state.x_groups) == 2
+    late = {n for n, _ in m.student.named_parameters() if n.startswith(("trunk.fusion.layers.0.", "trunk.norm."))}
+    assert late and late <= set(m.groups["act"]) and not late & set(m.groups["sem"])
+    assert any(n.startswith("trunk.vision.") for n in m.groups["sem"])
+    assert not any(n.startswith("trunk.vision.") for n in m.groups["act"])
+
+
+def test_accept_target_accepts_that_share_of_each_batch_the_most_reliable_first():
+    from methods.semivla import accept_mask
+
+    r = torch.tensor([0.9, 0.1, 0.5, 0.7, 0.2, 0.3, 0.8, 0.05])
+    mask = accept_mask(r, 0.0, 0.25)
+    assert mask.tolist() == [1, 0, 0, 0, 0, 0, 1, 0]
+    assert accept_mask(r, 0.6, None).tolist() == [1, 0, 0, 1, 0, 0, 1, 0]
+    m = _semivla(accept_target=0.25)
+    for step in range(4):
+        out = m.train_step(_batch(), _unl(), step)
+    assert out["pseudo/train_accept_ratio"] == pytest.approx(0.25)
+
+
+def test_r_act_neighbour_is_the_teachers_action_at_t_minus_1():
+    m = _semivla(tau_r=0.0)
+    for step in range(3):
+        m.train_step(_batch(), _unl(), step)
+    seen = []
+    real = m.teacher.predict
+
+    def spy(batch, **kw):
+        seen.append(batch["images"])
+        return real(batch, **kw)
+
+    m.teacher.predict = spy
+    unl = _unl()
+    m.pseudo_actions(unl)
+    assert len(seen) == 2 and torch.equal(seen[0], unl["images"]) and torch.equal(seen[1], unl["prev_images"])

@@ -115,12 +115,16 @@ class FrameDataset:
 
     def batch(self, idx: np.ndarray) -> Batch:
         nxt, _ = self._offset(idx, 1)
+        prev = np.maximum(idx - 1, self._start[idx])  # o_t-1 (o_t itself at a trajectory's start)
         out = {
             "images": torch.from_numpy(self.images[idx]),
             "state": torch.from_numpy(self.state[idx]),
             "instruction": torch.from_numpy(self.instruction[idx]).long(),
             "next_images": torch.from_numpy(self.images[nxt]),
             "next_state": torch.from_numpy(self.state[nxt]),
+            "prev_images": torch.from_numpy(self.images[prev]),
+            "prev_state": torch.from_numpy(self.state[prev]),
+            "has_prev": torch.from_numpy(prev < idx),
             "traj_index": self.traj_index[idx],
             "t": self.t[idx],
             # dataset rows of o_t and o_t+1: a method with a frozen encoder caches features by them

@@ -28,6 +28,7 @@ from harness.evaluation.stats import wilson
 from harness.experiments.build import apply_peft, make_method, make_policy, make_suite, policy_spec
 from harness.tracking.provenance import git_commit, machine, package_versions
 from harness.tracking.store import Tracker
+from harness.training.diagnostics import codebook_collapsed, latent_metrics
 from harness.training.loop import train
 from methods.base import Method
 
@@ -40,6 +41,7 @@ class CellResult:
     records: list[EpisodeRecord]
     metrics: dict[str, float]
     config_hash: str
+    collapsed: bool | None = None  # a latent action model's codebook stayed at one code after warm-up
 
     @property
     def success_mean(self) -> float:
@@ -202,6 +204,13 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         metrics["expert/action_change"] = expert_change
         if diagnose is not None:
             metrics.update(diagnose(method))
+        collapsed = _collapse_check(tracker, metrics, method, cfg.train.steps)
+        if collapsed is not None:
+            tracker.set_tags({"diagnostics.collapsed": str(collapsed).lower()})
+            if collapsed:
+                log(
+                    "diagnostics: the latent codebook stayed at ONE code after warm-up (collapsed): its latent carries nothing"
+                )
 
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp)
@@ -223,7 +232,18 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             write_artifacts(out, cfg, records, method, suite)
             write_selection_plot(out, diagnose, f"{cfg.method} / {cfg.backbone} / {cfg.suite}, seed {cfg.seed}")
             tracker.log_artifacts([(p, p.name if p.is_dir() else None) for p in sorted(out.iterdir())])
-    return CellResult(run_id, records, metrics, chash)
+    return CellResult(run_id, records, metrics, chash, collapsed)
+
+
+def _collapse_check(tracker: Tracker, final: dict[str, float], method: Method, steps: int) -> bool | None:
+    """Whether the run's codebook stayed at one code at every diagnosis after the method's warm-up
+    (its logged ``lam/codes_used`` history and the final diagnosis); None without a latent model."""
+    if "lam/codes_used" not in final:
+        return None
+    tracker.flush()
+    history = [(m.step, m.value) for m in tracker.client.get_metric_history(tracker.run_id, "lam/codes_used")]
+    history.append((steps, final["lam/codes_used"]))
+    return codebook_collapsed(history, int(getattr(method, "warmup_steps", 0)))
 
 
 class PseudoDiagnostics:
@@ -243,14 +263,15 @@ class PseudoDiagnostics:
         self.idx = np.sort(rng.choice(n, size=min(n, max_frames), replace=False))
         self.batch = unlabeled.batch(self.idx)
         self.truth = torch.from_numpy(hidden.lookup(self.batch["traj_index"], self.batch["t"]))
-        self.normalizer = normalizer
+        self.normalizer, self.seed = normalizer, seed
         self.last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # score, error, accepted
 
     def __call__(self, method: Method) -> dict[str, float]:
         with torch.no_grad():
             labels = method.pseudo_actions(to_device(self.batch, model_device(method.student)))
+        latent = self._latents(method)
         if labels is None:
-            return {}
+            return latent
         actions = labels.actions.float().cpu()  # compared on the CPU, whatever the method ran on
         with torch.no_grad():
             err = (
@@ -262,7 +283,7 @@ class PseudoDiagnostics:
                 .mean(-1)
             )
         acc = labels.accepted.bool().cpu()
-        out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean())}
+        out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean()), **latent}
         if acc.any():
             out["pseudo/error_accepted"] = float(err[acc].mean())
         if (~acc).any():
@@ -272,6 +293,18 @@ class PseudoDiagnostics:
             out.update(selection_metrics(score, error))
             self.last = (score, error, acc.numpy())
         return out
+
+    def _latents(self, method: Method) -> dict[str, float]:
+        """Codebook use and latent / state probe errors for a latent action method (else nothing)."""
+        with torch.no_grad():
+            codes = method.latent_codes(to_device(self.batch, model_device(method.student)))
+        if codes is None:
+            return {}
+        truth = self.normalizer.normalize(self.truth.to(self.normalizer.q01.device)).cpu()
+        index = None if codes.index is None else codes.index.cpu()
+        return latent_metrics(
+            codes.latent.cpu(), index, codes.codes, self.batch["state"], truth, self.batch["traj_index"], self.seed
+        )
 
 
 def selection_metrics(score: np.ndarray, error: np.ndarray) -> dict[str, float]:

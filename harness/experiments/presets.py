@@ -16,7 +16,11 @@ LIBERO = ("libero-spatial", "libero-object", "libero-goal", "libero-long")
 SIMPLER = ("simpler-pick", "simpler-move", "simpler-drawer")
 DMC = ("dmc-reacher", "dmc-reacher-hard", "dmc-point-mass", "dmc-cartpole")
 BACKBONES_ALL = ("octo", "openvla", "openvla-oft", "pi0-fast", "pi0", "gr00t")
-SSL_BASELINES = ("pseudoaction", "meanteacher", "fixmatch", "lam-pseudo", "lara-align", "idm-pseudo")
+SSL_BASELINES = ("pseudoaction", "meanteacher", "fixmatch", "lam-pseudo", "lara-align", "idm-pseudo", "state-pseudo")
+# The first latent action models (before issue 33): the plain next-frame MSE at 16 px, with an action
+# decoder that also read the proprio state. Their codebooks collapsed to one code in every run; the
+# rows stay in the many-model table, marked, beside the fixed models.
+LAM_V1_SETS = (("method.recon_size", "16"), ("method.objective", "frame"), ("method.decoder_inputs", "latent+state"))
 ZERO, SUP, SEMI = "zero-shot", "supervised", "semi-supervised"  # the paper's row groups
 
 
@@ -107,6 +111,7 @@ class Options:
     backbones: tuple[str, ...] = ()
     methods: tuple[str, ...] = ()
     seeds: int = 1
+    rows: tuple[str, ...] = ()  # table rows to keep, by label
 
     def seed_list(self) -> range:
         return range(self.seeds)
@@ -129,6 +134,7 @@ METHOD_NAMES = {
     "lam-pseudo": "LAM-Pseudo",
     "lara-align": "LARA-style Align",
     "idm-pseudo": "IDM-Pseudo",
+    "state-pseudo": "State-Pseudo",
     "zero-shot": "{backbone} Zero-shot",
 }
 
@@ -151,6 +157,8 @@ def _cells(opts: Options, suites, rows, *, column=lambda s, **kw: s, **fixed) ->
     out = []
     for method, backbone, peft, row, extra in rows:
         if opts.methods and method not in opts.methods:
+            continue
+        if opts.rows and row not in opts.rows:
             continue
         if opts.backbones and backbone not in opts.backbones:
             continue
@@ -200,8 +208,12 @@ def _many_model(opts: Options) -> list[CellSpec]:
     rows = [("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {})]
     rows += [("supervised", b, "full", f"{b}-FT", {}) for b in BACKBONES_ALL]
     rows += [(m, "openvla", "full", _name(m, "openvla"), {}) for m in SSL_BASELINES]
+    rows += [(m, "openvla", "full", f"{_name(m, 'openvla')} (v1)", {"sets": LAM_V1_SETS}) for m in LAM_METHODS]
     rows += [("semivla", b, "full", f"SemiVLA-{b}", {}) for b in BACKBONES_ALL]
     return _cells(opts, _suites(opts, LIBERO + SIMPLER), rows)
+
+
+LAM_METHODS = ("lam-pseudo", "lara-align")
 
 
 RATIOS = (0.01, 0.05, 0.1, 0.2, 1.0)
@@ -324,21 +336,47 @@ HEADROOM_SUITES = ("dmc-reacher", "dmc-point-mass", "libero-spatial", "simpler-p
 HEADROOM_LOW_RATIO = 0.1
 
 
+def shifts_of(suite: str) -> tuple[str, ...]:
+    """The target shifts a suite defines (``suite.shift``; ``cold`` only for a suite without one)."""
+    from harness.api.registry import SUITES
+
+    return tuple(getattr(SUITES.get(suite).cls, "shifts", ("cold",)))
+
+
+def shift_sets(shift: str) -> tuple[tuple[str, str], ...]:
+    """The ``--set`` of a shift: none for ``cold``, so cold cells keep the keys they had before shifts."""
+    return () if shift == "cold" else (("suite.shift", shift),)
+
+
 def _headroom(opts: Options) -> list[CellSpec]:
-    # Zero-shot, few labels, all labels: every cell adapts (or evaluates) the same pretrained checkpoint.
-    rows = [
-        ("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), {}),
-        (
-            "supervised",
-            "openvla",
-            "full",
-            f"openvla, {100 * HEADROOM_LOW_RATIO:g}% labels",
-            {"label_ratio": HEADROOM_LOW_RATIO},
-        ),
-        ("supervised", "openvla", "full", "openvla, all labels", {"label_ratio": 1.0}),
-    ]
+    # Zero-shot, few labels, all labels: every cell adapts (or evaluates) the same pretrained checkpoint,
+    # once per target shift the suite defines (cold, and warm where it has one).
+    def rows(shift: str) -> list[tuple]:
+        extra = {"sets": shift_sets(shift)}
+        return [
+            ("zero-shot", "openvla", "full", _name("zero-shot", "openvla"), extra),
+            (
+                "supervised",
+                "openvla",
+                "full",
+                f"openvla, {100 * HEADROOM_LOW_RATIO:g}% labels",
+                {"label_ratio": HEADROOM_LOW_RATIO, **extra},
+            ),
+            ("supervised", "openvla", "full", "openvla, all labels", {"label_ratio": 1.0, **extra}),
+        ]
+
     # Suite by suite, so a sweep finishes one suite's verdict before it starts the next.
-    return [c for suite in _suites(opts, HEADROOM_SUITES) for c in _cells(opts, (suite,), rows)]
+    return [
+        c
+        for suite in _suites(opts, HEADROOM_SUITES)
+        for shift in shifts_of(suite)
+        for c in _cells(opts, (suite,), rows(shift), column=lambda s, shift=shift, **kw: shift_column(s, shift))
+    ]
+
+
+def shift_column(suite: str, shift: str) -> str:
+    """A table column of a suite under a shift: the suite's name for cold, ``suite (warm)`` otherwise."""
+    return suite if shift == "cold" else f"{suite} ({shift})"
 
 
 def _headroom_summary(runs: list) -> dict:
@@ -423,6 +461,11 @@ def expand(name: str, opts: Options) -> list[CellSpec]:
     if opts.seeds < 1:
         raise UsageError(f"--seeds {opts.seeds} must be >= 1")
     cells = get_preset(name).build(opts)
+    if opts.rows:
+        known = {c.row for c in get_preset(name).build(Options(opts.suites, opts.backbones, (), 1))}
+        unknown = [r for r in opts.rows if r not in known]
+        if unknown:
+            raise UsageError(f"unknown row {unknown[0]!r} in preset {name}; valid: {', '.join(sorted(known))}")
     if not cells:
         raise UsageError(
             f"preset {name} has no cells for this selection (methods {', '.join(opts.methods) or 'all'}, "

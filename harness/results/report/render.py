@@ -7,7 +7,7 @@ import html
 
 from harness.evaluation.stats import Estimate
 from harness.results.report.collect import CellRun
-from harness.results.report.tables import EXTRA_METRICS, GROUP_TITLES, Table, row_metric
+from harness.results.report.tables import EXTRA_METRICS, GROUP_TITLES, Table, collapsed_rows, row_metric
 from harness.results.text import latex_escape
 
 
@@ -24,6 +24,7 @@ def table_lines(table: Table, runs: list[CellRun], kind: str) -> tuple[list[str]
     ]
     header = ["Method", "Labels", *table.columns, *(h for h, _, _ in extra)]
     body = []
+    marked = collapsed_rows(runs)
     for group, row in table.rows:
         specs = [r.spec for r in runs if r.spec.row == row]
         regimes = sorted(
@@ -36,7 +37,8 @@ def table_lines(table: Table, runs: list[CellRun], kind: str) -> tuple[list[str]
                 for s in specs
             }
         )
-        line: list = [row, ", ".join(regimes) if kind not in ("label_ratio", "shots") else "-"]
+        label = f"{row} (collapsed codebook)" if row in marked else row
+        line: list = [label, ", ".join(regimes) if kind not in ("label_ratio", "shots") else "-"]
         for col in table.columns:
             c = table.cells.get((row, col))
             line.append(("-", "", 0) if c is None else (*_fmt(c.mean), table.rank.get((row, col), 0)))

@@ -263,6 +263,14 @@ def gap_table(table: Table, runs: list[CellRun]) -> dict[tuple[str, str], float]
 ACCEPT_COLUMN = ("Accept. ratio", "pseudo/accept_ratio", lambda v: f"{100 * v:.1f}")
 SELECTION_COLUMNS = [("Selection rho", "pseudo/selection_spearman", lambda v: f"{v:+.2f}")]
 
+# A latent action model's codebook use and how much of the hidden action its latent carries, next to
+# what the proprio state alone carries (the harness's probes; see harness.training.diagnostics).
+LATENT_COLUMNS = [
+    ("Codes used", "lam/codes_used", lambda v: f"{v:.1f}"),
+    ("Perplexity", "lam/perplexity", lambda v: f"{v:.2f}"),
+    ("Latent probe", "lam/latent_probe_error", lambda v: f"{v:.3f}"),
+    ("State probe", "lam/state_probe_error", lambda v: f"{v:.3f}"),
+]
 PSEUDO_COLUMNS = [
     ("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
     ACCEPT_COLUMN,
@@ -282,8 +290,23 @@ EXTRA_METRICS = {  # per preset kind: (header, metric, formatter)
     # The components ablation adds a filter and a teacher update: how good and how well selected the
     # pseudo-actions are is what each row changes.
     "avg": PSEUDO_COLUMNS,
-    "suite": [ACCEPT_COLUMN, *SELECTION_COLUMNS],
+    "suite": [*PSEUDO_COLUMNS, *LATENT_COLUMNS],
 }
+
+
+def collapsed(run: CellRun) -> bool:
+    """Whether the run's latent codebook collapsed: its ``diagnostics.collapsed`` tag (one code at
+    every diagnosis after warm-up); a run from before the tag existed counts as collapsed when its
+    last logged codebook count (then of a training batch) was one code."""
+    tag = run.tags.get("diagnostics.collapsed")
+    if tag is not None:
+        return tag == "true"
+    return "lam/batch_codes_used" not in run.metrics and run.metrics.get("lam/codes_used", 2.0) <= 1.0
+
+
+def collapsed_rows(runs: list[CellRun]) -> set[str]:
+    """Rows with a run whose codebook collapsed (the report marks them)."""
+    return {r.spec.row for r in runs if collapsed(r)}
 
 
 def row_metric(runs: list[CellRun], row: str, metric: str) -> float | None:

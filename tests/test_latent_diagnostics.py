@@ -1,0 +1,172 @@
+"""What exposes a latent action model that carries nothing: codebook use, the latent probe against
+the state probe, the collapse flag; the action decoder's inputs; and the state-pseudo reference row,
+which never sees a hidden action."""
+
+import numpy as np
+import pytest
+import torch
+from test_backbone import SPEC, _batch
+from test_methods import _student
+
+from harness.data.demos import Trajectory
+from harness.data.protocol import UnlabeledDataset, split
+from harness.experiments.cell import PseudoDiagnostics
+from harness.training.diagnostics import codebook_collapsed, latent_metrics, probe_error
+from methods.base import OptimConfig
+from methods.dynamics import LatentActionModel
+from methods.idm import StatePseudo, StatePseudoConfig
+from methods.latent import LAMPseudo, LAMPseudoConfig
+
+
+def _trajs(n=12, length=20, seed=0):
+    """Trajectories whose action is a function of the proprio state (a_t = tanh(s_t[:3]))."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        state = rng.normal(size=(length, 4)).astype(np.float32)
+        actions = np.tanh(state[:, :3]) * np.array([1.0, 2.0, 2.5]) + np.array([0.0, 0.0, 2.5])
+        images = {"fixed": rng.integers(0, 255, (length, 32, 32, 3), dtype=np.uint8)}
+        out.append(Trajectory("t0", SPEC.instructions[i % 2], images, state, actions.astype(np.float32), i, i))
+    return out
+
+
+def test_probe_reads_an_informative_latent_and_not_a_constant_one():
+    g = torch.Generator().manual_seed(0)
+    y = torch.rand(400, 2, generator=g) * 2 - 1
+    informative = torch.cat([y, torch.randn(400, 3, generator=g) * 0.01], -1)
+    constant = torch.zeros(400, 5)
+    fit, test = slice(0, 200), slice(200, 400)
+    good = probe_error(informative[fit], y[fit], informative[test], y[test], seed=0)
+    none = probe_error(constant[fit], y[fit], constant[test], y[test], seed=0)
+    baseline = float((y[test] - y[fit].mean(0)).abs().mean())
+    assert good < 0.15 and none == pytest.approx(baseline, abs=0.05), (good, none, baseline)
+    # the probe leaves the training's random stream alone
+    torch.manual_seed(3)
+    before = torch.rand(1)
+    torch.manual_seed(3)
+    probe_error(informative[fit], y[fit], informative[test], y[test], seed=0)
+    assert torch.equal(torch.rand(1), before)
+
+
+def test_one_code_is_counted_and_flagged_collapsed():
+    idx = torch.zeros(64, dtype=torch.long)
+    state, truth = torch.randn(64, 4), torch.rand(64, 3) * 2 - 1
+    m = latent_metrics(torch.ones(64, 8), idx, 16, state, truth, np.repeat(np.arange(8), 8), seed=0)
+    assert m["lam/codes_used"] == 1.0 and m["lam/perplexity"] == pytest.approx(1.0)
+    assert m["lam/latent_probe_error"] == pytest.approx(m["lam/constant_probe_error"], abs=0.05)
+    assert codebook_collapsed([(100, 1.0), (200, 1.0), (300, 1.0)], warmup_step=100) is True
+    assert (
+        codebook_collapsed([(50, 4.0), (100, 1.0), (300, 1.0)], warmup_step=100) is True
+    )  # before warm-up: not judged
+    assert codebook_collapsed([(100, 1.0), (200, 3.0)], warmup_step=100) is False
+    assert codebook_collapsed([(50, 1.0)], warmup_step=100) is None
+
+
+def _lam_method(**kw):
+    return LAMPseudo(_student(), LAMPseudoConfig(recon_size=16, **kw), OptimConfig(lr=1e-3, total_steps=10))
+
+
+def test_a_constant_latent_lam_is_flagged_by_the_diagnostics():
+    """A LAM whose encoder gives every frame pair the same code: one code in use, the latent probe no
+    better than the mean action, and the collapse rule says so."""
+    parts = split(_trajs(), seed=0, label_ratio=0.25)
+    unl = UnlabeledDataset(parts.unlabeled, SPEC.instructions, ("fixed",))
+    method = _lam_method()
+    method.lam.encoder.head[-1].weight.data.zero_()  # a constant pre-quantisation latent: one code
+    for p in method.lam.encoder.parameters():
+        p.requires_grad_(False)
+    diag = PseudoDiagnostics(unl, parts.hidden, method.student.normalizer, seed=0)
+    out = diag(method)
+    assert out["lam/codes_used"] == 1.0
+    assert out["lam/latent_probe_error"] >= out["lam/constant_probe_error"] - 0.05
+    assert out["lam/state_probe_error"] < out["lam/constant_probe_error"]  # the state does carry the action here
+    assert codebook_collapsed([(5, out["lam/codes_used"]), (10, out["lam/codes_used"])], method.warmup_steps)
+
+
+def test_decoder_inputs_latent_ignores_the_state_and_latent_plus_state_reads_it():
+    q, s1, s2 = torch.randn(4, 8), torch.randn(4, 2), torch.randn(4, 2)
+    alone = LatentActionModel(1, 2, 2, codes=8, dim=8, decoder_inputs="latent")
+    assert torch.equal(alone.decode_action(q, s1), alone.decode_action(q, s2))
+    both = LatentActionModel(1, 2, 2, codes=8, dim=8, decoder_inputs="latent+state")
+    assert not torch.equal(both.decode_action(q, s1), both.decode_action(q, s2))
+    assert LAMPseudoConfig().decoder_inputs == "latent" and LAMPseudoConfig().objective == "change"
+    with pytest.raises(ValueError, match="valid: latent, latent\\+state"):
+        LatentActionModel(1, 2, 2, decoder_inputs="state")
+
+
+def test_change_objective_scores_a_still_prediction_one_and_frame_objective_near_zero():
+    """Copying o_t is a perfect score under the plain frame MSE when little moves: the collapse."""
+    g = torch.Generator().manual_seed(0)
+    now = torch.randint(0, 255, (8, 1, 16, 16, 3), dtype=torch.uint8, generator=g)
+    nxt = now.clone()
+    nxt[:, :, 4:6, 4:6] = 255 - nxt[:, :, 4:6, 4:6]  # a few pixels move
+    batch = {"images": now, "next_images": nxt}
+    for objective, expect in (("change", 1.0), ("frame", 0.0)):
+        lam = LatentActionModel(1, 2, 2, codes=8, dim=8, size=16, objective=objective)
+        for p in lam.decoder.parameters():
+            torch.nn.init.zeros_(p)  # predicts "nothing moves"
+        loss = float(lam.reconstruction_loss(batch, torch.zeros(8, 8)).detach())
+        assert loss == pytest.approx(expect, abs=0.02), objective
+
+
+class _NoActions(dict):
+    """An unlabelled batch that fails the test when anything reads an action from it."""
+
+    def __getitem__(self, key):
+        assert key not in ("actions", "action_mask"), f"read {key} of an unlabelled batch"
+        return super().__getitem__(key)
+
+    def get(self, key, default=None):
+        assert key not in ("actions", "action_mask"), f"read {key} of an unlabelled batch"
+        return super().get(key, default)
+
+
+def test_state_pseudo_never_reads_an_unlabelled_action_and_learns_from_the_state():
+    parts = split(_trajs(), seed=0, label_ratio=0.5)
+    from harness.data.protocol import LabeledDataset
+
+    lab = LabeledDataset(parts.labeled, SPEC.instructions, ("fixed",))
+    unl = UnlabeledDataset(parts.unlabeled, SPEC.instructions, ("fixed",))
+    assert not hasattr(unl, "actions")
+    student = _student()
+    student.set_action_stats(np.concatenate([t.actions for t in parts.labeled]))
+    method = StatePseudo(student, StatePseudoConfig(warmup_fraction=0.5), OptimConfig(lr=1e-3, total_steps=300))
+    rng = np.random.default_rng(0)
+    for step in range(300):
+        lb = lab.batch(rng.integers(0, len(lab), 32))
+        ub = _NoActions(unl.batch(rng.integers(0, len(unl), 32)))
+        method.train_step(lb, ub if step % 50 == 0 else None, step)
+    diag = PseudoDiagnostics(unl, parts.hidden, student.normalizer, seed=0)
+    out = diag(method)
+    const = diag(_ConstantLabels(method))
+    assert out["pseudo/action_error"] < 0.6 * const["pseudo/action_error"], (out, const)
+    # the pseudo-actions come from the state alone: other images, the same labels
+    b = unl.batch(np.arange(16))
+    other = dict(b, images=torch.zeros_like(b["images"]), next_images=torch.zeros_like(b["next_images"]))
+    assert torch.equal(method.pseudo_actions(_NoActions(b)).actions, method.pseudo_actions(_NoActions(other)).actions)
+    assert StatePseudoConfig().inputs == "state"
+
+
+class _ConstantLabels:
+    """A method whose pseudo-action is the labelled mean (the error to beat)."""
+
+    def __init__(self, method):
+        self.student = method.student
+
+    def pseudo_actions(self, unlabeled):
+        from methods.base import PseudoLabels
+
+        n = unlabeled["state"].shape[0]
+        mean = self.student.normalizer.unnormalize(torch.zeros(1, 3)).expand(n, 3)
+        return PseudoLabels(mean, torch.ones(n, dtype=torch.bool))
+
+    def latent_codes(self, unlabeled):
+        return None
+
+
+def test_lam_pseudo_trains_on_batches_without_actions():
+    method = _lam_method()
+    unl = {k: v for k, v in _batch(seed=5).items() if k not in ("actions", "action_mask")}
+    for step in range(4):
+        out = method.train_step(_batch(), _NoActions(unl), step)
+    assert "lam/batch_codes_used" in out and method.latent_codes(unl).index.shape == (8,)
