@@ -102,7 +102,7 @@ class VectorQuantizer(nn.Module):
         return len(dead)
 
 
-LAM_OBJECTIVES = ("change", "frame")
+LAM_OBJECTIVES = ("dynamics", "change", "frame")
 DECODER_INPUTS = ("latent", "latent+state")
 
 
@@ -111,9 +111,14 @@ class LatentActionModel(nn.Module):
 
     ``objective`` is what the forward decoder is scored on:
 
-    - ``"change"``: the squared error of the predicted frame change o_t+1 - o_t over the batch's mean
-      squared change, so predicting "nothing moves" scores 1 whatever the frame size. The code must
-      say how the scene moves to score better.
+    - ``"dynamics"``: the frame change o_t+1 - o_t (from o_t and the code) and the proprio change
+      s_t+1 - s_t (from s_t and the code), each as a squared error over the batch's mean squared
+      change, averaged. The encoder sees both observations, frames and proprio. Given s_t (joint
+      velocities included) what is left to explain of s_t+1 is what the action did, so the code
+      must carry it.
+    - ``"change"``: the frame change alone, the encoder on frames alone (a LAPA-style latent from
+      video): predicting "nothing moves" scores 1 whatever the frame size, so the codebook stays
+      in use, but one 50 Hz step of frame change shows the motion, not the torque that changes it.
     - ``"frame"``: the plain MSE of the predicted next frame (the first version): one step of a
       16 px reacher changes a few pixels, so copying o_t already scored ~1e-4 and the codebook
       collapsed to one code in every run (issue 33).
@@ -131,7 +136,7 @@ class LatentActionModel(nn.Module):
         codes: int = 16,
         dim: int = 16,
         size: int = 16,
-        objective: str = "change",
+        objective: str = "dynamics",
         decoder_inputs: str = "latent",
     ) -> None:
         super().__init__()
@@ -141,7 +146,8 @@ class LatentActionModel(nn.Module):
             raise ValueError(f"unknown decoder inputs {decoder_inputs!r}; valid: {', '.join(DECODER_INPUTS)}")
         self.size, self.cameras, self.objective = size, cameras, objective
         self.with_state = decoder_inputs == "latent+state"
-        self.encoder = PairEncoder(3 * cameras, dim, size)
+        self.proprio = objective == "dynamics"
+        self.encoder = PairEncoder(3 * cameras, dim, size, extra_dim=2 * state_dim if self.proprio else 0)
         self.vq = VectorQuantizer(codes, dim)
         c = 3 * cameras
         self.decoder = nn.Sequential(  # (o_t, code) -> o_{t+1} - o_t
@@ -151,13 +157,18 @@ class LatentActionModel(nn.Module):
             nn.GELU(),
             nn.Conv2d(64, c, 3, padding=1),
         )
+        if self.proprio:  # (s_t, code) -> s_t+1 - s_t
+            self.state_decoder = nn.Sequential(
+                nn.Linear(state_dim + dim, 128), nn.GELU(), nn.Linear(128, 128), nn.GELU(), nn.Linear(128, state_dim)
+            )
         self.to_action = nn.Sequential(
             nn.Linear(dim + (state_dim if self.with_state else 0), 128), nn.GELU(), nn.Linear(128, action_dim)
         )
 
     def encode(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Pre-quantisation latent, quantised latent, code index, VQ loss."""
-        z = self.encoder(batch["images"], batch["next_images"])
+        extra = torch.cat([batch["state"], batch["next_state"]], -1).float() if self.proprio else None
+        z = self.encoder(batch["images"], batch["next_images"], extra)
         q, idx, vq_loss = self.vq(z)
         return z, q, idx, vq_loss
 
@@ -168,7 +179,17 @@ class LatentActionModel(nn.Module):
         if self.objective == "frame":
             return F.mse_loss(now + change, nxt)
         target = nxt - now
-        return (change - target).pow(2).mean() / target.pow(2).mean().clamp(min=1e-8)
+        loss = (change - target).pow(2).mean() / target.pow(2).mean().clamp(min=1e-8)
+        if not self.proprio:
+            return loss
+        s_t, s_next = batch["state"].float(), batch["next_state"].float()
+        ds = s_next - s_t
+        pred = self.state_decoder(torch.cat([s_t, q], -1))
+        scale = ds.pow(2).mean(0)  # per dimension: a joint angle and a velocity weigh alike
+        moving = scale > 1e-10  # a dimension that never changes in the batch has nothing to explain
+        if not bool(moving.any()):
+            return loss
+        return 0.5 * (loss + ((pred - ds)[:, moving].pow(2) / scale[moving]).mean())
 
     def decode_action(self, q: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Normalised action (B, A) from a latent action (and the proprio state, when configured)."""

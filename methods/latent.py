@@ -23,8 +23,10 @@ class LatentConfig:
 
     codes: int = 16
     code_dim: int = 16
-    recon_size: int = 32
-    objective: str = "change"  # forward decoder scored on the frame change ("frame": the collapsing first version)
+    recon_size: int = 16
+    # the forward decoder's target: "dynamics" (frame and proprio change), "change" (frame change only),
+    # "frame" (the next frame: the first version, which collapsed)
+    objective: str = "dynamics"
     decoder_inputs: str = "latent"  # the action decoder reads the latent alone, or "latent+state"
     lam_lr: float = 1e-3
     restart_every: int = 50  # steps between restarts of unused codes
@@ -41,7 +43,7 @@ class LatentConfig:
 def _pairs(*batches: dict | None) -> dict:
     """The (o_t, o_{t+1}) pairs of several batches, stacked; actions are not part of it."""
     present = [b for b in batches if b is not None]
-    return {k: torch.cat([b[k] for b in present]) for k in ("images", "next_images", "state")}
+    return {k: torch.cat([b[k] for b in present]) for k in ("images", "next_images", "state", "next_state")}
 
 
 class _LatentActions(Method):

@@ -44,7 +44,7 @@ class DMCConfig(SuiteConfig):
     fast_render: bool = True  # offscreen buffer sized to the image and small shadow map
     # How far the targets lie from pretraining: "cold" (the target tasks on the robot
     # ``embodiment`` names) or "warm" (the target tasks on the pretraining robot, from a stronger
-    # pretraining: see ``_DMCSuite.shift_defaults``).
+    # pretraining: see the suite's ``shift_defaults``).
     shift: str = "cold"
     # The robot the cold target tasks run on: "rewired" (its actuators read the action dimensions
     # in another order and sign: see the suite's ``rewiring``) or "source" (the pretraining robot).
@@ -165,7 +165,6 @@ class _DMCSuite(Suite):
     # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
     rewiring: ActionMap | None = None
     target_only_fields = ("embodiment", "shift")
-    shifts = ("cold", "warm")
 
     def action_map(self, task: Task) -> ActionMap:
         """The actuator interface ``task`` runs on: source tasks always on the pretraining robot,
@@ -239,6 +238,12 @@ class ReacherSuite(_DMCSuite):
     rewiring = ActionMap(perm=(1, 0), signs=(-1.0, 1.0))
     # 20 demonstrations per task: all labels reach 59% on validation states against 52% with 10.
     defaults = {**_DMCSuite.defaults, "data.demos_per_task": 20}
+    # Warm: the target tasks on the pretraining robot. Its pretraining was chosen on validation states
+    # (README, "Headroom"): with 10 source demonstrations per task the pretrained policy scored 27.5%
+    # zero-shot, with 15 36.3%, with 20 47.5% (1000 steps; 52.5% at 2000, 55.0% with 30 and 4000); from
+    # 20 and 2000 steps, 10% labels fell to 37.5% (33.8% at lr 1e-4): few labels then only hurt.
+    shifts = ("cold", "warm")
+    shift_defaults = {"warm": {"pretrain.demos_per_task": 15}}
 
     def _tasks(self, directions: dict[str, tuple[float, float]], prefix: str = "") -> list[Task]:
         out = []

@@ -89,7 +89,7 @@ def test_decoder_inputs_latent_ignores_the_state_and_latent_plus_state_reads_it(
     assert torch.equal(alone.decode_action(q, s1), alone.decode_action(q, s2))
     both = LatentActionModel(1, 2, 2, codes=8, dim=8, decoder_inputs="latent+state")
     assert not torch.equal(both.decode_action(q, s1), both.decode_action(q, s2))
-    assert LAMPseudoConfig().decoder_inputs == "latent" and LAMPseudoConfig().objective == "change"
+    assert LAMPseudoConfig().decoder_inputs == "latent" and LAMPseudoConfig().objective == "dynamics"
     with pytest.raises(ValueError, match="valid: latent, latent\\+state"):
         LatentActionModel(1, 2, 2, decoder_inputs="state")
 
@@ -101,9 +101,11 @@ def test_change_objective_scores_a_still_prediction_one_and_frame_objective_near
     nxt = now.clone()
     nxt[:, :, 4:6, 4:6] = 255 - nxt[:, :, 4:6, 4:6]  # a few pixels move
     batch = {"images": now, "next_images": nxt}
-    for objective, expect in (("change", 1.0), ("frame", 0.0)):
+    batch["state"], batch["next_state"] = torch.zeros(8, 2), torch.randn(8, 2, generator=g)
+    for objective, expect in (("dynamics", 1.0), ("change", 1.0), ("frame", 0.0)):
         lam = LatentActionModel(1, 2, 2, codes=8, dim=8, size=16, objective=objective)
-        for p in lam.decoder.parameters():
+        decoders = [lam.decoder, getattr(lam, "state_decoder", torch.nn.Identity())]
+        for p in (p for d in decoders for p in d.parameters()):
             torch.nn.init.zeros_(p)  # predicts "nothing moves"
         loss = float(lam.reconstruction_loss(batch, torch.zeros(8, 8)).detach())
         assert loss == pytest.approx(expect, abs=0.02), objective
@@ -170,3 +172,26 @@ def test_lam_pseudo_trains_on_batches_without_actions():
     for step in range(4):
         out = method.train_step(_batch(), _NoActions(unl), step)
     assert "lam/batch_codes_used" in out and method.latent_codes(unl).index.shape == (8,)
+
+
+def test_the_report_marks_a_row_whose_codebook_collapsed():
+    from harness.experiments.presets import CellSpec
+    from harness.results.report import CellRun
+    from harness.results.report.render import table_lines
+    from harness.results.report.tables import build_table, collapsed
+
+    eps = [{"task": "a", "init_index": i, "seed": 0, "success": 1.0} for i in range(4)]
+
+    def run(row, tags, metrics):
+        spec = CellSpec("lam-pseudo", "openvla", "dmc-reacher", row=row, group="semi-supervised", column="dmc-reacher")
+        return CellRun(spec, row, "h", metrics, {}, tags, eps)
+
+    runs = [
+        run("LAM-Pseudo", {"diagnostics.collapsed": "false"}, {"lam/codes_used": 9.0}),
+        run("LAM-Pseudo (v1)", {}, {"lam/codes_used": 1.0}),  # before the tag: its last batch count
+        run("LARA", {"diagnostics.collapsed": "true"}, {"lam/codes_used": 1.0, "lam/batch_codes_used": 1.0}),
+    ]
+    assert [collapsed(r) for r in runs] == [False, True, True]
+    _, body = table_lines(build_table(runs), runs, "suite")
+    labels = [line[0] for _, line in body]
+    assert labels == ["LAM-Pseudo", "LAM-Pseudo (v1) (collapsed codebook)", "LARA (collapsed codebook)"]

@@ -174,9 +174,12 @@ def judge(suite: str, zero: list, low: list, full: list, shift: str = "cold") ->
 
 
 def shift_of(run) -> str:
-    """The target shift a run ran under: its ``suite.shift`` parameter (runs from before shifts
-    existed, and suites without one, ran the cold target)."""
-    return str((getattr(run, "params", None) or {}).get("suite.shift", "cold"))
+    """The target shift a run ran under: its ``suite.shift`` parameter, else its cell's ``--set``
+    (runs from before shifts existed, and suites without one, ran the cold target)."""
+    params = getattr(run, "params", None) or {}
+    if "suite.shift" in params:
+        return str(params["suite.shift"])
+    return str(dict(getattr(run.spec, "sets", ())).get("suite.shift", "cold"))
 
 
 def headroom_table(runs: list) -> list[Headroom]:

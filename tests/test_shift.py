@@ -1,0 +1,64 @@
+"""Target shifts (``suite.shift``): cold keeps every key it had, warm changes what its docstring says."""
+
+import numpy as np
+import pytest
+
+from harness.api.errors import UsageError
+from harness.api.registry import SUITES, load_plugins
+from harness.config import resolve
+from harness.experiments.presets import Options, expand
+
+load_plugins()
+
+
+def test_cold_is_the_target_before_shifts_existed():
+    for name in ("dmc-reacher", "simpler-pick", "libero-spatial"):
+        suite = SUITES.get(name).cls()
+        assert getattr(suite.cfg, "shift", "cold") == "cold"
+        assert "shift" not in suite.config_key(suite.tasks())  # demo and pretraining caches keep their keys
+    cfg = resolve(flags={"suite.name": "dmc-reacher"})
+    warm = resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "dmc-reacher"})
+    assert cfg.config_hash() != warm.config_hash()
+    assert (
+        resolve(overrides={"suite.shift": "cold"}, flags={"suite.name": "dmc-reacher"}).config_hash()
+        == cfg.config_hash()
+    )
+
+
+def test_dmc_warm_targets_run_on_the_pretraining_robot_from_a_stronger_pretraining():
+    entry = SUITES.get("dmc-reacher")
+    warm = entry.cls(entry.config_cls(shift="warm"))
+    assert warm.action_map(warm.tasks()[0]).is_identity
+    assert not entry.cls().action_map(entry.cls().tasks()[0]).is_identity
+    cfg = resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "dmc-reacher"})
+    for key, value in entry.cls.shift_defaults["warm"].items():
+        section, name = key.split(".")
+        assert getattr(getattr(cfg, section), name) == value
+        assert cfg.provenance[key] == "suite:dmc-reacher:warm"
+    cold = resolve(flags={"suite.name": "dmc-reacher"})
+    assert cold.pretrain.demos_per_task != cfg.pretrain.demos_per_task  # another checkpoint
+
+
+def test_simpler_pick_warm_pretrains_on_the_target_objects_in_other_slots():
+    entry = SUITES.get("simpler-pick")
+    warm = entry.cls(entry.config_cls(shift="warm", arrangements="fixed"))
+    targets, sources = warm.tasks(), warm.source_tasks()
+    assert len(sources) == 5 * len(entry.cls.warm_rotations)
+    assert not {t.id for t in targets} & {t.id for t in sources}
+    assert {t.instruction for t in sources} == {t.instruction for t in targets}  # the same words ...
+    target_slots = {o["name"]: o["xy"] for o in targets[0].params["objects"]}
+    for s in sources:  # ... with every object in another object's slot
+        assert all(tuple(o["xy"]) != tuple(target_slots[o["name"]]) for o in s.params["objects"])
+    assert len(warm.all_instructions()) == len(targets)  # once each
+    assert "shift" in warm.config_key(sources)  # its own pretraining
+    with pytest.raises(UsageError, match="unknown suite.shift 'warm' for suite simpler-move; valid: cold"):
+        resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "simpler-move"})
+
+
+def test_headroom_preset_has_a_row_set_per_shift():
+    cells = expand("headroom", Options(suites=("dmc-reacher", "libero-spatial"), seeds=2))
+    shifts = {(c.suite, dict(c.sets).get("suite.shift", "cold")) for c in cells}
+    assert shifts == {("dmc-reacher", "cold"), ("dmc-reacher", "warm"), ("libero-spatial", "cold")}
+    warm = [c for c in cells if dict(c.sets).get("suite.shift") == "warm"]
+    assert {c.column for c in warm} == {"dmc-reacher (warm)"} and len(warm) == 1 + 2 + 2
+    assert np.unique([c.resolve("default").config_hash() for c in cells]).size == len(cells)
