@@ -21,7 +21,7 @@ class LatentConfig:
     """The latent action model: codebook, latent width, frame size, objective, what the action
     decoder reads, learning rate, code restarts."""
 
-    codes: int = 16
+    codes: int = 64  # 16 gave a latent probe error of 0.31, 64 0.27 (reacher, dynamics objective, 1500 steps)
     code_dim: int = 16
     recon_size: int = 16
     # the forward decoder's target: "dynamics" (frame and proprio change), "change" (frame change only),

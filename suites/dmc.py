@@ -238,12 +238,13 @@ class ReacherSuite(_DMCSuite):
     rewiring = ActionMap(perm=(1, 0), signs=(-1.0, 1.0))
     # 20 demonstrations per task: all labels reach 59% on validation states against 52% with 10.
     defaults = {**_DMCSuite.defaults, "data.demos_per_task": 20}
-    # Warm: the target tasks on the pretraining robot. Its pretraining was chosen on validation states
-    # (README, "Headroom"): with 10 source demonstrations per task the pretrained policy scored 27.5%
-    # zero-shot, with 15 36.3%, with 20 47.5% (1000 steps; 52.5% at 2000, 55.0% with 30 and 4000); from
-    # 20 and 2000 steps, 10% labels fell to 37.5% (33.8% at lr 1e-4): few labels then only hurt.
+    # Warm: the target tasks on the pretraining robot, chosen on validation states (seed 0; README,
+    # "Headroom"). Zero-shot with 10 source demonstrations per task 27.5%, 15 36.3%, 20 47.5% (1000
+    # pretraining steps; 20 and 2000 steps 52.5%, 30 and 4000 55.0%). With 20 target demonstrations per
+    # task 10% labels (2 per task) fell below zero-shot (27.5% from 36.3%; from the 52.5% checkpoint
+    # 37.5%, 33.8% at lr 1e-4); with 50, the paper's count (5 labelled per task), 52.5%, all labels 72.5%.
     shifts = ("cold", "warm")
-    shift_defaults = {"warm": {"pretrain.demos_per_task": 15}}
+    shift_defaults = {"warm": {"pretrain.demos_per_task": 15, "data.demos_per_task": 50}}
 
     def _tasks(self, directions: dict[str, tuple[float, float]], prefix: str = "") -> list[Task]:
         out = []

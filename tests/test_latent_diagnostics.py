@@ -195,3 +195,25 @@ def test_the_report_marks_a_row_whose_codebook_collapsed():
     _, body = table_lines(build_table(runs), runs, "suite")
     labels = [line[0] for _, line in body]
     assert labels == ["LAM-Pseudo", "LAM-Pseudo (v1) (collapsed codebook)", "LARA (collapsed codebook)"]
+
+
+def test_the_first_latent_models_keep_the_keys_of_their_carried_runs():
+    """The many-model table keeps the collapsed v1 rows: their cells resolve to the keys of the runs
+    in docs/runs (so the report finds them), and the fixed models are new cells."""
+    import gzip
+    import json
+
+    from conftest import REPO
+
+    from harness.experiments.presets import Options, expand
+
+    carried = {}
+    with gzip.open(REPO / "docs/runs/headroom-store.jsonl.gz", "rt") as f:
+        for line in f:
+            tags = json.loads(line)["tags"]
+            carried[tags["config_hash"]] = tags["method"]
+    opts = Options(("dmc-reacher",), ("openvla",), (), 3, ("LAM-Pseudo (v1)", "LARA-style Align (v1)", "LAM-Pseudo"))
+    cells = expand("many-model", opts)
+    for c in cells:
+        found = carried.get(c.resolve("default").config_hash())
+        assert (found == c.method) if c.row.endswith("(v1)") else found is None, c.row

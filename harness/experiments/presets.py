@@ -20,7 +20,12 @@ SSL_BASELINES = ("pseudoaction", "meanteacher", "fixmatch", "lam-pseudo", "lara-
 # The first latent action models (before issue 33): the plain next-frame MSE at 16 px, with an action
 # decoder that also read the proprio state. Their codebooks collapsed to one code in every run; the
 # rows stay in the many-model table, marked, beside the fixed models.
-LAM_V1_SETS = (("method.recon_size", "16"), ("method.objective", "frame"), ("method.decoder_inputs", "latent+state"))
+LAM_V1_SETS = (
+    ("method.codes", "16"),
+    ("method.recon_size", "16"),
+    ("method.objective", "frame"),
+    ("method.decoder_inputs", "latent+state"),
+)
 ZERO, SUP, SEMI = "zero-shot", "supervised", "semi-supervised"  # the paper's row groups
 
 
