@@ -112,8 +112,10 @@ class SimplerPick(_SimplerSuite):
     shifts = ("cold", "warm")
     # Warm: the pretraining scenes hold the target's five objects, each rotated to another object's
     # slot (4 layouts x 5 objects, 5 demonstrations each); pretraining those 20 tasks needs more steps.
+    # 50 target demonstrations per task, as on the warm reacher: with 2 labelled per task, adapting a
+    # competent policy only made it worse there.
     warm_rotations = (1, 2, 3, 4)
-    shift_defaults = {"warm": {"pretrain.demos_per_task": 5, "pretrain.steps": 3000}}
+    shift_defaults = {"warm": {"pretrain.demos_per_task": 5, "pretrain.steps": 3000, "data.demos_per_task": 50}}
     defaults = {
         "train.steps": 3000,
         "train.schedule": "cosine",
