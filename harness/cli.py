@@ -310,6 +310,9 @@ def _suite_details(suite) -> None:
         f"      control {proto['control_hz']:g} Hz; episode limit {', '.join(map(str, limits))} steps; "
         f"expert {proto['expert_version']}; target robot: {robot}"
     )
+    for shift in suite.shifts:  # suite.shift: what each target shift sets
+        sets = ", ".join(f"{k}={v}" for k, v in suite.shift_defaults.get(shift, {}).items())
+        print(f"      shift {shift}{' (default)' if shift == 'cold' else ''}{': ' + sets if sets else ''}")
     stats = cached_expert_stats(sub("demos"), suite.name)
     if not stats:
         print("      expert: no demonstrations cached in this data directory yet (a cell makes them)")
