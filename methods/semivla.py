@@ -15,7 +15,10 @@ Choices the paper leaves open, and why:
   is an action beyond the 1st-99th percentile of the actions the head was fitted on: at the
   default ``delta_a = 1`` r_act rejects a pseudo-action that sits on that limit in any dimension.
   A bound on the raw [-1, 1] range (the first version) could never reject on the token head,
-  whose bin centres stop at 0.996.
+  whose bin centres stop at 0.996. A dimension whose labelled actions sit on the limit often (more
+  than ``bound_exempt_share`` of them: a gripper's open / close, a saturating torque) is exempt: the
+  limit is a normal value there, and bounding it would reject every manipulation frame. The share
+  is counted on the labelled batches the method trains on.
 - Token heads (``Prediction.entropy`` present) multiply r_act by (1 - normalised entropy): the
   paper's "entropy of the action-token distribution plus neighbour consistency".
 - h(.) is a frozen snapshot of the student's pre-fusion visual encoder taken when warm-up ends
@@ -109,6 +112,7 @@ class SemiVLAConfig(ViewConfig):
     tau_vl: float = 0.2
     tau_a: float = 0.5
     delta_a: float = 1.0
+    bound_exempt_share: float = 0.05  # dimensions whose labelled actions sit on the limit more often are not bounded
     tau_temp: float = 1.0
     transition_inputs: str = "frames"  # what F_psi predicts: next image features (the paper), or also proprio
     ema_decay: float = 0.99  # for ema and reliability-ema
@@ -181,12 +185,14 @@ def r_act(
     bound: float,
     entropy: torch.Tensor | None = None,
     has_prev: torch.Tensor | None = None,
+    bounded_dims: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """exp(-d / tau) * 1[||a_t||_inf < bound] (* (1 - entropy) for token heads), on normalised
     (B, H, A) chunks predicted at t and t-1: d is the per-step L1 distance between the chunk at t
     and the chunk at t-1 shifted by one step, averaged over the H-1 steps both predict (the first
-    step when H = 1). ``bound`` is ``delta_a`` times the head's largest action. A frame without a
-    t-1 (``has_prev`` False: a trajectory's first) has no neighbour to be jerky against: d = 0."""
+    step when H = 1). ``bound`` is ``delta_a`` times the head's largest action, on the dimensions
+    ``bounded_dims`` (A,) bool (all when None). A frame without a t-1 (``has_prev`` False: a
+    trajectory's first) has no neighbour to be jerky against: d = 0."""
     if a_t.dim() == 2:
         a_t, a_prev = a_t.unsqueeze(1), a_prev.unsqueeze(1)
     if a_t.shape[1] > 1:
@@ -196,7 +202,8 @@ def r_act(
     if has_prev is not None:
         d = d * has_prev.to(d.dtype)
     smooth = torch.exp(-d / tau)
-    bounded = (a_t.abs().flatten(1).amax(-1) < bound).float()
+    mag = a_t.abs() if bounded_dims is None else a_t.abs() * bounded_dims.to(a_t.dtype)
+    bounded = (mag.flatten(1).amax(-1) < bound).float()
     out = smooth * bounded
     if entropy is not None:
         out = out * (1 - entropy.clamp(0, 1))
@@ -347,6 +354,8 @@ class SemiVLA(Method):
         self.teacher = None
         self.h_model = None
         self.h_cache = FrameCache()  # h is frozen once warm-up ends: each dataset frame is encoded once
+        # per action dimension: labelled actions seen, and how many sat on the head's limit
+        self.limit_counts = torch.zeros(2, spec.action.dim)
         self.delta_mean: dict[str, torch.Tensor] = {}
         groups = student.param_groups()
         by_id = {id(p): name for name, p in student.named_parameters()}
@@ -419,7 +428,7 @@ class SemiVLA(Method):
             terms["vl"] = self._r_vl(self.teacher, h_t, raw["instruction"])
         entropy = pred.entropy
         bound = self.cfg.delta_a * self.teacher.action_limit
-        terms["act"] = r_act(a_t, a_prev, self.cfg.tau_a, bound, entropy, raw.get("has_prev"))
+        terms["act"] = r_act(a_t, a_prev, self.cfg.tau_a, bound, entropy, raw.get("has_prev"), self.bounded_dims())
         if confidence:  # only where it is a term: otherwise the K-sample spread was not computed
             terms["confidence"] = pred.confidence if pred.confidence is not None else torch.ones(b, device=a_t.device)
         x_t, x_next = self._x(h_t, raw["state"]), self._x(h_next, raw["next_state"])
@@ -441,8 +450,21 @@ class SemiVLA(Method):
         }
 
     # -- the step --------------------------------------------------------------------------------
+    def bounded_dims(self) -> torch.Tensor:
+        """(A,) True for the dimensions r_act's bound applies to: those whose labelled actions sit on
+        the normalised limit at most ``bound_exempt_share`` of the time."""
+        seen, at_limit = self.limit_counts
+        return at_limit <= self.cfg.bound_exempt_share * seen.clamp(min=1)
+
+    def _count_limits(self, labeled: dict) -> None:
+        a = self.student.normalizer.normalize(labeled["actions"]).detach()
+        mask = labeled["action_mask"].unsqueeze(-1).to(a.dtype)
+        counts = torch.stack([mask.sum((0, 1)).expand(a.shape[-1]), ((a.abs() >= 1 - 1e-6) * mask).sum((0, 1))])
+        self.limit_counts = self.limit_counts.to(a.device) + counts
+
     def train_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:
         self.student.train()
+        self._count_limits(labeled)
         if step >= self.warmup_steps and self.teacher is None:
             self._start_teacher()
         if self.teacher is None or unlabeled is None:  # stage 1: supervised warm-up
@@ -579,6 +601,7 @@ class SemiVLA(Method):
             "h_model": None if self.h_model is None else self.h_model.state_dict(),
             "h_cache": self.h_cache.state_dict(),
             "delta_mean": dict(self.delta_mean),
+            "limit_counts": self.limit_counts,
         }
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
@@ -591,3 +614,4 @@ class SemiVLA(Method):
         device = next(self.student.parameters()).device  # a checkpoint is read onto the CPU
         self.h_cache.load_state_dict(state.get("h_cache", {}), device)  # a checkpoint from before the cache has none
         self.delta_mean = {k: v.to(device) for k, v in state["delta_mean"].items()}
+        self.limit_counts = state["limit_counts"].to(device)

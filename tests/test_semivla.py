@@ -5,7 +5,7 @@ import copy
 import numpy as np
 import pytest
 import torch
-from test_backbone import _batch
+from test_backbone import SPEC, _batch
 from test_methods import _student, _unlabeled
 from torch import nn
 
@@ -75,8 +75,16 @@ def test_r_act_bound_is_strict_and_relative_to_the_heads_largest_action():
     assert r_act(edge, edge, 0.5, 1.0).eq(1).all()  # the raw range would keep it
 
 
+def _fitted_on_many(m):
+    """q01/q99 from many actions (fitted on 8, a quarter of a batch would sit on the limit)."""
+    g = torch.Generator().manual_seed(7)
+    low, high = torch.tensor(SPEC.action.low), torch.tensor(SPEC.action.high)
+    m.student.set_action_stats((torch.rand(4000, 3, generator=g) * (high - low) + low).numpy())
+    return m
+
+
 def test_semivla_rejects_a_teacher_action_on_the_token_heads_limit():
-    m = _semivla(tau_r=0.0, accept_target=None, reliability="act")
+    m = _fitted_on_many(_semivla(tau_r=0.0, accept_target=None, reliability="act"))
     for step in range(3):
         m.train_step(_batch(), _unl(), step)
     unl = _unl()
@@ -443,3 +451,26 @@ def test_r_act_neighbour_is_the_teachers_action_at_t_minus_1():
     unl = _unl()
     m.pseudo_actions(unl)
     assert len(seen) == 2 and torch.equal(seen[0], unl["images"]) and torch.equal(seen[1], unl["prev_images"])
+
+
+def test_a_dimension_that_sits_on_the_limit_in_the_labels_is_exempt_from_the_bound():
+    """A gripper's open / close is always on the head's limit: bounding it would reject every frame."""
+    m = _fitted_on_many(_semivla(tau_r=0.0, reliability="act"))
+    lab = _batch()
+    lab["actions"][..., 2] = torch.where(torch.arange(8) % 2 == 0, 0.0, 5.0).view(8, 1)  # dim 2: its low or high
+    for step in range(3):
+        m.train_step(lab, _unl(), step)
+    assert m.bounded_dims().tolist() == [True, True, False]
+    unl = _unl()
+    real = m.teacher.predict
+    limit = m.teacher.action_limit
+
+    def with_edges(batch, **kw):
+        pred = real(batch, **kw)
+        pred.normalized = torch.tensor([[[0.1, 0.2, limit]], [[limit, 0.2, 0.0]]]).repeat(4, 1, 1)
+        pred.entropy = None  # the bound alone
+        return pred
+
+    m.teacher.predict = with_edges
+    act = m.reliability(unl, None, unl)["terms"]["act"]
+    assert act[0::2].eq(1).all() and act[1::2].eq(0).all()  # the gripper at its limit is kept, a torque is not
