@@ -291,6 +291,7 @@ SINCE_ADDED = {
     "suite.visual_max_faces": 0,
     "suite.antialias": True,
     "suite.shift": "cold",
+    "suite.target_gain": 1.0,
     # the latent action models' first objective and action decoder (issue 33)
     "method.objective": "frame",
     "method.decoder_inputs": "latent+state",

@@ -62,8 +62,12 @@ class ActionMap:
 
     def to_policy(self, command: np.ndarray) -> np.ndarray:
         out = np.empty_like(np.asarray(command, dtype=np.float64))
-        out[list(self.perm)] = np.asarray(command) * np.asarray(self.signs)
+        out[list(self.perm)] = np.asarray(command) / np.asarray(self.signs)
         return out
+
+    def scaled(self, gain: float) -> ActionMap:
+        """The same interface on actuators ``gain`` times as strong."""
+        return ActionMap(self.perm, tuple(gain * s for s in self.signs))
 
 
 def rate_limited(previous: np.ndarray | None, target: np.ndarray, max_change: float) -> np.ndarray:
@@ -73,6 +77,10 @@ def rate_limited(previous: np.ndarray | None, target: np.ndarray, max_change: fl
         return np.clip(target, -max_change, max_change)
     return previous + np.clip(target - previous, -max_change, max_change)
 
+
+# Suite settings added after demonstrations and checkpoints were cached, with the value that does what
+# the suite did before they existed: at that value they stay out of the cache keys.
+CONFIG_SINCE_ADDED = {"shift": "cold", "target_gain": 1.0}
 
 EMBODIMENTS = ("rewired", "source")  # the robot target tasks run on; source tasks always use "source"
 
@@ -133,8 +141,9 @@ class Suite(ABC):
         from dataclasses import asdict
 
         cfg = asdict(self.cfg)
-        if cfg.get("shift") == "cold":  # the target before shifts existed: demo and pretraining caches keep their keys
-            del cfg["shift"]
+        for key, before in CONFIG_SINCE_ADDED.items():  # at their old value, caches keep the keys they had
+            if key in cfg and cfg[key] == before:
+                del cfg[key]
         sources = {t.id for t in self.source_tasks()}
         if all(t.id in sources for t in tasks):
             cfg = {k: v for k, v in cfg.items() if k not in self.target_only_fields}

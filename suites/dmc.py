@@ -49,12 +49,18 @@ class DMCConfig(SuiteConfig):
     # The robot the cold target tasks run on: "rewired" (its actuators read the action dimensions
     # in another order and sign: see the suite's ``rewiring``) or "source" (the pretraining robot).
     embodiment: str = "rewired"
+    # The target robot's actuators are this many times as strong as the pretraining robot's.
+    target_gain: float = 1.0
 
     def validate(self) -> None:
         if self.embodiment not in EMBODIMENTS:
             from harness.api.errors import UsageError
 
             raise UsageError(f"unknown suite.embodiment {self.embodiment!r}; valid: {', '.join(EMBODIMENTS)}")
+        if not 0.1 <= self.target_gain <= 10.0:
+            from harness.api.errors import UsageError
+
+            raise UsageError(f"suite.target_gain {self.target_gain:g} must be in [0.1, 10]")
 
 
 class _DMCEnv(gym.Env):
@@ -164,22 +170,24 @@ class _DMCSuite(Suite):
 
     # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
     rewiring: ActionMap | None = None
-    target_only_fields = ("embodiment", "shift")
+    target_only_fields = ("embodiment", "shift", "target_gain")
 
     def action_map(self, task: Task) -> ActionMap:
         """The actuator interface ``task`` runs on: source tasks always on the pretraining robot,
         warm targets too."""
         dim = self.action_spec().dim
-        source = task.id in {t.id for t in self.source_tasks()}
-        if self.cfg.shift == "warm" or self.cfg.embodiment == "source" or self.rewiring is None or source:
+        if task.id in {t.id for t in self.source_tasks()}:
             return ActionMap.identity(dim)
-        return self.rewiring
+        same = self.cfg.shift == "warm" or self.cfg.embodiment == "source" or self.rewiring is None
+        wiring = ActionMap.identity(dim) if same else self.rewiring
+        return wiring if self.cfg.target_gain == 1.0 else wiring.scaled(self.cfg.target_gain)
 
     def protocol(self) -> dict[str, Any]:
         return {
             **super().protocol(),
             "shift": self.cfg.shift,
             "embodiment": "source" if self.cfg.shift == "warm" else self.cfg.embodiment,
+            "target_gain": self.cfg.target_gain,
             "rewiring": None if self.rewiring is None else {"perm": self.rewiring.perm, "signs": self.rewiring.signs},
         }
 

@@ -62,3 +62,17 @@ def test_headroom_preset_has_a_row_set_per_shift():
     warm = [c for c in cells if dict(c.sets).get("suite.shift") == "warm"]
     assert {c.column for c in warm} == {"dmc-reacher (warm)"} and len(warm) == 1 + 2 + 2
     assert np.unique([c.resolve("default").config_hash() for c in cells]).size == len(cells)
+
+
+def test_target_gain_scales_the_target_robots_actuators_and_the_expert_hands_back_the_policy_action():
+    entry = SUITES.get("dmc-reacher")
+    suite = entry.cls(entry.config_cls(shift="warm", target_gain=1.5))
+    amap = suite.action_map(suite.tasks()[0])
+    a = np.array([0.2, -0.4])
+    np.testing.assert_allclose(amap.to_robot(a), 1.5 * a)
+    np.testing.assert_allclose(amap.to_policy(amap.to_robot(a)), a)
+    assert suite.action_map(suite.source_tasks()[0]).is_identity  # the pretraining robot is unchanged
+    cold = entry.cls(entry.config_cls(target_gain=2.0))
+    np.testing.assert_allclose(cold.action_map(cold.tasks()[0]).to_robot(a), 2.0 * suite.rewiring.to_robot(a))
+    with pytest.raises(UsageError, match="suite.target_gain 0 must be in"):
+        resolve(overrides={"suite.target_gain": "0"}, flags={"suite.name": "dmc-reacher"})

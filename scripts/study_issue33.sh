@@ -1,0 +1,22 @@
+#!/bin/bash
+# The sweeps of issue 33's study, in the order they ran (every sweep skips finished cells, so running
+# this again resumes where it stopped). Run it from a git worktree (the README says why), on a data
+# directory that imported docs/runs/headroom-store.jsonl.gz; SIMPLER_WARM=1 adds the simpler-pick cells.
+set -u
+cd "$(dirname "$0")/.."
+H="${PYTHON:-.venv/bin/python} -m harness.cli"
+W="--workers ${WORKERS:-2}"
+$H sweep --preset headroom --suites dmc-reacher --seeds 3 $W
+MM="--preset many-model --suites dmc-reacher --backbones openvla"
+ROWS="openvla Zero-shot,openvla-FT,State-Pseudo,LAM-Pseudo,SemiVLA-openvla,LARA-style Align,IDM-Pseudo,FixMatch-VLA,PseudoAction-VLA,MeanTeacher-VLA"
+KEY="State-Pseudo,LAM-Pseudo,SemiVLA-openvla,LARA-style Align"
+SP="--preset many-model --suites simpler-pick --backbones openvla --set suite.shift=warm"
+SPROWS="openvla Zero-shot,openvla-FT,State-Pseudo,LAM-Pseudo,SemiVLA-openvla"
+[ "${SIMPLER_WARM:-0}" = 1 ] && $H sweep --preset headroom --suites simpler-pick --seeds 3 $W
+$H sweep $MM --rows "$ROWS" --seeds 1 --set suite.shift=warm $W
+[ "${SIMPLER_WARM:-0}" = 1 ] && $H sweep $SP --rows "$SPROWS" --seeds 1 $W
+$H sweep $MM --rows "$KEY" --seeds 1 $W
+$H sweep $MM --rows "$ROWS" --seeds 3 --set suite.shift=warm $W
+[ "${SIMPLER_WARM:-0}" = 1 ] && $H sweep $SP --rows "$SPROWS" --seeds 3 $W
+$H sweep $MM --rows "$KEY" --seeds 3 $W
+$H sweep --preset ablation-components --suites dmc-reacher --backbones openvla --seeds 3 --set suite.shift=warm $W
