@@ -292,6 +292,7 @@ SINCE_ADDED = {
     "suite.antialias": True,
     "suite.shift": "cold",
     "suite.target_gain": 1.0,
+    "suite.target_turn": 0.0,
     # the latent action models' first objective and action decoder (issue 33)
     "method.objective": "frame",
     "method.decoder_inputs": "latent+state",

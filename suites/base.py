@@ -38,16 +38,19 @@ def episode_seed(suite: str, task_id: str, seed: int | None, options: dict[str, 
 
 @dataclass(frozen=True)
 class ActionMap:
-    """How a robot's actuators read the policy's action vector: ``robot[j] = signs[j] * action[perm[j]]``.
+    """How a robot's actuators read the policy's action vector: ``robot[j] = signs[j] * action[perm[j]]``,
+    then the first two commands turned by ``turn_deg`` (a mixing of two actuators).
 
     A suite's target tasks may run on a *rewired* robot whose motor interface takes the action
     dimensions in another order and sign (a new robot setup with its own action convention): the
     observations look the same, the meaning of the action does not. Experts compute robot-side
-    commands and hand the policy-side action back through :meth:`to_policy`.
+    commands and hand the policy-side action back through :meth:`to_policy`. On two actuators a turn
+    of 90 degrees is the rewiring (-a_1, a_0); a smaller turn is a milder version of it.
     """
 
     perm: tuple[int, ...]
     signs: tuple[float, ...]
+    turn_deg: float = 0.0
 
     @classmethod
     def identity(cls, dim: int) -> ActionMap:
@@ -55,19 +58,34 @@ class ActionMap:
 
     @property
     def is_identity(self) -> bool:
-        return self.perm == tuple(range(len(self.perm))) and all(s == 1.0 for s in self.signs)
+        plain = self.perm == tuple(range(len(self.perm))) and all(s == 1.0 for s in self.signs)
+        return plain and self.turn_deg == 0.0
+
+    def _turn(self, x: np.ndarray, deg: float) -> np.ndarray:
+        if deg == 0.0:
+            return x
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        out = np.array(x, dtype=np.float64)
+        out[0], out[1] = c * x[0] - s * x[1], s * x[0] + c * x[1]
+        return out
 
     def to_robot(self, action: np.ndarray) -> np.ndarray:
-        return np.asarray(action)[list(self.perm)] * np.asarray(self.signs)
+        return self._turn(np.asarray(action)[list(self.perm)] * np.asarray(self.signs), self.turn_deg)
 
     def to_policy(self, command: np.ndarray) -> np.ndarray:
         out = np.empty_like(np.asarray(command, dtype=np.float64))
-        out[list(self.perm)] = np.asarray(command) / np.asarray(self.signs)
+        out[list(self.perm)] = self._turn(np.asarray(command, dtype=np.float64), -self.turn_deg) / np.asarray(
+            self.signs
+        )
         return out
 
     def scaled(self, gain: float) -> ActionMap:
         """The same interface on actuators ``gain`` times as strong."""
-        return ActionMap(self.perm, tuple(gain * s for s in self.signs))
+        return ActionMap(self.perm, tuple(gain * s for s in self.signs), self.turn_deg)
+
+    def turned(self, deg: float) -> ActionMap:
+        """The same interface with its first two commands turned by ``deg`` more."""
+        return ActionMap(self.perm, self.signs, self.turn_deg + deg)
 
 
 def rate_limited(previous: np.ndarray | None, target: np.ndarray, max_change: float) -> np.ndarray:
@@ -80,7 +98,7 @@ def rate_limited(previous: np.ndarray | None, target: np.ndarray, max_change: fl
 
 # Suite settings added after demonstrations and checkpoints were cached, with the value that does what
 # the suite did before they existed: at that value they stay out of the cache keys.
-CONFIG_SINCE_ADDED = {"shift": "cold", "target_gain": 1.0}
+CONFIG_SINCE_ADDED = {"shift": "cold", "target_gain": 1.0, "target_turn": 0.0}
 
 EMBODIMENTS = ("rewired", "source")  # the robot target tasks run on; source tasks always use "source"
 

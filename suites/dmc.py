@@ -49,8 +49,11 @@ class DMCConfig(SuiteConfig):
     # The robot the cold target tasks run on: "rewired" (its actuators read the action dimensions
     # in another order and sign: see the suite's ``rewiring``) or "source" (the pretraining robot).
     embodiment: str = "rewired"
-    # The target robot's actuators are this many times as strong as the pretraining robot's.
+    # The target robot's actuators are this many times as strong as the pretraining robot's ...
     target_gain: float = 1.0
+    # ... and its first two commands are turned by this many degrees (90: the rewiring, on the
+    # pretraining robot's wiring).
+    target_turn: float = 0.0
 
     def validate(self) -> None:
         if self.embodiment not in EMBODIMENTS:
@@ -61,6 +64,10 @@ class DMCConfig(SuiteConfig):
             from harness.api.errors import UsageError
 
             raise UsageError(f"suite.target_gain {self.target_gain:g} must be in [0.1, 10]")
+        if not -180.0 <= self.target_turn <= 180.0:
+            from harness.api.errors import UsageError
+
+            raise UsageError(f"suite.target_turn {self.target_turn:g} must be in [-180, 180] degrees")
 
 
 class _DMCEnv(gym.Env):
@@ -170,7 +177,7 @@ class _DMCSuite(Suite):
 
     # The target robot's actuator interface under ``embodiment="rewired"`` (None: not rewirable).
     rewiring: ActionMap | None = None
-    target_only_fields = ("embodiment", "shift", "target_gain")
+    target_only_fields = ("embodiment", "shift", "target_gain", "target_turn")
 
     def action_map(self, task: Task) -> ActionMap:
         """The actuator interface ``task`` runs on: source tasks always on the pretraining robot,
@@ -180,6 +187,12 @@ class _DMCSuite(Suite):
             return ActionMap.identity(dim)
         same = self.cfg.shift == "warm" or self.cfg.embodiment == "source" or self.rewiring is None
         wiring = ActionMap.identity(dim) if same else self.rewiring
+        if self.cfg.target_turn != 0.0:
+            if dim < 2:
+                from harness.api.errors import UsageError
+
+                raise UsageError(f"suite.target_turn needs two actuators; suite {self.name} has {dim}")
+            wiring = wiring.turned(self.cfg.target_turn)
         return wiring if self.cfg.target_gain == 1.0 else wiring.scaled(self.cfg.target_gain)
 
     def protocol(self) -> dict[str, Any]:
@@ -188,6 +201,7 @@ class _DMCSuite(Suite):
             "shift": self.cfg.shift,
             "embodiment": "source" if self.cfg.shift == "warm" else self.cfg.embodiment,
             "target_gain": self.cfg.target_gain,
+            "target_turn": self.cfg.target_turn,
             "rewiring": None if self.rewiring is None else {"perm": self.rewiring.perm, "signs": self.rewiring.signs},
         }
 

@@ -76,3 +76,15 @@ def test_target_gain_scales_the_target_robots_actuators_and_the_expert_hands_bac
     np.testing.assert_allclose(cold.action_map(cold.tasks()[0]).to_robot(a), 2.0 * suite.rewiring.to_robot(a))
     with pytest.raises(UsageError, match="suite.target_gain 0 must be in"):
         resolve(overrides={"suite.target_gain": "0"}, flags={"suite.name": "dmc-reacher"})
+
+
+def test_a_turn_of_90_degrees_is_the_rewiring_and_a_smaller_one_mixes_the_actuators():
+    entry = SUITES.get("dmc-reacher")
+    a = np.array([0.3, -0.7])
+    full = entry.cls(entry.config_cls(shift="warm", target_turn=90.0))
+    t = full.tasks()[0]
+    np.testing.assert_allclose(full.action_map(t).to_robot(a), entry.cls().rewiring.to_robot(a), atol=1e-12)
+    mild = entry.cls(entry.config_cls(shift="warm", target_turn=30.0)).action_map(t)
+    np.testing.assert_allclose(np.linalg.norm(mild.to_robot(a)), np.linalg.norm(a))
+    np.testing.assert_allclose(mild.to_policy(mild.to_robot(a)), a, atol=1e-12)
+    assert not mild.is_identity
