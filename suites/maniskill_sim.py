@@ -463,7 +463,7 @@ class SimplerExpert:
                 self.phase, self.count = order[i + 1], 0
         self.arm = rate_limited(self.arm, action[:6], self.max_change)
         action[:6] = self.arm
-        return action
+        return genv.action_map.to_policy(action)
 
     def _pick_plan(self, ms: SimplerSceneEnv, goal: tuple) -> dict[str, tuple]:
         a = goal[1]

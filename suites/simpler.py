@@ -31,8 +31,9 @@ class SimplerConfig(TabletopConfig):
     object_yaw: float = 0.3
     # How far the targets lie from pretraining (``Suite.shifts``): "cold" (pretrained on other
     # objects' colours and another scene) or, where the suite has it, "warm" (pretrained on the same
-    # tasks with the objects in other slots).
+    # tasks on a robot whose x/y translation commands are turned by ``target_turn`` degrees).
     shift: str = "cold"
+    target_turn: float = 0.0  # the target robot's x/y translation turned by this many degrees
 
     def validate(self) -> None:
         from harness.api.errors import UsageError
@@ -41,6 +42,8 @@ class SimplerConfig(TabletopConfig):
         super().validate()
         if self.arrangements not in ARRANGEMENTS:
             raise UsageError(f"unknown suite.arrangements {self.arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
+        if not -180.0 <= self.target_turn <= 180.0:
+            raise UsageError(f"suite.target_turn {self.target_turn:g} must be in [-180, 180] degrees")
 
 
 def _obj(name: str, kind: str, colour: str, xy: tuple[float, float]) -> dict[str, Any]:
@@ -54,7 +57,16 @@ class _SimplerSuite(TabletopSuite):
     default_max_steps = 80  # about 1.5x its expert's longest demonstration
     default_cameras = ("base_camera",)
     expert_version = "simpler-ee-delta-3"  # 2: arm commands rate-limited; 3: phases end on observed state
-    target_only_fields = ("arrangements",)  # source scenes are not shuffled
+    target_only_fields = ("arrangements", "target_turn")  # source scenes are not shuffled nor turned
+
+    def action_map(self, task: Task):
+        from suites.base import ActionMap
+
+        plain = ActionMap.identity(self.action_spec().dim)
+        if self.cfg.target_turn == 0.0 or task.id in {t.id for t in self.source_tasks()}:
+            return plain
+        return plain.turned(self.cfg.target_turn)
+
     scene_key = "objects"
 
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
@@ -110,12 +122,20 @@ class SimplerPick(_SimplerSuite):
 
     default_max_steps = 70
     shifts = ("cold", "warm")
-    # Warm: the pretraining scenes hold the target's five objects, each rotated to another object's
-    # slot (4 layouts x 5 objects, 5 demonstrations each); pretraining those 20 tasks needs more steps.
-    # 50 target demonstrations per task, as on the warm reacher: with 2 labelled per task, adapting a
-    # competent policy only made it worse there.
-    warm_rotations = (1, 2, 3, 4)
-    shift_defaults = {"warm": {"pretrain.demos_per_task": 5, "pretrain.steps": 3000, "data.demos_per_task": 50}}
+    # Warm: pretrained on the target's own five pick tasks (20 demonstrations each, 3000 steps) on the
+    # pretraining robot; the target robot's x/y translation is turned (``suite.target_turn``). A first
+    # warm (pretrained on the five objects rotated to each other's slots, 4 layouts) scored 0.0%
+    # zero-shot on validation states: that policy never found an object in a new place.
+    shifts = ("cold", "warm")
+    warm_turn = 45.0
+    shift_defaults = {
+        "warm": {
+            "suite.target_turn": warm_turn,
+            "pretrain.demos_per_task": 20,
+            "pretrain.steps": 3000,
+            "data.demos_per_task": 50,
+        }
+    }
     defaults = {
         "train.steps": 3000,
         "train.schedule": "cosine",
@@ -128,19 +148,15 @@ class SimplerPick(_SimplerSuite):
     def source_tasks(self) -> list[Task]:
         if self.cfg.shift != "warm":
             return super().source_tasks()
-        out = []
-        for k in self.warm_rotations:  # object i in slot i + k: the same words, other places
-            objs = [dict(o, xy=_PICK_OBJECTS[(i + k) % len(_PICK_OBJECTS)]["xy"]) for i, o in enumerate(_PICK_OBJECTS)]
-            out += [
-                self._task(
-                    f"source-pick-{o['name'].replace('_', '-')}-r{k}",
-                    f"pick up the {o['colour']} {o['kind']}",
-                    objs,
-                    [("lift", o["name"])],
-                )
-                for o in objs
-            ]
-        return out
+        return [  # the target tasks themselves, in their own layout, on the pretraining robot
+            self._task(
+                f"source-pick-{o['name'].replace('_', '-')}",
+                f"pick up the {o['colour']} {o['kind']}",
+                _PICK_OBJECTS,
+                [("lift", o["name"])],
+            )
+            for o in _PICK_OBJECTS
+        ]
 
     def tasks(self) -> list[Task]:
         names = [o["name"] for o in _PICK_OBJECTS]

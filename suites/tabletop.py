@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from harness.api.specs import ActionSpec, ObsSpec, Task
-from suites.base import Suite, SuiteConfig, episode_seed
+from suites.base import ActionMap, Suite, SuiteConfig, episode_seed
 from suites.variants import PERTURBATIONS
 
 
@@ -53,6 +53,11 @@ class TabletopSuite(Suite):
     def obs_spec(self, image_size: int) -> ObsSpec:
         return ObsSpec(self.cameras(), image_size, self.state_dim)
 
+    def action_map(self, task: Task) -> ActionMap:
+        """How the robot of ``task`` reads the policy's action (the pretraining robot's by default;
+        a suite with a turned target robot overrides it)."""
+        return ActionMap.identity(self.action_spec().dim)
+
     def _task(self, tid: str, instruction: str, objects: list[dict], goals: list[tuple], **params: Any) -> Task:
         return Task(tid, instruction, self.max_steps, {self.scene_key: objects, "goals": goals, **params})
 
@@ -83,6 +88,7 @@ class TabletopTaskEnv(gym.Env):
             }
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (suite.action_spec().dim,), np.float32)
+        self.action_map = suite.action_map(task)  # experts hand back action_map.to_policy(command)
         self._t = 0
 
     def _reset_sim(self, seed: int, rng: np.random.Generator) -> dict[str, Any]:
@@ -108,7 +114,10 @@ class TabletopTaskEnv(gym.Env):
         return obs, {**self._info(), "init_seed": s}
 
     def step(self, action: np.ndarray):
-        obs = self._step_sim(np.clip(np.asarray(action, self.action_dtype), -1.0, 1.0))
+        action = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        if not self.action_map.is_identity:
+            action = np.clip(self.action_map.to_robot(action), -1.0, 1.0)
+        obs = self._step_sim(action.astype(self.action_dtype))
         self._t += 1
         info = self._info()
         success = info["is_success"]

@@ -39,18 +39,22 @@ def test_dmc_warm_targets_run_on_the_pretraining_robot_from_a_stronger_pretraini
     assert cold.pretrain.demos_per_task != cfg.pretrain.demos_per_task  # another checkpoint
 
 
-def test_simpler_pick_warm_pretrains_on_the_target_objects_in_other_slots():
+def test_simpler_pick_warm_pretrains_on_its_own_tasks_and_turns_the_target_robot():
     entry = SUITES.get("simpler-pick")
-    warm = entry.cls(entry.config_cls(shift="warm", arrangements="fixed"))
+    warm = entry.cls(entry.config_cls(shift="warm", arrangements="fixed", target_turn=45.0))
     targets, sources = warm.tasks(), warm.source_tasks()
-    assert len(sources) == 5 * len(entry.cls.warm_rotations)
     assert not {t.id for t in targets} & {t.id for t in sources}
-    assert {t.instruction for t in sources} == {t.instruction for t in targets}  # the same words ...
-    target_slots = {o["name"]: o["xy"] for o in targets[0].params["objects"]}
-    for s in sources:  # ... with every object in another object's slot
-        assert all(tuple(o["xy"]) != tuple(target_slots[o["name"]]) for o in s.params["objects"])
+    assert {t.instruction for t in sources} == {t.instruction for t in targets}  # the same tasks ...
+    assert all(s.params["objects"] == targets[0].params["objects"] for s in sources)
+    turned, plain = warm.action_map(targets[0]), warm.action_map(sources[0])  # ... on another robot
+    assert plain.is_identity and not turned.is_identity
+    a = np.array([1.0, 0.0, 0.3, 0.0, 0.0, 0.0, -1.0])
+    np.testing.assert_allclose(turned.to_robot(a)[:2], [np.sqrt(0.5), np.sqrt(0.5)])
+    np.testing.assert_allclose(turned.to_robot(a)[2:], a[2:])
     assert len(warm.all_instructions()) == len(targets)  # once each
     assert "shift" in warm.config_key(sources)  # its own pretraining
+    cfg = resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "simpler-pick"})
+    assert cfg.suite_cfg.target_turn == entry.cls.warm_turn and cfg.data.demos_per_task == 50
     with pytest.raises(UsageError, match="unknown suite.shift 'warm' for suite simpler-move; valid: cold"):
         resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "simpler-move"})
 
