@@ -265,8 +265,11 @@ class ReacherSuite(_DMCSuite):
     # pretraining steps; 20 and 2000 steps 52.5%, 30 and 4000 55.0%). With 20 target demonstrations per
     # task 10% labels (2 per task) fell below zero-shot (27.5% from 36.3%; from the 52.5% checkpoint
     # 37.5%, 33.8% at lr 1e-4); with 50, the paper's count (5 labelled per task), 52.5%, all labels 72.5%.
+    # On evaluation states (3 seeds) 50 gave zero-shot 41.2%, 10% labels 42.9% (51.2 / 33.8 / 43.8: five
+    # labels per task were too few to beat the checkpoint reliably), all 77.5%: regime mid. 100 per task
+    # (10 labelled at 10%) is the recipe measured since.
     shifts = ("cold", "warm")
-    shift_defaults = {"warm": {"pretrain.demos_per_task": 15, "data.demos_per_task": 50}}
+    shift_defaults = {"warm": {"pretrain.demos_per_task": 15, "data.demos_per_task": 100}}
 
     def _tasks(self, directions: dict[str, tuple[float, float]], prefix: str = "") -> list[Task]:
         out = []
