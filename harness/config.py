@@ -349,6 +349,7 @@ def resolve(
             values[f"{section}.{f.name}"] = getattr(cls(), f.name)
             provenance[f"{section}.{f.name}"] = "default"
     values["seed"], provenance["seed"] = 0, "default"
+    values["profile"], provenance["profile"] = profile, "default" if profile == "default" else "flag"
 
     # A suite's own defaults for harness keys (its demonstrations, steps ...) sit under every profile:
     # the smoke and paper profiles still decide their sizes.
@@ -462,6 +463,12 @@ def validate(cfg: RunConfig) -> None:
         _require(0.0 < d.label_ratio <= 1.0, f"label ratio {d.label_ratio:g} is outside (0, 1]")
     else:
         _require(d.shots >= 1, f"shots {d.shots} must be >= 1")
+        # Checked here, before any demonstration is rolled (the split checks each task's count again).
+        _require(
+            d.shots <= d.demos_per_task,
+            f"--shots {d.shots} exceeds data.demos_per_task {d.demos_per_task}; "
+            f"raise data.demos_per_task to at least {d.shots}",
+        )
     _require(d.demos_per_task >= 1, f"data.demos_per_task {d.demos_per_task} must be >= 1")
     _require(d.image_size >= 16, f"data.image_size {d.image_size} must be >= 16")
     _require(t.steps >= 1, f"train.steps {t.steps} must be >= 1")

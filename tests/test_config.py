@@ -45,6 +45,7 @@ def test_shots_replace_ratio_and_regime_label():
         ({"flags": {"data.label_ratio": 0.0}}, "label ratio 0 is outside (0, 1]"),
         ({"flags": {"data.label_ratio": 1.2}}, "label ratio 1.2"),
         ({"flags": {"data.shots": 0}}, "shots 0 must be >= 1"),
+        ({"flags": {"data.shots": 100000}}, "--shots 100000 exceeds data.demos_per_task 20"),
         ({"overrides": {"train.steps": "0"}}, "train.steps 0"),
         ({"overrides": {"eval.episodes_per_task": "-1"}}, "eval.episodes_per_task -1"),
         ({"overrides": {"train.steps": "ten"}}, "train.steps='ten'"),
@@ -144,3 +145,27 @@ def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_on
         assert resolve(flags={"backbone.name": "test-no-trunk", "peft.name": "linear-probe"}).peft == "linear-probe"
     finally:
         BACKBONES._entries.pop("test-no-trunk")
+
+
+def test_the_profile_is_credited_to_the_flag_that_chose_it():
+    assert resolve(profile="smoke").provenance["profile"] == "flag"
+    assert resolve().provenance["profile"] == "default"
+
+
+def test_too_many_shots_are_refused_before_any_demonstration_is_rolled(empty_home, capsys):
+    from conftest import run_cli
+
+    assert run_cli("run", "--method", "supervised", "--suite", "dmc-reacher", "--shots", "100000") == 2
+    assert "--shots 100000 exceeds data.demos_per_task 20" in capsys.readouterr().err
+    assert not (empty_home / "demos").exists()
+
+
+def test_a_fresh_store_prints_no_migration_chatter(tmp_path, monkeypatch, capfd):
+    from conftest import run_cli
+
+    monkeypatch.setenv("HARNESS_HOME", str(tmp_path / "fresh"))
+    monkeypatch.delenv("MLFLOW_LOGGING_LEVEL", raising=False)
+    assert run_cli("sweep", "--preset", "headroom", "--suites", "dmc-reacher", "--profile", "smoke", "--dry-run") == 0
+    out = capfd.readouterr()
+    assert "Creating initial MLflow database tables" not in out.out + out.err
+    assert "INFO" not in out.err

@@ -466,6 +466,13 @@ def expand(name: str, opts: Options) -> list[CellSpec]:
     if opts.seeds < 1:
         raise UsageError(f"--seeds {opts.seeds} must be >= 1")
     cells = get_preset(name).build(opts)
+    if opts.methods:  # a registered method the preset has no row for is dropped silently otherwise
+        placed = {c.method for c in get_preset(name).build(Options(opts.suites, opts.backbones, (), 1))}
+        unplaced = [m for m in opts.methods if m not in placed]
+        if unplaced:
+            raise UsageError(
+                f"preset {name} has no row for method {unplaced[0]!r}; its methods: {', '.join(sorted(placed))}"
+            )
     if opts.rows:
         known = {c.row for c in get_preset(name).build(Options(opts.suites, opts.backbones, (), 1))}
         unknown = [r for r in opts.rows if r not in known]

@@ -21,6 +21,19 @@ os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 EXPERIMENT = "vla-harness"
+# MLflow and alembic announce every schema creation and migration at INFO ("Creating initial MLflow
+# database tables..."), on --dry-run and import too; the harness logs nothing at INFO, so neither do
+# they, unless the user asks for MLflow's own level (MLFLOW_LOGGING_LEVEL).
+QUIET_LOGGERS = ("mlflow.store.db.utils", "alembic")
+
+
+def _quiet_migrations() -> None:
+    import logging
+
+    if os.environ.get("MLFLOW_LOGGING_LEVEL"):
+        return
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(logging.WARNING)
 RUN_TAGS = ("method", "backbone", "suite", "labels", "seed", "config_hash", "variant")
 
 
@@ -36,6 +49,7 @@ def prepare_local_store(data_dir: Path) -> None:
     from filelock import FileLock
     from mlflow.tracking import MlflowClient
 
+    _quiet_migrations()
     db = (data_dir / "mlflow.db").resolve()
     with FileLock(str(db) + ".lock"):
         try:
@@ -79,6 +93,7 @@ class Tracker:
         from mlflow.exceptions import MlflowException
         from mlflow.tracking import MlflowClient
 
+        _quiet_migrations()
         # No mlflow.set_tracking_uri: it writes MLFLOW_TRACKING_URI into os.environ, which would
         # leak this store into every later Tracker of the process (and its subprocesses).
         try:
