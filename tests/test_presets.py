@@ -65,7 +65,9 @@ def test_selection_narrows_and_bad_names_are_one_line_errors():
     with pytest.raises(UsageError, match="has no cells"):
         expand("main", Options(backbones=("octo",)))
     # a registered method the preset has no row for is named, with the methods it does have
-    with pytest.raises(UsageError, match="preset headroom has no row for method 'semivla'; its methods: supervised, zero"):
+    with pytest.raises(
+        UsageError, match="preset headroom has no row for method 'semivla'; its methods: supervised, zero"
+    ):
         expand("headroom", Options(suites=("dmc-reacher",), methods=("supervised", "semivla")))
 
 

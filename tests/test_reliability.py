@@ -253,3 +253,60 @@ def test_killed_pretraining_resumes_to_the_same_weights(home, tmp_path, monkeypa
     (again,) = fresh.glob("pretrained/pi0/*/*.safetensors")
     a, b = load_file(str(weights)), load_file(str(again))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _full_disk_after(nbytes: int):
+    """A ``torch.save`` that writes ``nbytes`` of the file, then fails as a full disk does."""
+    import errno
+
+    def save(obj, f, *a, **kw):
+        with open(f, "wb") as out:
+            out.write(b"\x00" * nbytes)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(f))
+
+    return save
+
+
+def test_a_full_disk_mid_checkpoint_keeps_the_previous_one_and_says_which_disk(tmp_path, monkeypatch):
+    from harness.api.files import DiskError, mount_point
+    from harness.training import checkpoint
+
+    d = tmp_path / "ckpt"
+    checkpoint.save({"step": 20, "w": torch.ones(3)}, d)
+    checkpoint.save({"step": 40, "w": torch.full((3,), 2.0)}, d)
+    monkeypatch.setattr(torch, "save", _full_disk_after(100))
+    with pytest.raises(DiskError) as exc:
+        checkpoint.save({"step": 60, "w": torch.zeros(3)}, d)
+    msg = str(exc.value)
+    assert "\n" not in msg and "No space left on device" in msg and f"disk at {mount_point(d)}" in msg, msg
+    assert sorted(p.name for p in d.iterdir()) == ["last.pt", "last_bak.pt"]  # no half-written file left
+    monkeypatch.undo()
+    state = checkpoint.load(d, lambda s: None)
+    assert state["step"] == 40 and torch.equal(state["w"], torch.full((3,), 2.0))
+
+
+def test_a_full_disk_mid_run_fails_the_run_in_one_line_and_a_resume_goes_on(home, monkeypatch, capsys):
+    from harness.training import checkpoint
+
+    real, calls = torch.save, []
+
+    def save(obj, f, *a, **kw):
+        calls.append(obj.get("step"))
+        if len(calls) == 2:  # the second checkpoint hits a full disk
+            return _full_disk_after(64)(obj, f)
+        return real(obj, f, *a, **kw)
+
+    monkeypatch.setattr(torch, "save", save)
+    args = ["run", *SMOKE, "--set", "train.steps=40", "--set", "eval.episodes_per_task=1"]
+    assert run_cli(*args) == 1
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and "train supervised" not in ln]
+    assert len(err) == 1 and "No space left on device on the disk at" in err[0] and "last.pt" in err[0], err
+    t = tracker()
+    (run,) = t.client.search_runs([t.experiment_id])
+    assert run.info.status == "FAILED"
+    (ckpt_dir,) = {p.parent for p in home.glob("checkpoints/*/*/last.pt")}
+    assert checkpoint.load(ckpt_dir, lambda s: None)["step"] == calls[0]  # the previous checkpoint loads
+    assert not list(ckpt_dir.glob("*.tmp*"))
+    monkeypatch.setattr(torch, "save", real)
+    assert run_cli(*args, "--resume") == 0
+    assert t.client.get_run(run.info.run_id).info.status == "FINISHED"

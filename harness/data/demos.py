@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import signal
 import sys
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ import h5py
 import numpy as np
 
 from harness.api.errors import HarnessError
+from harness.api.files import write_atomically
 from harness.api.specs import Task
 from harness.progress import progress
 from suites.base import Suite
@@ -164,38 +164,43 @@ def generate(
     """
     from suites.base import init_seed
 
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
     rates: dict[str, float] = {}
-    k = 0
-    with h5py.File(tmp, "w") as f, progress(total=count * len(tasks), desc=f"demos {suite.name}") as bar:
-        data = f.create_group("data")
-        for task, kept, tries in _rolled(suite, tasks, count, image_size, workers):
-            for index, episode in kept:
-                for instruction, traj in suite.segments(task, episode):  # a chain: one per sub-task
-                    g = data.create_group(f"demo_{k}")
-                    obs = g.create_group("obs")
-                    for c, im in traj["images"].items():
-                        obs.create_dataset(f"image_{c}", data=im, compression="gzip", compression_opts=1)
-                    obs.create_dataset("state", data=traj["state"])
-                    g.create_dataset("actions", data=traj["actions"])
-                    g.attrs.update(
-                        instruction=instruction,
-                        task_id=task.id,
-                        init_index=index,
-                        seed=init_seed(suite.name, task.id, "demo", index),
-                        success=True,
-                        num_samples=len(traj["actions"]),
-                    )
-                    k += 1
-            bar.update(len(kept))
-            rates[task.id] = len(kept) / tries
-        data.attrs["env_args"] = json.dumps({"suite": suite.name, "image_size": image_size})
-        data.attrs["expert_success"] = json.dumps(rates)
-        data.attrs["total"] = k
-        data.attrs["complete"] = True
-    digest = file_digest(tmp)
-    os.replace(tmp, path)
-    checksum_path(path).write_text(digest + "\n")
+    digest = ""
+
+    def write(tmp: Path) -> None:
+        nonlocal digest
+        k = 0
+        with h5py.File(tmp, "w") as f, progress(total=count * len(tasks), desc=f"demos {suite.name}") as bar:
+            data = f.create_group("data")
+            for task, kept, tries in _rolled(suite, tasks, count, image_size, workers):
+                for index, episode in kept:
+                    for instruction, traj in suite.segments(task, episode):  # a chain: one per sub-task
+                        g = data.create_group(f"demo_{k}")
+                        obs = g.create_group("obs")
+                        for c, im in traj["images"].items():
+                            obs.create_dataset(f"image_{c}", data=im, compression="gzip", compression_opts=1)
+                        obs.create_dataset("state", data=traj["state"])
+                        g.create_dataset("actions", data=traj["actions"])
+                        g.attrs.update(
+                            instruction=instruction,
+                            task_id=task.id,
+                            init_index=index,
+                            seed=init_seed(suite.name, task.id, "demo", index),
+                            success=True,
+                            num_samples=len(traj["actions"]),
+                        )
+                        k += 1
+                bar.update(len(kept))
+                rates[task.id] = len(kept) / tries
+            data.attrs["env_args"] = json.dumps({"suite": suite.name, "image_size": image_size})
+            data.attrs["expert_success"] = json.dumps(rates)
+            data.attrs["total"] = k
+            data.attrs["complete"] = True
+        digest = file_digest(tmp)
+
+    # Flushed to the disk and renamed into place: a full disk or a kill leaves no half-written cache.
+    write_atomically(path, write)
+    write_atomically(checksum_path(path), lambda tmp: tmp.write_text(digest + "\n"))
     return rates
 
 

@@ -390,6 +390,8 @@ def chain_metrics(records: list[EpisodeRecord], chain_length: int) -> dict[str, 
 def write_artifacts(out: Path, cfg: RunConfig, records: list[EpisodeRecord], method: Method, suite) -> None:
     from safetensors.torch import save_file
 
+    from harness.api.files import write_atomically
+
     (out / "config.json").write_text(
         json.dumps({"config": cfg.to_dict(), "sources": cfg.provenance}, indent=2, default=str)
     )
@@ -400,7 +402,7 @@ def write_artifacts(out: Path, cfg: RunConfig, records: list[EpisodeRecord], met
         for r in records:
             writer.writerow(r.to_dict())
     weights = {k: v.detach().cpu().contiguous().clone() for k, v in method.policy().state_dict().items()}
-    save_file(weights, str(out / "policy.safetensors"))
+    write_atomically(out / "policy.safetensors", lambda tmp: save_file(weights, str(tmp)))
 
 
 def summary_rows(records: list[EpisodeRecord]) -> list[tuple[str, int, int, float, float, float]]:

@@ -34,6 +34,8 @@ def _quiet_migrations() -> None:
         return
     for name in QUIET_LOGGERS:
         logging.getLogger(name).setLevel(logging.WARNING)
+
+
 RUN_TAGS = ("method", "backbone", "suite", "labels", "seed", "config_hash", "variant")
 
 

@@ -225,7 +225,9 @@ def _create(tracker: Tracker, rec: dict[str, Any], staged: Path) -> None:
     except BaseException as exc:  # all or nothing: no RUNNING stub that a later import would skip
         _discard(tracker, rid)
         if isinstance(exc, Exception):
-            raise HarnessError(f"run {rec['run_id']}: import failed, nothing kept ({type(exc).__name__}: {exc})") from exc
+            raise HarnessError(
+                f"run {rec['run_id']}: import failed, nothing kept ({type(exc).__name__}: {exc})"
+            ) from exc
         raise
 
 

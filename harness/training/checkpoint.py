@@ -16,6 +16,7 @@ from typing import Any
 import torch
 
 from harness.api.errors import HarnessError
+from harness.api.files import write_atomically
 
 NAMES = ("last.pt", "last_bak.pt")
 
@@ -25,14 +26,15 @@ class CheckpointError(HarnessError):
 
 
 def save(state: dict[str, Any], directory: Path) -> Path:
-    directory.mkdir(parents=True, exist_ok=True)
+    """Write ``state`` as ``last.pt`` (the previous one kept as ``last_bak.pt``), flushed to the disk
+    before it replaces anything: a kill or a full disk mid-write leaves both earlier files as they were."""
     last, bak = (directory / n for n in NAMES)
-    tmp = directory / f"last.pt.tmp{os.getpid()}"
-    torch.save(state, tmp)
-    if last.exists():
-        os.replace(last, bak)
-    os.replace(tmp, last)
-    return last
+
+    def keep_previous() -> None:
+        if last.exists():
+            os.replace(last, bak)
+
+    return write_atomically(last, lambda tmp: torch.save(state, tmp), before_replace=keep_previous)
 
 
 def _reason(exc: Exception) -> str:

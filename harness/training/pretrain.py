@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -149,9 +148,10 @@ def _pretrain(
         )
         from safetensors.torch import save_file
 
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        save_file({k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}, str(tmp))
-        tmp.replace(path)
+        from harness.api.files import write_atomically
+
+        weights = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+        write_atomically(path, lambda tmp: save_file(weights, str(tmp)))
         tracker.log_artifacts([(path, None)])
     shutil.rmtree(ckpt_dir, ignore_errors=True)  # the weights are cached: nothing left to resume
 
