@@ -97,6 +97,14 @@ def build_parser() -> argparse.ArgumentParser:
     sv = sub.add_parser("server", help="start the MLflow tracking server on this data directory (for several workers)")
     sv.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     sv.add_argument("--port", type=int, default=5000)
+    sv.add_argument(
+        "--token-file",
+        type=Path,
+        help="file holding the token workers send as MLFLOW_TRACKING_TOKEN; required on any host but "
+        "127.0.0.1 / localhost / ::1 (or set HARNESS_SERVER_TOKEN)",
+    )
+    sv.add_argument("--allowed-hosts", help="comma-separated Host headers to accept besides the bound address")
+    sv.add_argument("--workers", type=int, help="server processes (default: one per two cores, at most 4)")
 
     ex = sub.add_parser("export", help="write this store's finished runs to a portable file (for `harness import`)")
     ex.add_argument("file", type=Path, help="output file, gzipped JSON lines (e.g. runs.jsonl.gz)")
@@ -213,16 +221,56 @@ def cmd_report(args) -> int:
     return 0
 
 
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def _server_token(args) -> str | None:
+    import os
+
+    if args.token_file is not None:
+        if not args.token_file.is_file():
+            raise UsageError(f"--token-file {args.token_file}: no such file")
+        token = args.token_file.read_text().strip()
+        if not token:
+            raise UsageError(f"--token-file {args.token_file} is empty")
+        return token
+    return os.environ.get("HARNESS_SERVER_TOKEN") or None
+
+
+def _reachable_address(host: str) -> str:
+    """The address a worker on another machine can use for a server bound to ``host``."""
+    import socket
+
+    if host not in ("0.0.0.0", "::", ""):
+        return host
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # the interface of the default route
+        try:
+            s.connect(("10.255.255.255", 1))
+            return s.getsockname()[0]
+        except OSError:
+            return socket.gethostname()
+
+
 def cmd_server(args) -> int:
     import os
 
     from harness.api.paths import data_dir
     from harness.tracking.store import prepare_local_store
 
+    token = _server_token(args)
+    if args.host not in LOOPBACK_HOSTS and token is None:
+        raise UsageError(
+            f"--host {args.host} lets other machines write to this store: give a token "
+            "(--token-file FILE or HARNESS_SERVER_TOKEN) that workers send as MLFLOW_TRACKING_TOKEN"
+        )
+    workers = args.workers or max(1, min(4, (os.cpu_count() or 2) // 2))
+    if workers < 1:
+        raise UsageError(f"--workers {workers} must be >= 1")
     home = data_dir()
     prepare_local_store(home)  # migrated under the store's lock before the server opens it
     artifacts = home / "server-artifacts"
     artifacts.mkdir(exist_ok=True)
+    address = _reachable_address(args.host)
     cmd = [
         sys.executable,
         "-m",
@@ -237,13 +285,28 @@ def cmd_server(args) -> int:
         args.host,
         "--port",
         str(args.port),
+        "--workers",
+        str(workers),
     ]
+    if args.allowed_hosts or args.host not in LOOPBACK_HOSTS:
+        # MLflow checks the Host header (DNS rebinding); the address workers use must pass it.
+        names = {h for h in (args.host, address, "localhost", "127.0.0.1") if h not in ("0.0.0.0", "::")}
+        extra = [h.strip() for h in (args.allowed_hosts or "").split(",") if h.strip()]
+        hosts = sorted({*names, *(f"{h}:{args.port}" for h in names), *extra})
+        cmd += ["--allowed-hosts", ",".join(hosts)]
+    env = dict(os.environ)
+    if token is not None:
+        cmd += ["--app-name", "harness-token"]  # harness/tracking/server_app.py
+        env["HARNESS_SERVER_TOKEN"] = token
+    hint = f"MLFLOW_TRACKING_URI=http://{address}:{args.port}"
+    if token is not None:
+        hint += " MLFLOW_TRACKING_TOKEN=<the token>"
     print(
-        f"MLflow tracking server on http://{args.host}:{args.port} for {home}; point workers at it with "
-        f"MLFLOW_TRACKING_URI=http://{args.host}:{args.port}",
+        f"MLflow tracking server on http://{args.host}:{args.port} for {home} ({workers} worker(s)"
+        f"{', token required' if token else ''}); point workers at it with {hint}",
         flush=True,
     )
-    os.execv(sys.executable, cmd)  # the server replaces this process: signals reach it directly
+    os.execve(sys.executable, cmd, env)  # the server replaces this process: signals reach it directly
     return 0
 
 

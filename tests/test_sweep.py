@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 
 import pytest
@@ -174,6 +175,77 @@ def test_tracking_server_serves_this_data_directory(empty_home, monkeypatch):
         monkeypatch.delenv("MLFLOW_TRACKING_URI")
         local = Tracker(empty_home)  # the same store, read directly
         assert [r.data.metrics["x"] for r in local.finished_runs()] == [1.0]
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def _wait_for_health(url: str, server: subprocess.Popen, limit_s: float = 120) -> float:
+    t0 = time.time()
+    while time.time() - t0 < limit_s:
+        if server.poll() is not None:
+            pytest.fail(f"the tracking server exited: {server.stdout.read()[-2000:]}")
+        try:
+            if urllib.request.urlopen(f"{url}/health", timeout=2).status == 200:
+                return time.time() - t0
+        except OSError:
+            time.sleep(0.5)
+    pytest.fail("the tracking server did not answer")
+
+
+def _post(url: str, body: bytes, headers: dict) -> int:
+    req = urllib.request.Request(url, data=body, headers={"Content-Type": "application/json", **headers})
+    try:
+        return urllib.request.urlopen(req, timeout=10).status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def test_a_server_off_127_0_0_1_needs_a_token_and_lets_in_only_who_sends_it(home, tmp_path):
+    from conftest import SMOKE
+
+    port = _free_port()
+    env = dict(os.environ, HARNESS_HOME=str(home))
+    env.pop("HARNESS_SERVER_TOKEN", None)
+    refused = subprocess.run(
+        [sys.executable, "-m", "harness.cli", "server", "--host", "127.0.0.2", "--port", str(port)],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr
+    assert "--host 127.0.0.2 lets other machines write to this store: give a token" in refused.stderr
+
+    token = tmp_path / "token"
+    token.write_text("a-long-random-token\n")
+    server = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", "server", "--host", "127.0.0.2", "--port", str(port)]
+        + ["--token-file", str(token)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    url = f"http://127.0.0.2:{port}"
+    try:
+        _wait_for_health(url, server)
+        create = f"{url}/api/2.0/mlflow/experiments/create"
+        for headers in ({}, {"Host": f"localhost:{port}"}, {"Authorization": "Bearer wrong"}):
+            assert _post(create, b'{"name": "stranger"}', headers) == 401, headers
+        from harness.tracking.store import Tracker
+
+        assert Tracker(home).client.get_experiment_by_name("stranger") is None  # nothing was written
+        worker = dict(env, MLFLOW_TRACKING_URI=url, MLFLOW_TRACKING_TOKEN="a-long-random-token", MUJOCO_GL="egl")
+        cell = ["run", *SMOKE, "--set", "train.steps=20", "--set", "eval.episodes_per_task=1"]
+        done = subprocess.run(
+            [sys.executable, "-m", "harness.cli", *cell], cwd=REPO, env=worker, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+        runs = Tracker(home).finished_runs()  # read straight from the store's file
+        assert len(runs) == 1 and runs[0].data.tags["method"] == "supervised"
     finally:
         server.terminate()
         server.wait(timeout=30)
