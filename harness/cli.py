@@ -414,6 +414,10 @@ def cmd_run(args) -> int:
         "train.device": args.device,
     }
     cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)
+    if not args.print_config:
+        from harness.kernels import ensure
+
+        ensure(cfg.train.cpu_kernels, _ARGV)  # portable: this process starts again with the kernels fixed
     print_config(cfg)
     if args.print_config:
         return 0
@@ -460,6 +464,9 @@ def cmd_pretrain(args) -> int:
         overrides=parse_set(args.set),
         flags={"backbone.name": args.backbone, "suite.name": args.suite},
     )
+    from harness.kernels import ensure
+
+    ensure(cfg.train.cpu_kernels, _ARGV)
     suite = make_suite(cfg)
     path, key = pretrained(cfg, suite, policy_spec(suite, cfg.data.image_size))
     print(f"pretrained {cfg.backbone} on {cfg.suite} source tasks: key {key}, weights {path}")
@@ -491,8 +498,12 @@ def _sigterm(signum, frame):  # a kill from outside ends the MLflow run KILLED, 
     raise KeyboardInterrupt
 
 
+_ARGV: list[str] = []  # the command line main() was given (a portable cell re-executes it)
+
+
 def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _sigterm)
+    _ARGV[:] = sys.argv[1:] if argv is None else list(argv)
     try:
         args = build_parser().parse_args(argv)
         from harness.api.registry import load_plugins

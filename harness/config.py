@@ -52,6 +52,9 @@ class TrainConfig:
     diagnose_every: int | None = None  # pseudo-action diagnostics; None: at every checkpoint
     log_every: int = 25
     threads: int = 2
+    # CPU kernels (harness/kernels.py): "native" (what torch picks for this CPU) or "portable" (the
+    # same numbers on every x86-64 machine at the same threads, slower; the command re-executes itself).
+    cpu_kernels: str = "native"
     # Where the policy trains and acts (harness/device.py): auto (CUDA when torch sees a GPU, else
     # the CPU), cpu, cuda, cuda:N; and autocast precision: auto (bf16 on CUDA, fp32 on the CPU), fp32, bf16.
     device: str = "auto"
@@ -296,6 +299,7 @@ SINCE_ADDED = {
     # the latent action models' first objective and action decoder (issue 33)
     "method.objective": "frame",
     "method.decoder_inputs": "latent+state",
+    "train.cpu_kernels": "native",  # issue 38
 }
 
 
@@ -486,6 +490,9 @@ def validate(cfg: RunConfig) -> None:
     _require(t.val_every is None or t.val_every >= 1, f"train.val_every {t.val_every} must be >= 1")
     _require(t.val_episodes_per_task >= 1, f"train.val_episodes_per_task {t.val_episodes_per_task} must be >= 1")
     _require(t.threads >= 1, f"train.threads {t.threads} must be >= 1")
+    from harness.kernels import KERNELS
+
+    _require(t.cpu_kernels in KERNELS, f"unknown train.cpu_kernels {t.cpu_kernels!r}; valid: {', '.join(KERNELS)}")
     from harness.device import check_device, resolve_device, resolve_precision
 
     check_device(t.device)

@@ -27,6 +27,13 @@ def test_bench_backbones_measures_latency_and_overhead():
     assert bare > 0 and ours > 0
 
 
+def test_bench_kernels_times_both_kernel_settings_in_their_own_processes():
+    import bench_kernels
+
+    native, portable = (bench_kernels.measure("openvla", k, steps=1) for k in ("native", "portable"))
+    assert portable["capability"] == "DEFAULT" and native["step_s"] > 0 and portable["step_s"] > 0
+
+
 def test_bench_eval_renders_and_predicts():
     import bench_eval
 

@@ -310,3 +310,43 @@ def test_a_full_disk_mid_run_fails_the_run_in_one_line_and_a_resume_goes_on(home
     monkeypatch.setattr(torch, "save", real)
     assert run_cli(*args, "--resume") == 0
     assert t.client.get_run(run.info.run_id).info.status == "FINISHED"
+
+
+def _cpu_has_avx2() -> bool:
+    try:
+        return " avx2 " in f" {open('/proc/cpuinfo').read().replace(chr(10), ' ')} "
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _cpu_has_avx2(), reason="two kernel sets to tell apart need a CPU with AVX2")
+def test_portable_kernels_give_two_machines_the_same_numbers(home, tmp_path):
+    """The same smoke cell on two "machines" (ATEN_CPU_CAPABILITY=avx2 and =default set outside, as
+    two CPUs would pick): different numbers with native kernels, identical with portable ones."""
+    import hashlib
+
+    from harness.tracking.store import Tracker
+
+    def cell(machine: str, kernels: str) -> tuple[list[float], str, dict]:
+        h = tmp_path / f"{machine}-{kernels}"
+        shutil.copytree(home, h)
+        env = {"HARNESS_HOME": str(h), "ATEN_CPU_CAPABILITY": machine, "MUJOCO_GL": "egl"}
+        args = ["run", *SMOKE, "--set", "train.steps=20", "--set", "eval.episodes_per_task=1"]
+        done = harness_subprocess(*args, "--set", f"train.cpu_kernels={kernels}", env_extra=env)
+        assert done.returncode == 0, done.stderr[-3000:]
+        t = Tracker(h)
+        (run,) = t.finished_runs()
+        losses = [m.value for m in t.client.get_metric_history(run.info.run_id, "train/loss")]
+        (weights,) = h.glob("artifacts/**/policy.safetensors")
+        return losses, hashlib.sha256(weights.read_bytes()).hexdigest(), run.data.tags
+
+    native = {m: cell(m, "native") for m in ("avx2", "default")}
+    portable = {m: cell(m, "portable") for m in ("avx2", "default")}
+    assert native["avx2"][2]["machine.cpu_capability"] == "AVX2"
+    assert native["default"][2]["machine.cpu_capability"] == "DEFAULT"
+    assert native["avx2"][:2] != native["default"][:2]  # what two CPUs do to one seed today
+    assert portable["avx2"][:2] == portable["default"][:2]  # the losses and the weights, bit for bit
+    for _, _, tags in portable.values():
+        assert tags["machine.cpu_kernels"] == "portable" and tags["machine.mkl_cbwr"] == "COMPATIBLE"
+        assert tags["config_hash"] != native["avx2"][2]["config_hash"]  # never mixed with native runs

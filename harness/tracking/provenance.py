@@ -57,4 +57,12 @@ def machine(device: str = "cpu") -> dict[str, str]:
     dev = str(device)
     if dev.startswith("cuda") and torch.cuda.is_available():
         dev = f"{dev} ({torch.cuda.get_device_name(torch.device(dev))})"
-    return {"cpu": cpu, "cores": str(os.cpu_count()), "torch_threads": str(torch.get_num_threads()), "device": dev}
+    from harness.kernels import settings
+
+    return {
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "torch_threads": str(torch.get_num_threads()),
+        "device": dev,
+        **settings(),  # the kernels torch dispatched to, and the variables that chose them
+    }

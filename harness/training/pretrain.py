@@ -39,7 +39,10 @@ def _device_key(cfg: RunConfig) -> dict[str, str]:
     """Device and precision where they change the numbers (not the CPU in fp32: keys stay as they were)."""
     device = resolve_device(cfg.train.device)
     precision = resolve_precision(cfg.train.precision, device)
-    return {} if device.type == "cpu" and precision == "fp32" else {"device": device.type, "precision": precision}
+    key = {} if device.type == "cpu" and precision == "fp32" else {"device": device.type, "precision": precision}
+    if cfg.train.cpu_kernels != "native":  # other kernels, other weights; native keeps the keys it had
+        key["cpu_kernels"] = cfg.train.cpu_kernels
+    return key
 
 
 def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
