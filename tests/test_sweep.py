@@ -102,6 +102,63 @@ def test_ray_executor_runs_the_cells(home):
     assert methods == {"fixmatch"}
 
 
+def _cell_processes():
+    import psutil
+
+    out = []
+    for p in psutil.process_iter(["cmdline"]):
+        cmd = p.info["cmdline"] or []
+        if "harness.cli" in cmd and "run" in cmd and "--resume" in cmd:
+            out.append(p)
+    return out
+
+
+@pytest.mark.slow
+def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
+    """SIGKILL of the Ray worker running a cell: its cell process ends with it (its run KILLED), the
+    sweep retries the cell from its last checkpoint, and every cell ends FINISHED exactly once."""
+    import psutil
+
+    from harness.results.leaderboard import collect
+    from harness.tracking.store import Tracker
+
+    args = ["--methods", "supervised", "--seeds", "2", "--executor", "ray", "--workers", "2"]
+    args += ["--set", "train.steps=400", "--set", "train.checkpoint_every=40"]
+    proc = _sweep_process(home, *args)
+    victim = None
+    try:
+        deadline = time.time() + 400
+        while time.time() < deadline and victim is None:
+            time.sleep(0.5)
+            cells = _cell_processes()
+            if not cells or len(list(home.glob("checkpoints/*/*/last.pt"))) < len(cells):
+                continue  # wait until every running cell is past its first checkpoint
+            for cell in cells:
+                parent = cell.parent()
+                if parent is not None and "harness.cli" not in " ".join(parent.cmdline()):
+                    victim = (cell, parent)  # a cell past its first checkpoint, and its Ray worker
+                    break
+        assert victim is not None, "no cell reached a checkpoint under a Ray worker in time"
+        cell, worker = victim
+        worker.send_signal(signal.SIGKILL)
+        psutil.wait_procs([cell], timeout=90)
+        assert not cell.is_running(), "the cell outlived its Ray worker"
+        out, _ = proc.communicate(timeout=900)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    runs = _runs(home)
+    assert {r.info.status for r in runs} == {"FINISHED"}, [(r.info.run_id, r.info.status) for r in runs]
+    finished = _finished_by_key(home)
+    assert len(finished) == 2 and all(len(ids) == 1 for ids in finished.values()), finished  # once each
+    assert "retry" in out.lower() and "0 failed" in out, out
+    logs = "".join(p.read_text() for p in home.glob("sweeps/many-model/*.log"))
+    assert "resume: using" in logs, out + logs  # the retry went on from the checkpoint, not from step 0
+    (row,) = collect(Tracker(home).finished_runs())  # one configuration: its label carries the --set
+    assert sorted(row.seeds) == [0, 1]  # the leaderboard counts each seed once
+
+
 def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys):
     from harness.experiments.presets import Options, expand
     from harness.tracking.store import Tracker

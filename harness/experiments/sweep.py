@@ -242,7 +242,11 @@ def run_job(job: Job, env: dict[str, str], procs: set | None = None) -> int:
         out.write(f"\n$ harness {' '.join(job.argv)}\n")
         out.flush()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "harness.cli", *job.argv], stdout=out, stderr=subprocess.STDOUT, env=env
+            [sys.executable, "-m", "harness.cli", *job.argv],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=env,
+            preexec_fn=_end_with_parent if sys.platform.startswith("linux") else None,
         )
         if procs is not None:
             procs.add(proc)
@@ -254,6 +258,16 @@ def run_job(job: Job, env: dict[str, str], procs: set | None = None) -> int:
         finally:
             if procs is not None:
                 procs.discard(proc)
+
+
+def _end_with_parent() -> None:
+    """In the cell process, before it starts: SIGTERM it when the process that started it dies. A
+    Ray worker killed mid-cell (SIGKILL, a lost node) would otherwise leave its cell running, and the
+    sweep's retry would run that cell twice at once; with this the orphan ends its run KILLED and
+    the retry resumes it from its last checkpoint."""
+    import ctypes
+
+    ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _stop(proc: subprocess.Popen) -> None:
