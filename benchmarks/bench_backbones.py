@@ -119,7 +119,8 @@ if __name__ == "__main__":
         f"{'backbone':<12} {'peft / trunk':<22} {'trainable':>10} {'model MB':>9} {'samples/s':>10} "
         f"{'latency ms':>11} {'harness/bare':>13}" + (f" {'peak GPU MB':>12}" if cuda else "")
     )
-    names = args.only.split(",") if args.only else BACKBONES.names()
+    trainable = [n for n in BACKBONES.names() if not getattr(BACKBONES.get(n).cls, "evaluation_only", False)]
+    names = args.only.split(",") if args.only else trainable  # not `remote`: a server elsewhere
     rows = [
         (name, peft, {}) for name in names for peft in PEFT.names() if peft in BACKBONES.get(name).cls.supported_peft()
     ]

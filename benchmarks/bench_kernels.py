@@ -66,7 +66,8 @@ if __name__ == "__main__":
     from harness.api.registry import BACKBONES, load_plugins
 
     load_plugins()
-    names = args.only.split(",") if args.only else BACKBONES.names()
+    trainable = [n for n in BACKBONES.names() if not getattr(BACKBONES.get(n).cls, "evaluation_only", False)]
+    names = args.only.split(",") if args.only else trainable  # not `remote`: a server elsewhere
     print(f"{'backbone':<12} {'native':>22} {'portable':>22} {'portable/native':>16}")
     for name in names:
         nat, port = measure(name, "native", args.steps), measure(name, "portable", args.steps)

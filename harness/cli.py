@@ -106,6 +106,21 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--allowed-hosts", help="comma-separated Host headers to accept besides the bound address")
     sv.add_argument("--workers", type=int, help="server processes (default: one per two cores, at most 4)")
 
+    se = sub.add_parser("serve", help="serve a trained policy over openpi's websocket protocol (for any openpi client)")
+    se.add_argument(
+        "policy",
+        help="a finished run's id in this data directory, or a folder with its config.json and policy.safetensors",
+    )
+    se.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    se.add_argument("--port", type=int, default=8000, help="port (0: a free one, printed)")
+    se.add_argument(
+        "--api-key",
+        help="key clients send as 'Authorization: Api-Key <key>'; required on any host "
+        "but 127.0.0.1 / localhost / ::1 (or --api-key-file, or HARNESS_SERVE_API_KEY)",
+    )
+    se.add_argument("--api-key-file", type=Path, help="file holding the API key")
+    se.add_argument("--keymap", default="harness", help="observation keys: harness | libero | camera=key,...")
+
     ex = sub.add_parser("export", help="write this store's finished runs to a portable file (for `harness import`)")
     ex.add_argument("file", type=Path, help="output file, gzipped JSON lines (e.g. runs.jsonl.gz)")
     ex.add_argument("--suites", help="comma-separated suites to export (default: every suite)")
@@ -224,17 +239,54 @@ def cmd_report(args) -> int:
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
-def _server_token(args) -> str | None:
+def _secret(path: Path | None, flag: str, env: str) -> str | None:
+    """A token or key from the file ``flag`` names, else from the environment variable ``env``."""
     import os
 
-    if args.token_file is not None:
-        if not args.token_file.is_file():
-            raise UsageError(f"--token-file {args.token_file}: no such file")
-        token = args.token_file.read_text().strip()
+    if path is not None:
+        if not path.is_file():
+            raise UsageError(f"{flag} {path}: no such file")
+        token = path.read_text().strip()
         if not token:
-            raise UsageError(f"--token-file {args.token_file} is empty")
+            raise UsageError(f"{flag} {path} is empty")
         return token
-    return os.environ.get("HARNESS_SERVER_TOKEN") or None
+    return os.environ.get(env) or None
+
+
+def _server_token(args) -> str | None:
+    return _secret(args.token_file, "--token-file", "HARNESS_SERVER_TOKEN")
+
+
+def cmd_serve(args) -> int:
+    from harness.serving.policy import ServedPolicy
+    from harness.serving.server import serve
+
+    key = args.api_key or _secret(args.api_key_file, "--api-key-file", "HARNESS_SERVE_API_KEY")
+    if args.host not in LOOPBACK_HOSTS and key is None:
+        raise UsageError(
+            f"--host {args.host} lets other machines drive this policy: give --api-key, --api-key-file or "
+            "HARNESS_SERVE_API_KEY (openpi's client sends it as 'Authorization: Api-Key <key>')"
+        )
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port} is outside 0..65535")
+    policy = ServedPolicy.load(args.policy, args.keymap)
+    policy.pin_numerics()
+    meta = policy.metadata()
+    address = _reachable_address(args.host)
+
+    def ready(port: int) -> None:
+        print(
+            f"serving {meta['name']} ({policy.source}) on ws://{address}:{port} "
+            f"(openpi protocol, keys: {', '.join(meta['observation_keys'])}; health: http://{address}:{port}/healthz)",
+            flush=True,
+        )
+
+    try:
+        serve(policy, args.host, args.port, key, ready)
+    except OSError as exc:
+        raise HarnessError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+    print("server stopped", flush=True)
+    return 0
 
 
 def _reachable_address(host: str) -> str:
@@ -520,6 +572,7 @@ def main(argv: list[str] | None = None) -> int:
             "sweep": cmd_sweep,
             "report": cmd_report,
             "server": cmd_server,
+            "serve": cmd_serve,
             "export": cmd_export,
             "import": cmd_import,
         }[command]

@@ -154,6 +154,8 @@ NON_RESULT_KEYS = frozenset(
         "train.diagnose_every",
         "train.val_every",
         "train.val_episodes_per_task",
+        "backbone.timeout_s",  # the remote backbone's: how long to wait, and where its key is
+        "backbone.api_key_env",
     }
 )
 
@@ -426,6 +428,43 @@ def resolve(
     return cfg
 
 
+def from_dict(saved: Mapping[str, Any]) -> RunConfig:
+    """The config a run logged (``config.json``'s ``config``: :meth:`RunConfig.to_dict`) as a
+    :class:`RunConfig` again, validated. JSON turned tuples into lists; they are tuples again."""
+
+    def build(cls: type | None, values: Mapping[str, Any], section: str) -> Any:
+        if cls is None:
+            return None
+        hints = typing.get_type_hints(cls)
+        kwargs = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in values:
+                continue  # a setting added since the run: its default is what the run did
+            v = values[f.name]
+            hint = hints[f.name]
+            tuple_typed = any(typing.get_origin(h) is tuple for h in (hint, *typing.get_args(hint)))
+            kwargs[f.name] = tuple(v) if isinstance(v, list) and tuple_typed else v
+        unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)} - {"name"})
+        if unknown:
+            raise UsageError(f"saved config has {section} keys this harness does not know: {', '.join(unknown)}")
+        return cls(**kwargs)
+
+    names = {kind: PLUGIN_KINDS[kind].get(saved[kind]["name"]).name for kind in PLUGIN_KINDS}
+    cfg = RunConfig(
+        method=names["method"],
+        backbone=names["backbone"],
+        suite=names["suite"],
+        peft=names["peft"],
+        seed=int(saved["seed"]),
+        profile=str(saved.get("profile", "default")),
+        **{name: build(cls, saved[name], name) for name, cls in SECTIONS.items()},
+        **{f"{k}_cfg": build(PLUGIN_KINDS[k].get(names[k]).config_cls, saved[k], k) for k in PLUGIN_KINDS},
+        provenance={},
+    )
+    validate(cfg)
+    return cfg
+
+
 def selected_tasks(suite, spec: str | None) -> list:
     """The suite's tasks named by ``data.tasks`` (comma-separated ids, in that order); all when None."""
     tasks = suite.tasks()
@@ -526,7 +565,12 @@ def validate(cfg: RunConfig) -> None:
         cfg.pretrain.use or not METHODS.get(cfg.method).cls.needs_pretrained,
         f"method {cfg.method} evaluates a pretrained backbone; it cannot run with pretrain.use=false",
     )
-    supported = BACKBONES.get(cfg.backbone).cls.supported_peft()
+    backbone_cls = BACKBONES.get(cfg.backbone).cls
+    _require(
+        not getattr(backbone_cls, "evaluation_only", False) or not METHODS.get(cfg.method).cls.trains,
+        f"backbone {cfg.backbone} is evaluation-only: method {cfg.method} trains it; use --method zero-shot",
+    )
+    supported = backbone_cls.supported_peft()
     _require(
         cfg.peft in supported,
         f"peft {cfg.peft} needs a backbone built on the shared trunk; backbone "

@@ -37,7 +37,7 @@ def test_the_contract_layer_imports_nothing_else_of_the_harness():
     assert out.stdout.strip() == "['harness']"
 
 
-STAGES = ("tracking", "evaluation", "data", "training", "experiments", "results", "cli")  # lowest first
+STAGES = ("tracking", "evaluation", "data", "training", "experiments", "serving", "results", "cli")  # lowest first
 SHARED = ("api", "config", "device", "kernels", "progress")  # importable from every stage
 
 

@@ -53,6 +53,8 @@ def make_policy(
     from the labelled target actions."""
     torch.manual_seed(cfg.seed)
     backbone = backbone_factory(cfg, spec)()
+    if not getattr(backbone, "pretrainable", True):
+        return backbone, "remote"  # a served policy: trained wherever it was trained
     if not cfg.pretrain.use:
         backbone.set_action_stats(np.concatenate([tr.actions for tr in labeled_trajs]))
         return backbone, "none"

@@ -107,7 +107,8 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     commit, dirty = git_commit()
     tags = {
         "method": cfg.method,
-        "backbone": cfg.backbone,
+        # a served policy's row carries the server's name for it (``remote:<name>``)
+        "backbone": f"{cfg.backbone}:{backbone.row_name}" if getattr(backbone, "row_name", "") else cfg.backbone,
         "suite": cfg.suite,
         "labels": cfg.label_regime,
         "peft": cfg.peft,
@@ -196,7 +197,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         metrics = {
             "train_time_s": train_time,
             "trainable_params": float(backbone.num_trainable()),
-            "trainable_ratio": backbone.num_trainable() / backbone.num_parameters(),
+            "trainable_ratio": backbone.num_trainable() / max(1, backbone.num_parameters()),  # a remote policy has none
             "model_mb": backbone.model_bytes() / 2**20,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         }
@@ -223,6 +224,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                 video_dir=out / "videos",
             )
             metrics["eval_time_s"] = time.time() - t1
+            metrics.update(getattr(method.policy(), "eval_metrics", dict)())  # a remote policy's latency
             # The cell's working time (the sweep's estimates): this attempt, from start to the
             # end of evaluation, plus earlier attempts' training; not the wall clock between the
             # run's first start and its end, which counts the time an interrupted run lay waiting.

@@ -1,0 +1,1 @@
+"""Serving a trained policy over openpi's websocket protocol (``harness serve``)."""

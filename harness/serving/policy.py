@@ -1,0 +1,199 @@
+"""A trained harness policy as a server sees it: built from a finished run (or the folder of its
+artifacts), it answers openpi-style observations with action chunks and describes itself in metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from harness.api.errors import HarnessError, UsageError
+from harness.api.registry import PEFT
+from harness.api.wire import BATCH_KEY, keymap
+from harness.config import RunConfig, from_dict
+from harness.experiments.build import backbone_factory, make_suite, policy_spec
+
+ARTIFACTS = ("config.json", "policy.safetensors")
+
+
+class ObservationError(ValueError):
+    """An observation the policy cannot read; its message goes back to the client as the error."""
+
+
+class ServedPolicy:
+    """A harness policy answering ``infer(obs)`` with ``{"actions": (chunk, dim)}`` (or, for a
+    batched request, (batch, chunk, dim)), in the suite's units, deterministically."""
+
+    def __init__(self, cfg: RunConfig, weights: Path, source: str, keys: str = "harness") -> None:
+        from safetensors.torch import load_file
+
+        self.cfg, self.source = cfg, source
+        suite = make_suite(cfg)
+        self.spec = policy_spec(suite, cfg.data.image_size)
+        backbone = backbone_factory(cfg, self.spec)()
+        try:
+            PEFT.get(cfg.peft).cls(cfg.peft_cfg).apply(backbone, None)  # the adapted structure, then its weights
+            missing, unexpected = backbone.load_state_dict(load_file(str(weights)), strict=False)
+        except HarnessError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a strategy that needs data to choose its layers, a bad file
+            raise HarnessError(
+                f"cannot rebuild the policy of {source} (peft {cfg.peft}): {type(exc).__name__}: {exc}"
+            ) from None
+        if missing or unexpected:
+            raise HarnessError(
+                f"{weights} does not fit backbone {cfg.backbone} with peft {cfg.peft}: "
+                f"{len(missing)} missing, {len(unexpected)} unexpected tensors (e.g. {(missing or unexpected)[0]})"
+            )
+        self.backbone = backbone.eval()
+        self.keys = keymap(keys, self.spec.obs.cameras)
+        self.keymap_name = keys
+        self.instruction_id = {s: i for i, s in enumerate(self.spec.instructions)}
+        self.pretrained = bool(cfg.pretrain.use)
+
+    def pin_numerics(self) -> None:
+        """Threads and deterministic kernels as the cell evaluated with: the same numbers (process-wide)."""
+        torch.set_num_threads(self.cfg.train.threads)
+        torch.use_deterministic_algorithms(True)
+
+    @classmethod
+    def load(cls, source: str, keys: str = "harness") -> ServedPolicy:
+        """``source``: a folder holding a run's ``config.json`` and ``policy.safetensors``, or the id
+        of a finished run in this data directory's store."""
+        path = Path(source)
+        if path.is_dir():
+            for name in ARTIFACTS:
+                if not (path / name).is_file():
+                    raise UsageError(f"{path} has no {name}; a policy folder holds {' and '.join(ARTIFACTS)}")
+            return cls(_saved_config(path / "config.json"), path / "policy.safetensors", str(path), keys)
+        return cls._from_run(source, keys)
+
+    @classmethod
+    def _from_run(cls, run_id: str, keys: str) -> ServedPolicy:
+        from harness.api.paths import data_dir
+        from harness.tracking.store import Tracker
+
+        tracker = Tracker(data_dir())
+        try:
+            run = tracker.client.get_run(run_id)
+        except Exception:  # noqa: BLE001 - MLflow raises its own error types for an unknown id
+            raise UsageError(f"{run_id!r} is neither a folder nor a run in {tracker.uri}") from None
+        if run.info.status != "FINISHED":
+            raise UsageError(f"run {run_id} is {run.info.status}; only a FINISHED run has a policy to serve")
+        tmp = Path(tempfile.mkdtemp(prefix="harness-serve-"))
+        paths = {name: tracker.artifact(run, name, str(tmp)) for name in ARTIFACTS}
+        return cls(_saved_config(paths["config.json"]), paths["policy.safetensors"], f"run {run_id}", keys)
+
+    # -- the protocol -----------------------------------------------------------------------------
+    def metadata(self) -> dict[str, Any]:
+        """What a client needs to talk to this policy (sent on connect)."""
+        cfg, spec, b = self.cfg, self.spec, self.backbone
+        norm = b.normalizer
+        return {
+            "server": "harness",
+            "name": f"{cfg.method}-{cfg.backbone}-{cfg.suite}-{cfg.label_regime}-s{cfg.seed}",
+            "source": self.source,
+            "backbone": cfg.backbone,
+            "method": cfg.method,
+            "suite": cfg.suite,
+            "config_hash": cfg.config_hash(),
+            "action_dim": spec.action.dim,
+            "action_horizon": int(b.action_horizon),
+            "execute_steps": int(b.execute_steps),
+            "temporal_ensemble": b.temporal_ensemble,
+            "obs_window": int(b.obs_window),
+            "cameras": list(spec.obs.cameras),
+            "image_size": spec.obs.image_size,
+            "state_dim": spec.obs.state_dim,
+            "keymap": self.keymap_name,
+            "observation_keys": self.keys.keys(),
+            "instructions": list(spec.instructions),
+            "normalizer": {
+                "q01": norm.q01.tolist(),
+                "q99": norm.q99.tolist(),
+                "fitted_on": "the pretraining source tasks' actions"
+                if self.pretrained
+                else "the labelled target actions",
+            },
+            "batched": True,
+        }
+
+    def infer(self, obs: dict) -> dict[str, Any]:
+        """Actions for one observation (or a batch, when ``obs`` carries ``BATCH_KEY``)."""
+        batched = BATCH_KEY in obs
+        batch = self._batch(obs, int(obs[BATCH_KEY]) if batched else None)
+        with torch.no_grad():
+            actions = self.backbone.predict(batch, with_confidence=False).actions.float().cpu().numpy()
+        return {"actions": actions if batched else actions[0]}
+
+    def _batch(self, obs: dict, n: int | None) -> dict[str, torch.Tensor]:
+        spec = self.spec
+        size = spec.obs.image_size
+
+        def field(key: str) -> Any:
+            if key not in obs:
+                raise ObservationError(
+                    f"observation lacks {key!r}; this policy reads: {', '.join(self.keys.keys())} (got: "
+                    f"{', '.join(map(str, obs))})"
+                )
+            return obs[key]
+
+        def images(value: Any, key: str, lead: int) -> np.ndarray:
+            arr = np.asarray(value)
+            if arr.ndim != lead + 3 or arr.shape[-1] != 3:
+                raise ObservationError(f"{key} has shape {arr.shape}; expected {'(N, ' * (lead > 0)}H, W, 3) images")
+            if arr.dtype != np.uint8:
+                raise ObservationError(f"{key} is {arr.dtype}; images are uint8")
+            if arr.shape[-3:-1] != (size, size):
+                from openpi_client.image_tools import resize_with_pad
+
+                flat = arr.reshape(-1, *arr.shape[-3:])
+                arr = np.stack([resize_with_pad(im, size, size) for im in flat]).reshape(*arr.shape[:-3], size, size, 3)
+            return arr
+
+        lead = 0 if n is None else 1
+        cams = [images(field(key), key, lead) for _, key in self.keys.cameras]
+        imgs = np.stack(cams, axis=lead)  # (B?, cameras, H, W, 3)
+        state = np.asarray(field(self.keys.state), dtype=np.float32)
+        if state.shape[-1:] != (spec.obs.state_dim,) or state.ndim != lead + 1:
+            raise ObservationError(
+                f"{self.keys.state} has shape {state.shape}; expected ({spec.obs.state_dim},) per frame"
+            )
+        prompts = field(self.keys.prompt)
+        prompts = [prompts] if n is None else list(prompts)
+        ids = []
+        for p in prompts:
+            if p not in self.instruction_id:
+                known = "; ".join(list(self.instruction_id)[:6])
+                raise ObservationError(f"unknown prompt {p!r}; this policy knows: {known}")
+            ids.append(self.instruction_id[p])
+        batch = {
+            "images": torch.from_numpy(imgs if n is not None else imgs[None]),
+            "state": torch.from_numpy(state if n is not None else state[None]),
+            "instruction": torch.tensor(ids),
+        }
+        if self.backbone.obs_window > 1:
+            key = self.keys.history
+            if key is None:
+                raise ObservationError("this policy observes a window of frames: only key map 'harness' carries them")
+            hist = [images(field(f"{key}/{cam}"), f"{key}/{cam}", lead + 1) for cam, _ in self.keys.cameras]
+            h = np.stack(hist, axis=lead + 1)  # (B?, W-1, cameras, H, W, 3)
+            batch["history"] = torch.from_numpy(h if n is not None else h[None])
+        if len({len(v) for v in batch.values()}) != 1:
+            raise ObservationError(f"a batched request of {n} has fields of different lengths")
+        return batch
+
+
+def _saved_config(path: Path) -> RunConfig:
+    try:
+        saved = json.loads(path.read_text())["config"]
+        return from_dict(saved)
+    except HarnessError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - not a harness run's config.json
+        raise UsageError(f"{path} is not a harness run's config.json: {type(exc).__name__}: {exc}") from None
