@@ -68,3 +68,13 @@ def test_bench_concurrency_runs_jobs_side_by_side():
 
     rates = bench_concurrency.run_jobs("PASSIVE", 2, seconds=0.5, threads=1)
     assert len(rates) == 2 and all(r > 0 for r in rates)
+
+
+def test_bench_remote_rolls_out_in_process_and_over_the_wire():
+    import bench_remote
+
+    from harness.api.registry import load_plugins
+
+    load_plugins()
+    rates = bench_remote.measure(episodes=2, max_steps=3, repeats=1, profile="smoke")
+    assert set(rates) == {"in-process", "remote, batched", "remote, per env"} and all(r > 0 for r in rates.values())
