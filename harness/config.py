@@ -156,6 +156,7 @@ NON_RESULT_KEYS = frozenset(
         "train.val_episodes_per_task",
         "backbone.timeout_s",  # the remote backbone's: how long to wait, and where its key is
         "backbone.api_key_env",
+        "method.teacher_timeout_s",
     }
 )
 
@@ -302,6 +303,8 @@ SINCE_ADDED = {
     "method.objective": "frame",
     "method.decoder_inputs": "latent+state",
     "train.cpu_kernels": "native",  # issue 38
+    "method.teacher_url": "",  # pseudoaction's remote teacher (issue 34)
+    "method.teacher_keymap": "harness",
 }
 
 

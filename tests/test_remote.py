@@ -294,3 +294,55 @@ def test_a_training_method_on_the_remote_backbone_is_one_line(empty_home):
     out = _cli(empty_home, "run", "--method", "supervised", "--backbone", "remote", "--suite", "dmc-reacher", *SMOKE)
     assert out.returncode == 2
     assert "backbone remote is evaluation-only: method supervised trains it; use --method zero-shot" in _error_line(out)
+
+
+def test_a_remote_teacher_asks_for_each_frame_once_across_a_resume(trained):
+    import torch
+
+    from harness.api.registry import load_plugins
+    from harness.serving.policy import ServedPolicy
+    from methods.pseudoaction import PseudoActionConfig, RemoteTeacher
+
+    load_plugins()
+    home, run_id = trained
+    spec = ServedPolicy.load(str(_policy_dir(home, run_id))).spec
+    size = spec.obs.image_size
+    batch = {
+        "images": torch.zeros(6, 1, size, size, 3, dtype=torch.uint8),
+        "state": torch.zeros(6, spec.obs.state_dim),
+        "instruction": torch.zeros(6, dtype=torch.long),
+        "traj_index": np.array([0, 0, 1, 1, 2, 2]),
+        "t": np.array([0, 1, 0, 1, 0, 0]),  # the last two rows are one frame
+    }
+    with fake_server(home, "constant") as url:
+        teacher = RemoteTeacher(spec, PseudoActionConfig(teacher_url=url))
+        first = teacher.actions(batch, horizon=1)
+        assert first.shape == (6, 1, 2) and len(teacher.cache) == 5
+        requests = lambda t: len(t.policy._timing["roundtrip_ms"])  # noqa: E731
+        asked = requests(teacher)
+        assert torch.equal(teacher.actions(batch, horizon=1), first) and requests(teacher) == asked  # cached
+        resumed = RemoteTeacher(spec, PseudoActionConfig(teacher_url=url))
+        resumed.load(teacher.state())  # as a checkpoint carries it
+        assert torch.equal(resumed.actions(batch, horizon=1), first) and requests(resumed) == 0
+
+
+def test_pseudoaction_with_a_remote_teacher_labels_through_harness_serve(trained):
+    home, run_id = trained
+    with harness_serve(home, run_id) as (url, _, _):
+        out = _cli(
+            home,
+            "run",
+            "--method",
+            "pseudoaction",
+            *CELL,
+            "--set",
+            f"method.teacher_url={url}",
+            "--set",
+            "method.warmup_fraction=0",
+            "--set",
+            "eval.episodes_per_task=1",
+        )
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = next(r for r in _runs(home, "FINISHED") if r.data.tags["method"] == "pseudoaction")
+    assert run.data.metrics["remote/labelled_frames"] > 0 and run.data.params["method.teacher_url"] == url
+    assert "pseudo/action_error" in run.data.metrics  # the harness's diagnostics still score the pseudo-actions
