@@ -64,4 +64,7 @@ if os.path.islink(link) or not os.path.exists(link):
     os.symlink(tree, link)
 print("[setup] LIBERO assets:", link, "->", os.path.realpath(link))
 PY
+# STEP's decision table for the sequential comparisons (alpha 0.05 split over two sides, 200 pairs):
+# its package synthesises tables it does not ship (about two minutes, once per environment).
+"$VPY" -c "from harness.evaluation.sequential import PairedSequentialTest; PairedSequentialTest()" | tail -1
 echo "[setup] done: $("$VPY" -c 'import torch, mujoco, dm_control, robosuite, mani_skill, mlflow; print("torch", torch.__version__, "mujoco", mujoco.__version__, "robosuite", robosuite.__version__, "mani_skill", mani_skill.__version__, "mlflow", mlflow.__version__)')"

@@ -1,0 +1,63 @@
+"""The sequential comparison: its error rate when two policies are equal, by simulation, and its
+decisions and the fixed-N sample size on known cases."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+
+
+def test_clear_differences_are_decided_early_and_in_the_right_direction():
+    from harness.evaluation.sequential import PairedSequentialTest
+
+    test = PairedSequentialTest(alpha=0.05, n_max=200)
+    better = test.run([(False, True)] * 200)
+    assert better.decision == "B better" and better.pairs < 30
+    test.reset()
+    worse = test.run([(True, False)] * 200)
+    assert worse.decision == "B worse" and worse.pairs == better.pairs
+    test.reset()
+    same = test.run([(True, True), (False, False)] * 100)  # every pair concordant: no evidence
+    assert same.decision == "undecided" and same.pairs == 200
+
+
+def test_fixed_n_matches_the_textbook_two_proportion_sample_size():
+    from harness.evaluation.sequential import fixed_n
+
+    # 0.3 vs 0.5 at two-sided 0.05 and 80% power: 93 per group (pooled-variance formula)
+    assert fixed_n(0.3, 0.5, 0.05, 0.8) == 93
+    assert fixed_n(0.5, 0.3, 0.05, 0.8) == 93 and fixed_n(0.4, 0.5) > fixed_n(0.3, 0.5)
+
+
+def _null_rate(p: float, sims: int) -> tuple[float, float]:
+    import bench_sequential
+
+    r = bench_sequential.simulate(p, p, sims, alpha=0.05, n_max=200, seed=7)
+    return r["better"] + r["worse"], bench_sequential.tolerance(0.05, sims)
+
+
+def test_equal_policies_rarely_get_an_ordering():
+    rate, tol = _null_rate(0.5, 1000)
+    assert rate <= 0.05 + tol, rate
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("p", [0.2, 0.5, 0.8])
+def test_the_error_rate_holds_over_ten_thousand_null_comparisons(p):
+    rate, tol = _null_rate(p, 10000)
+    assert rate <= 0.05 + tol, (p, rate)
+
+
+def test_correlated_pairs_keep_the_error_rate():
+    """Paired initial states correlate the two outcomes; that shrinks their difference's spread."""
+    import bench_sequential
+
+    r = bench_sequential.simulate(0.5, 0.5, 1000, rho=0.6, seed=3)
+    assert r["better"] + r["worse"] <= 0.05 + bench_sequential.tolerance(0.05, 1000)
+    pairs = bench_sequential.draw_pairs(0.5, 0.5, 20000, np.random.default_rng(0), rho=0.6)
+    assert np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1] > 0.3
