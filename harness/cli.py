@@ -121,6 +121,14 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--api-key-file", type=Path, help="file holding the API key")
     se.add_argument("--keymap", default="harness", help="observation keys: harness | libero | camera=key,...")
 
+    cp = sub.add_parser("compare", help="evaluate two trained policies pair by pair until a sequential test decides")
+    cp.add_argument("a", help="policy A (the baseline): a finished run's id, or a folder with its artifacts")
+    cp.add_argument("b", help="policy B: a finished run's id, or a folder with its artifacts")
+    cp.add_argument("--suite", required=True, help="the suite both were trained on")
+    cp.add_argument("--alpha", type=float, default=0.05, help="chance of ever declaring a wrong ordering")
+    cp.add_argument("--cap", type=int, help="most pairs to evaluate (default: the runs' fixed evaluation count)")
+    cp.add_argument("--split", default="eval", help="eval | val: the initial states to use")
+
     ex = sub.add_parser("export", help="write this store's finished runs to a portable file (for `harness import`)")
     ex.add_argument("file", type=Path, help="output file, gzipped JSON lines (e.g. runs.jsonl.gz)")
     ex.add_argument("--suites", help="comma-separated suites to export (default: every suite)")
@@ -255,6 +263,22 @@ def _secret(path: Path | None, flag: str, env: str) -> str | None:
 
 def _server_token(args) -> str | None:
     return _secret(args.token_file, "--token-file", "HARNESS_SERVER_TOKEN")
+
+
+def cmd_compare(args) -> int:
+    from harness.experiments.compare import compare
+
+    if args.split not in ("eval", "val"):
+        raise UsageError(f"unknown --split {args.split!r}; valid: eval, val")
+    r = compare(args.a, args.b, args.suite, alpha=args.alpha, cap=args.cap, split=args.split)
+    fixed = f"{r.fixed_n}" if r.fixed_n < 10**6 else "more than a million (equal rates)"
+    print(
+        f"decision: {r.decision} (alpha {args.alpha:g}) after {r.pairs} of at most {r.cap} pairs: "
+        f"A {r.successes_a}/{r.pairs}, B {r.successes_b}/{r.pairs}; {r.episodes} episodes run"
+        + (f" (+{r.resumed_pairs} pairs resumed)" if r.resumed_pairs else "")
+    )
+    print(f"a fixed-N test with 80% power at these rates would need {fixed} pairs; mlflow run {r.run_id}")
+    return 0
 
 
 def cmd_serve(args) -> int:
@@ -573,6 +597,7 @@ def main(argv: list[str] | None = None) -> int:
             "report": cmd_report,
             "server": cmd_server,
             "serve": cmd_serve,
+            "compare": cmd_compare,
             "export": cmd_export,
             "import": cmd_import,
         }[command]

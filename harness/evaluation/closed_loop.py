@@ -52,9 +52,10 @@ def evaluate(
     videos_per_task: int = 0,
     video_dir: Path | None = None,
     split: str = "eval",
+    first_index: int = 0,
 ) -> list[EpisodeRecord]:
-    """Run ``episodes_per_task`` episodes per task (initial states 0..n-1 of ``split``: "eval", or
-    "val" for the disjoint validation states); return the records.
+    """Run ``episodes_per_task`` episodes per task (initial states ``first_index`` .. + n-1 of
+    ``split``: "eval", or "val" for the disjoint validation states); return the records.
 
     ``parallel_envs`` episodes run at once (the policy's batch), in ``workers`` subprocesses
     (0: in this process). Results depend on neither: each episode's initial state comes from its
@@ -64,7 +65,7 @@ def evaluate(
 
     policy.eval()
     device = model_device(policy)  # the policy acts where it trained; the simulators stay on the CPU
-    queue = deque((t, i) for t in tasks for i in range(episodes_per_task))
+    queue = deque((t, i) for t in tasks for i in range(first_index, first_index + episodes_per_task))
     instruction_id = {s: i for i, s in enumerate(spec.instructions)}
     limits = {t.id: max_episode_steps or t.max_episode_steps for t in tasks}
     window = policy.obs_window
@@ -85,7 +86,7 @@ def evaluate(
                     "completed": 0,
                     "executor": executor_for(policy),
                     "window": deque(maxlen=max(window - 1, 1)),  # earlier frames only
-                    "frames": [] if index < videos_per_task else None,
+                    "frames": [] if index - first_index < videos_per_task else None,
                 }
                 out[slot] = (task.id, index, split)
             else:

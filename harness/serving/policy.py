@@ -4,21 +4,13 @@ artifacts), it answers openpi-style observations with action chunks and describe
 
 from __future__ import annotations
 
-import json
-import tempfile
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from harness.api.errors import HarnessError, UsageError
-from harness.api.registry import PEFT
 from harness.api.wire import BATCH_KEY, keymap
-from harness.config import RunConfig, from_dict
-from harness.experiments.build import backbone_factory, make_suite, policy_spec
-
-ARTIFACTS = ("config.json", "policy.safetensors")
+from harness.experiments.policy import TrainedPolicy, load_policy
 
 
 class ObservationError(ValueError):
@@ -29,32 +21,12 @@ class ServedPolicy:
     """A harness policy answering ``infer(obs)`` with ``{"actions": (chunk, dim)}`` (or, for a
     batched request, (batch, chunk, dim)), in the suite's units, deterministically."""
 
-    def __init__(self, cfg: RunConfig, weights: Path, source: str, keys: str = "harness") -> None:
-        from safetensors.torch import load_file
-
-        self.cfg, self.source = cfg, source
-        suite = make_suite(cfg)
-        self.spec = policy_spec(suite, cfg.data.image_size)
-        backbone = backbone_factory(cfg, self.spec)()
-        try:
-            PEFT.get(cfg.peft).cls(cfg.peft_cfg).apply(backbone, None)  # the adapted structure, then its weights
-            missing, unexpected = backbone.load_state_dict(load_file(str(weights)), strict=False)
-        except HarnessError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - a strategy that needs data to choose its layers, a bad file
-            raise HarnessError(
-                f"cannot rebuild the policy of {source} (peft {cfg.peft}): {type(exc).__name__}: {exc}"
-            ) from None
-        if missing or unexpected:
-            raise HarnessError(
-                f"{weights} does not fit backbone {cfg.backbone} with peft {cfg.peft}: "
-                f"{len(missing)} missing, {len(unexpected)} unexpected tensors (e.g. {(missing or unexpected)[0]})"
-            )
-        self.backbone = backbone.eval()
+    def __init__(self, trained: TrainedPolicy, keys: str = "harness") -> None:
+        self.cfg, self.source, self.spec, self.backbone = trained.cfg, trained.source, trained.spec, trained.backbone
         self.keys = keymap(keys, self.spec.obs.cameras)
         self.keymap_name = keys
         self.instruction_id = {s: i for i, s in enumerate(self.spec.instructions)}
-        self.pretrained = bool(cfg.pretrain.use)
+        self.pretrained = bool(self.cfg.pretrain.use)
 
     def pin_numerics(self) -> None:
         """Threads and deterministic kernels as the cell evaluated with: the same numbers (process-wide)."""
@@ -63,31 +35,8 @@ class ServedPolicy:
 
     @classmethod
     def load(cls, source: str, keys: str = "harness") -> ServedPolicy:
-        """``source``: a folder holding a run's ``config.json`` and ``policy.safetensors``, or the id
-        of a finished run in this data directory's store."""
-        path = Path(source)
-        if path.is_dir():
-            for name in ARTIFACTS:
-                if not (path / name).is_file():
-                    raise UsageError(f"{path} has no {name}; a policy folder holds {' and '.join(ARTIFACTS)}")
-            return cls(_saved_config(path / "config.json"), path / "policy.safetensors", str(path), keys)
-        return cls._from_run(source, keys)
-
-    @classmethod
-    def _from_run(cls, run_id: str, keys: str) -> ServedPolicy:
-        from harness.api.paths import data_dir
-        from harness.tracking.store import Tracker
-
-        tracker = Tracker(data_dir())
-        try:
-            run = tracker.client.get_run(run_id)
-        except Exception:  # noqa: BLE001 - MLflow raises its own error types for an unknown id
-            raise UsageError(f"{run_id!r} is neither a folder nor a run in {tracker.uri}") from None
-        if run.info.status != "FINISHED":
-            raise UsageError(f"run {run_id} is {run.info.status}; only a FINISHED run has a policy to serve")
-        tmp = Path(tempfile.mkdtemp(prefix="harness-serve-"))
-        paths = {name: tracker.artifact(run, name, str(tmp)) for name in ARTIFACTS}
-        return cls(_saved_config(paths["config.json"]), paths["policy.safetensors"], f"run {run_id}", keys)
+        """``source``: a finished run's id in this data directory, or a folder with its artifacts."""
+        return cls(load_policy(source), keys)
 
     # -- the protocol -----------------------------------------------------------------------------
     def metadata(self) -> dict[str, Any]:
@@ -187,13 +136,3 @@ class ServedPolicy:
         if len({len(v) for v in batch.values()}) != 1:
             raise ObservationError(f"a batched request of {n} has fields of different lengths")
         return batch
-
-
-def _saved_config(path: Path) -> RunConfig:
-    try:
-        saved = json.loads(path.read_text())["config"]
-        return from_dict(saved)
-    except HarnessError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - not a harness run's config.json
-        raise UsageError(f"{path} is not a harness run's config.json: {type(exc).__name__}: {exc}") from None
