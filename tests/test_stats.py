@@ -93,3 +93,25 @@ def test_chain_length_is_the_mean_number_completed_and_a_two_bin_chain_is_the_su
     one = bootstrap_chain_length([{"a": np.array([4, 6])}, {"a": np.array([5, 5])}])
     succ = bootstrap_success([{"a": (6, 10)}, {"a": (5, 10)}])
     assert abs(one.mean - succ.mean) < 1e-9 and abs(one.low - succ.low) < 0.06 and abs(one.high - succ.high) < 0.06
+
+
+def test_rank_intervals_separate_clear_rows_and_overlap_close_ones():
+    from harness.evaluation.stats import rank_intervals
+
+    seeds = lambda k: [{"t1": (k, 50), "t2": (k, 50)} for _ in range(3)]  # noqa: E731
+    ranks = rank_intervals({"best": seeds(45), "a": seeds(25), "b": seeds(24), "worst": seeds(2)})
+    assert (ranks["best"].rank, ranks["best"].low, ranks["best"].high) == (1, 1, 1)
+    assert ranks["best"].p_beats_next > 0.99 and ranks["worst"].p_beats_next is None
+    assert (ranks["a"].low, ranks["a"].high) == (2, 3) and (ranks["b"].low, ranks["b"].high) == (2, 3)
+    assert 0.4 < ranks["a"].p_beats_next < 0.8  # one point apart on 300 episodes: barely better than a coin
+    assert (ranks["worst"].low, ranks["worst"].high) == (4, 4)
+
+
+def test_rank_intervals_share_the_better_rank_on_ties():
+    from harness.evaluation.stats import rank_intervals
+
+    same = [{"t": (10, 10)}]
+    ranks = rank_intervals({"x": same, "y": same})
+    assert ranks["x"].rank == ranks["y"].rank == 1 and (ranks["x"].low, ranks["x"].high) == (1, 1)
+    # every draw is 10/10 for both: the upper one never scores strictly above the lower one
+    assert sorted((r.p_beats_next for r in ranks.values()), key=lambda v: v is None) == [0.0, None]

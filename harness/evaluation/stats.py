@@ -139,3 +139,57 @@ def gap_closed(method: float, supervised: float, supervised_full: float) -> floa
     there is no gap)."""
     gap = supervised_full - supervised
     return float("nan") if abs(gap) < 1e-12 else (method - supervised) / gap
+
+
+@dataclass
+class Rank:
+    """A row's rank among the rows compared (1 best), its 95% interval, and the probability that it
+    beats the row ranked just below it (None for the last)."""
+
+    rank: int
+    low: int
+    high: int
+    p_beats_next: float | None = None
+
+
+def rank_intervals(
+    groups: dict[str, list[dict[str, tuple[int, int]]]], n_boot: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> dict[str, Rank]:
+    """Ranks of rows by mean success, with the hierarchical bootstrap of :func:`bootstrap_success`.
+
+    ``groups`` maps a row to its runs (one ``{task: (successes, episodes)}`` per seed). In every
+    draw each row's seeds are resampled and its episodes redrawn (rows are independent runs), and
+    the rows are ranked by their drawn means (ties share the better rank). A row's interval is the
+    central ``confidence`` range of its ranks over the draws; ``p_beats_next`` is the share of draws
+    in which it scores strictly above the row ranked just below it at the point estimates.
+    """
+    names = list(groups)
+    if not names:
+        return {}
+    rng = np.random.default_rng(seed)
+    points, draws = [], []
+    for name in names:
+        runs = groups[name]
+        tasks = sorted(set.intersection(*(set(r) for r in runs)))
+        k = np.array([[r[t][0] for t in tasks] for r in runs], dtype=float)
+        n = np.array([[r[t][1] for t in tasks] for r in runs], dtype=float)
+        p = k / np.maximum(n, 1)
+        points.append(p.mean())
+        pick = rng.integers(0, len(runs), size=(n_boot, len(runs)))
+        draws.append((rng.binomial(n[pick].astype(int), p[pick]) / np.maximum(n[pick], 1)).mean(axis=(1, 2)))
+    draws = np.stack(draws, axis=1)  # n_boot x rows
+    # rank r of a row in a draw: 1 + the rows strictly above it
+    ranks = 1 + (draws[:, None, :] > draws[:, :, None]).sum(-1)
+    order = np.argsort(-np.asarray(points), kind="stable")
+    point_rank = {names[i]: 1 + int((np.asarray(points) > points[i]).sum()) for i in range(len(names))}
+    alpha = (1 - confidence) / 2
+    out = {}
+    for pos, i in enumerate(order):
+        below = order[pos + 1] if pos + 1 < len(order) else None
+        out[names[i]] = Rank(
+            point_rank[names[i]],
+            int(np.floor(np.quantile(ranks[:, i], alpha))),
+            int(np.ceil(np.quantile(ranks[:, i], 1 - alpha))),
+            None if below is None else float((draws[:, i] > draws[:, below]).mean()),
+        )
+    return out

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.api.errors import UsageError
-from harness.evaluation.stats import Estimate, bootstrap_chain_length, bootstrap_success
+from harness.evaluation.stats import Estimate, Rank, bootstrap_chain_length, bootstrap_success, rank_intervals
 from harness.results.runs import latest_per_cell
 from harness.results.text import latex_escape
 
@@ -39,6 +39,10 @@ CSV_COLUMNS = [
     "avg_len_ci_low",
     "avg_len_ci_high",
     "episodes",
+    "rank",
+    "rank_low",
+    "rank_high",
+    "p_beats_next",
     "run_ids",
 ]
 
@@ -67,6 +71,12 @@ class Row:
     # Sub-tasks completed (CALVIN's average length) where the suite is scored so; None elsewhere.
     length: Estimate | None = None
     by_length: bool = False  # the suite's own score is the average length (calvin-style), not success
+    per_run: list | None = None  # {task: (successes, episodes)} per seed, what the statistics resample
+    rank: Rank | None = None  # among the rows of its suite (column), with its interval
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        return (self.method, self.backbone, self.labels)
 
     @property
     def score(self) -> float:
@@ -153,8 +163,15 @@ def collect(runs: list[Any]) -> list[Row]:
                 **fields,
                 length=bootstrap_chain_length(lengths) if all(x is not None for x in lengths) else None,
                 by_length=_scored_by_length(fields["suite_name"]),
+                per_run=per_run,
             )
         )
+    for suite in {r.suite for r in rows}:  # ranks within each column, by success rate
+        mine = [r for r in rows if r.suite == suite and not r.by_length]
+        if len(mine) > 1:
+            ranks = rank_intervals({r.key: r.per_run for r in mine})
+            for r in mine:
+                r.rank = ranks[r.key]
     return rows
 
 
@@ -206,6 +223,16 @@ def render(rows: list[Row], fmt: str) -> str:
                         else ["", "", ""]
                     ),
                     r.episodes,
+                    *(
+                        [
+                            r.rank.rank,
+                            r.rank.low,
+                            r.rank.high,
+                            "" if r.rank.p_beats_next is None else f"{r.rank.p_beats_next:.3f}",
+                        ]
+                        if r.rank
+                        else ["", "", "", ""]
+                    ),
                     " ".join(r.run_ids),
                 ]
             )
@@ -224,6 +251,10 @@ def render(rows: list[Row], fmt: str) -> str:
                 if r.length is not None:  # CALVIN's average length: alone where it is the suite's score
                     length = f"len {r.length.mean:.2f} [{r.length.low:.2f}, {r.length.high:.2f}]"
                     text = f"{length} (n={len(r.seeds)})" if r.by_length else f"{text}; {length}"
+                if r.rank is not None:
+                    span = f"{r.rank.low}" if r.rank.low == r.rank.high else f"{r.rank.low}-{r.rank.high}"
+                    beats = "" if r.rank.p_beats_next is None else f", beats next {r.rank.p_beats_next:.2f}"
+                    text = f"{text} #{r.rank.rank} [{span}]{beats}"
                 line.append((text, best.get(s) == k))
         body.append(line)
     return _FORMATTERS[fmt](header, body)
@@ -240,7 +271,10 @@ def _table(header, body) -> str:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title="success rate % [95% CI] (n = seeds); best per suite in bold", show_lines=False)
+    table = Table(
+        title="success rate % [95% CI] (n = seeds), #rank [95% interval], P(beats the next row); best per suite in bold",
+        show_lines=False,
+    )
     for h in header:
         table.add_column(h)
     for line in body:
@@ -254,7 +288,11 @@ def _table(header, body) -> str:
 def _md(header, body) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     out += ["| " + " | ".join(_plain(v, ("**", "**")) for v in line) + " |" for line in body]
-    return "\n".join(out) + "\n\nSuccess rate % with a 95% bootstrap interval; n = seeds; best per suite in bold.\n"
+    return "\n".join(out) + (
+        "\n\nSuccess rate % with a 95% bootstrap interval; n = seeds; #rank within the suite with its 95% "
+        "interval and the probability of beating the next row (hierarchical bootstrap over seeds and "
+        "episodes); best per suite in bold.\n"
+    )
 
 
 def _html(header, body) -> str:

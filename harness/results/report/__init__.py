@@ -26,7 +26,7 @@ from harness.results.report.render import (
     summary_list,
     table_lines,
 )
-from harness.results.report.tables import build_table, chain_summary, gap_table, per_task, statistics_rows
+from harness.results.report.tables import build_table, chain_summary, gap_table, per_task, rankings, statistics_rows
 
 
 def write_report(
@@ -52,6 +52,7 @@ def write_report(
     table = build_table(runs)
     header, body = table_lines(table, runs, preset.columns)
     stats = statistics_rows(table, runs, baseline, references)
+    ranks = rankings(table)
     tasks = per_task(runs, table.rows)
     gaps = gap_table(table, runs)
     plots = make_plots(preset.columns, table, runs, out)
@@ -64,7 +65,7 @@ def write_report(
     files = [out / "report.md", out / "report.html", out / "table.tex", out / "cells.csv"]
     summaries = summary_list([preset.summary(runs) if preset.summary else None, chain_summary(runs)])
     files[0].write_text(
-        render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summaries)
+        render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summaries, ranks)
     )
     files[1].write_text(
         render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks, summaries)

@@ -60,6 +60,34 @@ def _gap_text(s: dict) -> str:
     return "-" if s["gap"] is None else f"{s['gap'][0]:.2f} (to {s['gap'][1]})"
 
 
+def rank_text(r) -> str:
+    return f"{r.rank} [{r.low}-{r.high}]" if r.low != r.high else f"{r.rank} [{r.low}]"
+
+
+def _rankings_markdown(ranks: dict) -> list[str]:
+    if not ranks:
+        return []
+    out = [
+        "",
+        "## Rankings",
+        "",
+        "Rank by mean success (1 best) with its 95% interval, and the probability that a row beats the row "
+        "below it, from the hierarchical bootstrap over seeds and episodes (2000 draws; ties share a rank).",
+    ]
+    for col, rows in ranks.items():
+        out += [
+            "",
+            f"**{col}**",
+            "",
+            "| Row | mean % | rank [95% interval] | P(beats the next row) |",
+            "|---|---|---|---|",
+        ]
+        for row, mean, r in rows:
+            p = "-" if r.p_beats_next is None else f"{r.p_beats_next:.2f}"
+            out.append(f"| {row} | {100 * mean:.1f} | {rank_text(r)} | {p} |")
+    return out
+
+
 def _task_text(v) -> str:
     return "-" if v is None else f"{v[0]}/{v[1]} = {100 * v[0] / v[1]:.0f} [{100 * v[2]:.0f}, {100 * v[3]:.0f}]"
 
@@ -116,6 +144,7 @@ def render_markdown(
     missing,
     per_task_data,
     summary: dict | list | None = None,
+    ranks: dict | None = None,
 ) -> str:
     def cell(v):
         if isinstance(v, tuple):
@@ -158,6 +187,7 @@ def render_markdown(
             f"| {s['row']} | {s['seeds']} | {s['tasks']} | {' '.join(_fmt(s['mean']))} | {' '.join(_fmt(s['iqm']))} "
             f"| {_diff_text(s)} | {_gap_text(s)} |"
         )
+    out += _rankings_markdown(ranks or {})
     tasks, cells = per_task_data
     out += [
         "",

@@ -12,10 +12,12 @@ import numpy as np
 from harness.api.errors import UsageError
 from harness.evaluation.stats import (
     Estimate,
+    Rank,
     bootstrap_success,
     gap_closed,
     iqm,
     paired_difference,
+    rank_intervals,
     stratified_bootstrap,
 )
 from harness.experiments.presets import SEMI, SUP, ZERO
@@ -313,3 +315,25 @@ def row_metric(runs: list[CellRun], row: str, metric: str) -> float | None:
     vals = [r.metrics[metric] for r in runs if r.spec.row == row and metric in r.metrics]
     vals = [v for v in vals if not np.isnan(v)]  # NaN: the metric was undefined in that run
     return float(np.mean(vals)) if vals else None
+
+
+def rankings(table: Table) -> dict[str, list[tuple[str, float, Rank]]]:
+    """Per column: every row ordered by its mean, with its rank interval and the probability it beats
+    the next row (the statistics' hierarchical bootstrap over seeds and episodes)."""
+    out = {}
+    for col in table.columns:
+        groups = {}
+        for (row, c), cell in table.cells.items():
+            if c != col:
+                continue
+            by_seed: dict[int, dict[str, tuple[int, int]]] = defaultdict(dict)
+            for r in cell.runs:
+                prefix = f"{r.spec.column}|" if col == AVG else ""
+                by_seed[r.spec.seed].update({prefix + t: kn for t, kn in r.counts().items()})
+            groups[row] = list(by_seed.values())
+        if len(groups) < 2:
+            continue
+        ranks = rank_intervals(groups)
+        means = {row: table.cells[(row, col)].mean.mean for row in groups}
+        out[col] = sorted(((row, means[row], ranks[row]) for row in groups), key=lambda x: (x[2].rank, -x[1]))
+    return out
