@@ -125,9 +125,11 @@ class SimplerPick(_SimplerSuite):
     # Warm: pretrained on the target's own five pick tasks (20 demonstrations each, 3000 steps) on the
     # pretraining robot; the target robot's x/y translation is turned (``suite.target_turn``). A first
     # warm (pretrained on the five objects rotated to each other's slots, 4 layouts) scored 0.0%
-    # zero-shot on validation states: that policy never found an object in a new place.
-    shifts = ("cold", "warm")
-    warm_turn = 45.0
+    # zero-shot on validation states: that policy never found an object in a new place. Zero-shot of
+    # this warm pretraining on validation states, by turn: 0 deg (its own robot) 48%, 15 deg 34%,
+    # 25 deg 8%, 45 deg 0% (50 episodes each; 20 demos per task, 3000 steps). 15 deg is the turn
+    # that keeps most of what the pretrained policy knows.
+    warm_turn = 15.0
     shift_defaults = {
         "warm": {
             "suite.target_turn": warm_turn,

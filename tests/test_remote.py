@@ -113,6 +113,14 @@ def fake_server(home: Path, kind: str, run: str | None = None):
     port = _free_port()
     cmd = [sys.executable, str(REPO / "tests" / "remote_fakes.py"), kind, str(port), *([run] if run else [])]
     with _process(cmd, home, "ready") as (proc, _):
+        deadline = time.time() + 60  # openpi's server says nothing once it listens: wait for the port
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert time.time() < deadline and proc.poll() is None, f"{kind} server never listened"
+                time.sleep(0.2)
         yield f"ws://127.0.0.1:{port}"
 
 
