@@ -41,14 +41,9 @@ def _null_rate(p: float, sims: int) -> tuple[float, float]:
     return r["better"] + r["worse"], bench_sequential.tolerance(0.05, sims)
 
 
-def test_equal_policies_rarely_get_an_ordering():
-    rate, tol = _null_rate(0.5, 1000)
-    assert rate <= 0.05 + tol, rate
-
-
-@pytest.mark.slow
 @pytest.mark.parametrize("p", [0.2, 0.5, 0.8])
 def test_the_error_rate_holds_over_ten_thousand_null_comparisons(p):
+    """About 20 s each on 2 cores: STEP's step is a table lookup, and most null comparisons run to the cap."""
     rate, tol = _null_rate(p, 10000)
     assert rate <= 0.05 + tol, (p, rate)
 
