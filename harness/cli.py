@@ -76,6 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--dry-run", action="store_true", help="list the cells, their state and the estimated time; run nothing"
     )
+    sw.add_argument(
+        "--sequential",
+        action="store_true",
+        help="evaluate each method's cell against its supervised cell (same seed) pair by pair, stopping once decided",
+    )
     sw.add_argument("--executor", default="local", help="local | ray")
     sw.add_argument(
         "--workers", type=int, default=0, help="cells at once (0: sized to this machine's cores and memory)"
@@ -88,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     _selection_args(rp)
     rp.add_argument("--set", action="append", metavar="KEY=VALUE", help="the same overrides the sweep had")
     rp.add_argument("--out", type=Path, help="output folder (default: $HARNESS_HOME/reports/PRESET)")
+    rp.add_argument("--sequential", action="store_true", help="the cells of `harness sweep --sequential`")
     rp.add_argument(
         "--baseline",
         help="row the paired differences compare against (default: the supervised row "
@@ -186,8 +192,12 @@ def cmd_sweep(args) -> int:
         raise UsageError(f"--workers {args.workers} must be >= 0 (0: automatic)")
     if args.retries < 0:
         raise UsageError(f"--retries {args.retries} must be >= 0")
+    from harness.experiments.presets import SEQUENTIAL_KEY, sequential_cells
+
     cells = _selection(args)
     extra = parse_set(args.set)
+    if args.sequential:
+        cells = sequential_cells(cells, args.profile, extra)
     home = data_dir()
     plan = make_plan(cells, args.profile, extra, Tracker(home), sub("sweeps") / args.preset)
     threads = resolve(profile=args.profile, overrides=extra).train.threads
@@ -223,7 +233,13 @@ def cmd_sweep(args) -> int:
         return 0
     executor = make_executor(args.executor, workers, threads, args.gpus_per_cell, args.ray_address)
     t0 = time.time()
-    counts = run_plan(plan, executor, retries=args.retries)
+    # sequential cells read their baseline's finished episodes: the baselines run first
+    is_seq = lambda c: any(k == SEQUENTIAL_KEY for k, _ in c.sets)  # noqa: E731
+    phases = [[c for c in cells if not is_seq(c)], [c for c in cells if is_seq(c)]] if args.sequential else [cells]
+    counts: Counter = Counter()
+    for phase in (p for p in phases if p):
+        sub_plan = make_plan(phase, args.profile, extra, Tracker(home), sub("sweeps") / args.preset)
+        counts.update(run_plan(sub_plan, executor, retries=args.retries))
     print(
         f"sweep {args.preset}: {counts['finished']} run, {counts['skipped']} already finished, "
         f"{counts['failed']} failed, in {fmt_duration(time.time() - t0)}"
@@ -237,6 +253,10 @@ def cmd_report(args) -> int:
     from harness.results.report import write_report
 
     cells = _selection(args)
+    if args.sequential:
+        from harness.experiments.presets import sequential_cells
+
+        cells = sequential_cells(cells, args.profile, parse_set(args.set))
     out = args.out or data_dir() / "reports" / args.preset  # created only once there is something to write
     files = write_report(args.preset, cells, args.profile, parse_set(args.set), out, data_dir(), baseline=args.baseline)
     for f in files:

@@ -78,6 +78,11 @@ class EvalConfig:
     # Initial states evaluated: "eval" (the reported ones) or "val" (disjoint validation states, for
     # choosing a recipe without looking at the evaluation states).
     split: str = "eval"
+    # Sequential evaluation (``harness sweep --sequential``): the config hash of a baseline cell whose
+    # finished run this cell is compared with pair by pair on the same initial states, stopping once
+    # the sequential test (harness/evaluation/sequential.py) decides at ``sequential_alpha``.
+    sequential_against: str = ""
+    sequential_alpha: float = 0.05
 
 
 EVAL_SPLITS = ("eval", "val")
@@ -303,6 +308,8 @@ SINCE_ADDED = {
     "method.objective": "frame",
     "method.decoder_inputs": "latent+state",
     "train.cpu_kernels": "native",  # issue 38
+    "eval.sequential_against": "",  # issue 35
+    "eval.sequential_alpha": 0.05,
     "method.teacher_url": "",  # pseudoaction's remote teacher (issue 34)
     "method.teacher_keymap": "harness",
 }
@@ -552,6 +559,7 @@ def validate(cfg: RunConfig) -> None:
         f"eval.max_episode_steps {e.max_episode_steps} must be >= 1",
     )
     _require(e.split in EVAL_SPLITS, f"unknown eval.split {e.split!r}; valid: {', '.join(EVAL_SPLITS)}")
+    _require(0 < e.sequential_alpha < 0.5, f"eval.sequential_alpha {e.sequential_alpha:g} must be in (0, 0.5)")
     for kind in PLUGIN_KINDS:
         plugin_cfg = getattr(cfg, f"{kind}_cfg")
         check = getattr(plugin_cfg, "validate", None)

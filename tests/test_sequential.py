@@ -56,3 +56,33 @@ def test_correlated_pairs_keep_the_error_rate():
     assert r["better"] + r["worse"] <= 0.05 + bench_sequential.tolerance(0.05, 1000)
     pairs = bench_sequential.draw_pairs(0.5, 0.5, 20000, np.random.default_rng(0), rho=0.6)
     assert np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1] > 0.3
+
+
+@pytest.mark.slow
+def test_a_sequential_sweep_evaluates_methods_against_their_supervised_cell(home, tmp_path):
+    """`harness sweep --sequential` at the smoke profile: supervised runs first and whole; fixmatch
+    is evaluated round by round against it, logs its decision and the episodes it saved, and the
+    report lists the comparison."""
+    from conftest import harness_subprocess
+
+    from harness.tracking.store import Tracker
+
+    args = ["--preset", "many-model", "--suites", "dmc-reacher", "--backbones", "openvla", "--profile", "smoke"]
+    args += ["--methods", "supervised,fixmatch", "--seeds", "1"]
+    out = harness_subprocess("sweep", *args, "--sequential", "--workers", "1", timeout=1200)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    t = Tracker(home)
+    runs = {r.data.tags["method"]: r for r in t.client.search_runs([t.experiment_id]) if r.info.status == "FINISHED"}
+    fm, sup = runs["fixmatch"], runs["supervised"]
+    assert "sequential.decision" not in sup.data.tags and sup.data.metrics["episodes_total"] == 16
+    assert fm.data.tags["sequential.decision"] in ("B better", "B worse", "undecided")
+    m = fm.data.metrics
+    assert (
+        m["sequential/episodes"] + m["sequential/episodes_saved"] == 16
+        and m["episodes_total"] == m["sequential/episodes"]
+    )
+    assert fm.data.params["eval.sequential_against"] == sup.data.tags["config_hash"]
+    rep = harness_subprocess("report", *args, "--sequential", "--out", str(tmp_path / "rep"), timeout=600)
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "Sequential comparisons against the supervised cell" in text and "of 16 episodes saved" in text

@@ -216,13 +216,18 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp)
             t1 = time.time()
-            records = closed_loop(
-                method,
-                cfg.eval.episodes_per_task,
-                cfg.eval.split,
-                videos_per_task=cfg.eval.videos_per_task,
-                video_dir=out / "videos",
-            )
+            if cfg.eval.sequential_against:
+                records, seq = sequential_records(cfg, tracker, eval_tasks, method, closed_loop, log)
+                tracker.set_tags({"sequential.decision": seq.pop("decision")})
+                metrics.update(seq)
+            else:
+                records = closed_loop(
+                    method,
+                    cfg.eval.episodes_per_task,
+                    cfg.eval.split,
+                    videos_per_task=cfg.eval.videos_per_task,
+                    video_dir=out / "videos",
+                )
             metrics["eval_time_s"] = time.time() - t1
             metrics.update(getattr(method.policy(), "eval_metrics", dict)())  # a remote policy's latency
             # The cell's working time (the sweep's estimates): this attempt, from start to the
@@ -235,6 +240,48 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             write_selection_plot(out, diagnose, f"{cfg.method} / {cfg.backbone} / {cfg.suite}, seed {cfg.seed}")
             tracker.log_artifacts([(p, p.name if p.is_dir() else None) for p in sorted(out.iterdir())])
     return CellResult(run_id, records, metrics, chash, collapsed)
+
+
+def sequential_records(cfg: RunConfig, tracker: Tracker, tasks: list, method: Method, closed_loop, log) -> tuple:
+    """This cell's episodes against the baseline cell's (``eval.sequential_against``), one initial
+    state of every task per round, until the sequential test decides or the evaluation's count is
+    reached. Returns the records and what to log (``decision`` is taken out as a tag)."""
+    from harness.api.errors import HarnessError
+    from harness.evaluation.sequential import PairedSequentialTest
+
+    key = cfg.eval.sequential_against
+    runs = [r for r in tracker.finished_runs() if r.data.tags.get("config_hash") == key]
+    if not runs:
+        raise HarnessError(f"sequential evaluation: baseline cell {key} has no finished run in {tracker.uri}")
+    base = max(runs, key=lambda r: r.info.end_time or 0)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = list(csv.DictReader(open(tracker.artifact(base, "episodes.csv", tmp))))
+    theirs = {(r["task"], int(r["init_index"])): r["success"] in ("True", "true", "1") for r in rows}
+    n = cfg.eval.episodes_per_task
+    test = PairedSequentialTest(cfg.eval.sequential_alpha, n * len(tasks), seed=cfg.seed)
+    records: list[EpisodeRecord] = []
+    for index in range(n):
+        round_ = closed_loop(method, 1, cfg.eval.split, first_index=index)
+        records += round_
+        for r in round_:
+            if (r.task, r.init_index) not in theirs:
+                raise HarnessError(
+                    f"sequential evaluation: baseline run {base.info.run_id} has no episode {r.task}/{r.init_index}"
+                )
+            test.update(theirs[(r.task, r.init_index)], r.success)
+        if test.decision != "undecided":
+            break
+    v = test.verdict()
+    log(f"sequential: {v.decision} vs baseline {base.info.run_id} after {len(records)} of {n * len(tasks)} episodes")
+    order = {t.id: k for k, t in enumerate(tasks)}
+    records.sort(key=lambda r: (order[r.task], r.init_index))
+    return records, {
+        "decision": v.decision,
+        "sequential/decided": float(v.decided),
+        "sequential/pairs": float(v.pairs),
+        "sequential/episodes": float(len(records)),
+        "sequential/episodes_saved": float(n * len(tasks) - len(records)),
+    }
 
 
 def _collapse_check(tracker: Tracker, final: dict[str, float], method: Method, steps: int) -> bool | None:

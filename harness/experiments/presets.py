@@ -487,3 +487,24 @@ def expand(name: str, opts: Options) -> list[CellSpec]:
 
 
 __all__ = ["CellSpec", "Options", "PRESETS", "Preset", "expand", "get_preset"]
+
+
+SEQUENTIAL_KEY = "eval.sequential_against"
+
+
+def sequential_cells(cells: list[CellSpec], profile: str, extra: dict[str, str]) -> list[CellSpec]:
+    """``--sequential``: every cell of a method other than supervised and zero-shot that has a
+    supervised cell of the same seed, suite, backbone, PEFT and labels in ``cells`` is evaluated
+    against it pair by pair (``eval.sequential_against`` = that cell's key) and stops once decided."""
+    from dataclasses import replace
+
+    keys = {c.resolve(profile, extra).config_hash() for c in cells}
+    out = []
+    for c in cells:
+        if c.method in ("supervised", "zero-shot"):
+            out.append(c)
+            continue
+        base = replace(c, method="supervised", sets=())
+        key = base.resolve(profile, extra).config_hash()
+        out.append(replace(c, sets=(*c.sets, (SEQUENTIAL_KEY, key))) if key in keys else c)
+    return out

@@ -26,7 +26,15 @@ from harness.results.report.render import (
     summary_list,
     table_lines,
 )
-from harness.results.report.tables import build_table, chain_summary, gap_table, per_task, rankings, statistics_rows
+from harness.results.report.tables import (
+    build_table,
+    chain_summary,
+    gap_table,
+    per_task,
+    rankings,
+    sequential_summary,
+    statistics_rows,
+)
 
 
 def write_report(
@@ -63,7 +71,9 @@ def write_report(
         f"Columns: {preset.columns}."
     )
     files = [out / "report.md", out / "report.html", out / "table.tex", out / "cells.csv"]
-    summaries = summary_list([preset.summary(runs) if preset.summary else None, chain_summary(runs)])
+    summaries = summary_list(
+        [preset.summary(runs) if preset.summary else None, chain_summary(runs), sequential_summary(runs)]
+    )
     files[0].write_text(
         render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summaries, ranks)
     )

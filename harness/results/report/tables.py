@@ -337,3 +337,25 @@ def rankings(table: Table) -> dict[str, list[tuple[str, float, Rank]]]:
         means = {row: table.cells[(row, col)].mean.mean for row in groups}
         out[col] = sorted(((row, means[row], ranks[row]) for row in groups), key=lambda x: (x[2].rank, -x[1]))
     return out
+
+
+def sequential_summary(runs: list[CellRun]) -> dict | None:
+    """The cells evaluated sequentially against their supervised cell: decision, episodes, saved."""
+    seq = [r for r in runs if "sequential.decision" in r.tags]
+    if not seq:
+        return None
+    rows, saved, total = [], 0, 0
+    for r in sorted(seq, key=lambda r: (r.spec.row, r.spec.column, r.spec.seed)):
+        m = r.metrics
+        used, left = int(m["sequential/episodes"]), int(m["sequential/episodes_saved"])
+        saved, total = saved + left, total + used + left
+        cells = [r.spec.row, r.spec.column, r.spec.seed, r.tags["sequential.decision"], used, used + left, left]
+        rows.append([str(v) for v in cells])
+    return {
+        "name": "sequential",
+        "title": "Sequential comparisons against the supervised cell (same seed)",
+        "header": ["row", "column", "seed", "decision", "episodes", "of", "saved"],
+        "rows": rows,
+        "note": f"{saved} of {total} episodes saved; STEP at each cell's eval.sequential_alpha "
+        "(any wrong ordering at most alpha); a cell that stopped early reports its success on fewer episodes.",
+    }
