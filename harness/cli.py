@@ -597,6 +597,11 @@ def _sigterm(signum, frame):  # a kill from outside ends the MLflow run KILLED, 
 _ARGV: list[str] = []  # the command line main() was given (a portable cell re-executes it)
 
 
+# Commands that touch only the store: they skip importing the plug-ins (torch, the simulators: seconds
+# that `harness server` would otherwise spend before it answers /health).
+STORE_ONLY = ("server", "export", "import")
+
+
 def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _sigterm)
     _ARGV[:] = sys.argv[1:] if argv is None else list(argv)
@@ -604,8 +609,9 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         from harness.api.registry import load_plugins
 
-        load_plugins()
         command = args.command or "run"
+        if command not in STORE_ONLY:
+            load_plugins()
         if args.command is None:
             args = build_parser().parse_args(["run", *(argv or [])])
         handler = {
