@@ -6,6 +6,7 @@ This is the only module that knows suites, backbones and methods at once.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import resource
 import tempfile
@@ -255,7 +256,7 @@ def sequential_records(cfg: RunConfig, tracker: Tracker, tasks: list, method: Me
         raise HarnessError(f"sequential evaluation: baseline cell {key} has no finished run in {tracker.uri}")
     base = max(runs, key=lambda r: r.info.end_time or 0)
     with tempfile.TemporaryDirectory() as tmp:
-        rows = list(csv.DictReader(open(tracker.artifact(base, "episodes.csv", tmp))))
+        rows = list(csv.DictReader(io.StringIO(tracker.artifact(base, "episodes.csv", tmp).read_text())))
     theirs = {(r["task"], int(r["init_index"])): r["success"] in ("True", "true", "1") for r in rows}
     n = cfg.eval.episodes_per_task
     test = PairedSequentialTest(cfg.eval.sequential_alpha, n * len(tasks), seed=cfg.seed)
