@@ -368,9 +368,6 @@ def cmd_server(args) -> int:
     artifacts.mkdir(exist_ok=True)
     address = _reachable_address(args.host)
     cmd = [
-        sys.executable,
-        "-m",
-        "mlflow",
         "server",
         "--backend-store-uri",
         f"sqlite:///{home / 'mlflow.db'}",
@@ -390,10 +387,11 @@ def cmd_server(args) -> int:
         extra = [h.strip() for h in (args.allowed_hosts or "").split(",") if h.strip()]
         hosts = sorted({*names, *(f"{h}:{args.port}" for h in names), *extra})
         cmd += ["--allowed-hosts", ",".join(hosts)]
-    env = dict(os.environ)
+    # MLflow's job executor (GenAI scorers) is not used by the harness and costs seconds at start.
+    os.environ.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "false")
     if token is not None:
         cmd += ["--app-name", "harness-token"]  # harness/tracking/server_app.py
-        env["HARNESS_SERVER_TOKEN"] = token
+        os.environ["HARNESS_SERVER_TOKEN"] = token
     hint = f"MLFLOW_TRACKING_URI=http://{address}:{args.port}"
     if token is not None:
         hint += " MLFLOW_TRACKING_TOKEN=<the token>"
@@ -402,7 +400,12 @@ def cmd_server(args) -> int:
         f"{', token required' if token else ''}); point workers at it with {hint}",
         flush=True,
     )
-    os.execve(sys.executable, cmd, env)  # the server replaces this process: signals reach it directly
+    # MLflow's own `mlflow server`, run in this process: MLflow is imported already (the store was
+    # prepared above), so a second interpreter would only import it again. It forwards SIGTERM and
+    # SIGINT to the uvicorn process it starts.
+    from mlflow.cli import cli as mlflow_cli
+
+    mlflow_cli.main(args=cmd, prog_name="mlflow", standalone_mode=False)
     return 0
 
 

@@ -15,6 +15,9 @@ SPROWS="openvla Zero-shot,openvla-FT,State-Pseudo,LAM-Pseudo,SemiVLA-openvla"
 [ "${SIMPLER_WARM:-0}" = 1 ] && $H sweep --preset headroom --suites simpler-pick --seeds 3 $W
 $H sweep $MM --rows "$ROWS" --seeds 1 --set suite.shift=warm $W
 [ "${SIMPLER_WARM:-0}" = 1 ] && $H sweep $SP --rows "$SPROWS" --seeds 1 $W
+# The rows the paper's claim rests on get their 3 seeds first; the cold reruns and the rest follow.
+WARMKEY="openvla Zero-shot,openvla-FT,SemiVLA-openvla,LAM-Pseudo,State-Pseudo,FixMatch-VLA"
+$H sweep $MM --rows "$WARMKEY" --seeds 3 --set suite.shift=warm $W
 $H sweep $MM --rows "$KEY" --seeds 1 $W
 $H sweep $MM --rows "$ROWS" --seeds 3 --set suite.shift=warm $W
 [ "${SIMPLER_WARM:-0}" = 1 ] && $H sweep $SP --rows "$SPROWS" --seeds 3 $W
