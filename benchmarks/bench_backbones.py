@@ -3,6 +3,7 @@ training loop against a bare forward/backward/step loop on the same model and ba
 Ratios are measured in one run on this machine.
 
 Run: .venv/bin/python benchmarks/bench_backbones.py [--steps 20] [--device cpu|cuda|cuda:N] [--only NAME,...]
+     .venv/bin/python benchmarks/bench_backbones.py --levers [--only NAME,...]: each speed lever's ratio
 On a CUDA device it also reports the peak GPU memory of each training loop.
 """
 
@@ -104,14 +105,78 @@ def latency(m, b, calls: int = 10) -> float:
     return (time.perf_counter() - t) / calls
 
 
+LEVERS = ("loop", "auto", "fused", "channels_last", "compile")
+
+
+def lever_method(name: str, lever: str) -> tuple[Supervised, dict]:
+    """The harness's supervised step on ``name`` with one speed lever: an AdamW implementation
+    (``loop``, ``auto``: the default, ``fused``), the model in ``channels_last`` or its trunk (or, on
+    a backbone without one, each top-level module) under ``torch.compile``."""
+    m, b = model(name)
+    if lever == "channels_last":
+        m.to(memory_format=torch.channels_last)
+    if lever == "compile":
+        for part in [m.trunk] if hasattr(m, "trunk") else list(m.children()):
+            part.compile()
+    impl = lever if lever in ("loop", "auto", "fused") else "auto"
+    return Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=10**6, impl=impl)), b
+
+
+def lever_times(name: str, steps: int, repeats: int = 3, levers: tuple[str, ...] = LEVERS) -> dict[str, float]:
+    """Best of ``repeats`` seconds per training step with each lever, the levers taking turns (a
+    shared VM drifts; turns put every lever under the same drift). Compilation is warmed up first."""
+    built = {lever: lever_method(name, lever) for lever in levers}
+    for method, b in built.values():
+        harness_loop(method, b, 3)  # compiles, and warms the allocator
+    times: dict[str, list[float]] = {lever: [] for lever in levers}
+    for _ in range(repeats):
+        for lever, (method, b) in built.items():
+            times[lever].append(harness_loop(method, b, steps))
+    return {lever: min(v) for lever, v in times.items()}
+
+
+def predict_times(name: str, calls: int, repeats: int = 3, batch_size: int = 10) -> dict[str, float]:
+    """Seconds per batched ``predict`` (an evaluation step's policy call) under ``torch.no_grad``
+    (as evaluation runs today) and under ``torch.inference_mode``, taking turns."""
+    m, b = model(name)
+    m.eval()
+    obs = {k: b[k][:batch_size] for k in ("images", "state", "instruction")}
+    modes = {"no_grad": torch.no_grad, "inference_mode": torch.inference_mode}
+    times: dict[str, list[float]] = {k: [] for k in modes}
+    for _ in range(repeats + 1):
+        for k, ctx in modes.items():
+            t = time.perf_counter()
+            for _ in range(calls):
+                with ctx():
+                    m.predict(obs, with_confidence=False)
+            times[k].append((time.perf_counter() - t) / calls)
+    return {k: min(v[1:]) for k, v in times.items()}  # the first round warms up
+
+
+def print_levers(names: list[str], steps: int) -> None:
+    print(f"{'backbone':<12} " + " ".join(f"{lever:>14}" for lever in LEVERS) + f" {'inference_mode':>15}")
+    for name in names:
+        t = lever_times(name, steps)
+        p = predict_times(name, steps)
+        ratios = " ".join(f"{t['loop'] / t[lever]:>13.2f}x" for lever in LEVERS)
+        print(f"{name:<12} {ratios} {p['no_grad'] / p['inference_mode']:>14.2f}x", flush=True)
+    print("training steps/s relative to `loop` (torch's per-tensor AdamW, what cells ran before); the last column:")
+    print("evaluation predict (batch 10) under no_grad / under inference_mode. Higher is faster.")
+
+
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--device", default="cpu", help="auto | cpu | cuda | cuda:N")
     p.add_argument("--only", help="comma-separated backbones (default: all)")
+    p.add_argument("--levers", action="store_true", help="the speed levers' ratios per backbone (CPU)")
     args = p.parse_args()
     load_plugins()
     torch.set_num_threads(2)
+    if args.levers:
+        trainable = [n for n in BACKBONES.names() if not getattr(BACKBONES.get(n).cls, "evaluation_only", False)]
+        print_levers(args.only.split(",") if args.only else trainable, args.steps)
+        raise SystemExit(0)
     device = resolve_device(args.device)
     cuda = device.type == "cuda"
     print(f"device: {device}" + (f" ({torch.cuda.get_device_name(device)})" if cuda else ""))

@@ -19,6 +19,7 @@ from typing import Any
 
 from harness.api.errors import UsageError
 from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES, Registry
+from harness.api.specs import OPTIMIZER_IMPLS
 
 PROFILES = ("smoke", "default", "paper")
 
@@ -55,6 +56,10 @@ class TrainConfig:
     # CPU kernels (harness/kernels.py): "native" (what torch picks for this CPU) or "portable" (the
     # same numbers on every x86-64 machine at the same threads, slower; the command re-executes itself).
     cpu_kernels: str = "native"
+    # AdamW's implementation (methods/base.py): "auto" (multi-tensor: the same numbers as "loop" on
+    # the CPU, bit for bit), "loop", "foreach", or "fused" (faster; different rounding, so a cell with
+    # it has its own key). Pretraining always uses "auto".
+    optimizer_impl: str = "auto"
     # Where the policy trains and acts (harness/device.py): auto (CUDA when torch sees a GPU, else
     # the CPU), cpu, cuda, cuda:N; and autocast precision: auto (bf16 on CUDA, fp32 on the CPU), fp32, bf16.
     device: str = "auto"
@@ -308,6 +313,7 @@ SINCE_ADDED = {
     "method.objective": "frame",
     "method.decoder_inputs": "latent+state",
     "train.cpu_kernels": "native",  # issue 38
+    "train.optimizer_impl": "auto",  # issue 37
     "eval.sequential_against": "",  # issue 35
     "eval.sequential_alpha": 0.05,
     "method.teacher_url": "",  # pseudoaction's remote teacher (issue 34)
@@ -539,6 +545,10 @@ def validate(cfg: RunConfig) -> None:
     _require(t.val_every is None or t.val_every >= 1, f"train.val_every {t.val_every} must be >= 1")
     _require(t.val_episodes_per_task >= 1, f"train.val_episodes_per_task {t.val_episodes_per_task} must be >= 1")
     _require(t.threads >= 1, f"train.threads {t.threads} must be >= 1")
+    _require(
+        t.optimizer_impl in OPTIMIZER_IMPLS,
+        f"unknown train.optimizer_impl {t.optimizer_impl!r}; valid: {', '.join(OPTIMIZER_IMPLS)}",
+    )
     from harness.kernels import KERNELS
 
     _require(t.cpu_kernels in KERNELS, f"unknown train.cpu_kernels {t.cpu_kernels!r}; valid: {', '.join(KERNELS)}")

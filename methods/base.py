@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from adapters.base import Backbone
+from harness.api.specs import OPTIMIZER_IMPLS
 
 
 @dataclass
@@ -30,6 +31,11 @@ class OptimConfig:
     seed: int = 0
     schedule: str = "constant"  # learning rate after warm-up: "constant" or "cosine" (to 0 at total_steps)
     warmup_steps: int = 0  # linear warm-up from lr / warmup_steps
+    # AdamW's implementation (torch's own): "auto" and "foreach" take the multi-tensor path (on the
+    # CPU the same numbers as "loop", bit for bit: its CPU kernels run the same per-tensor ops, in
+    # fewer Python calls; on CUDA torch's own default); "loop" the per-tensor path; "fused" one
+    # kernel per step (faster, different rounding).
+    impl: str = "auto"
 
     def lr_factor(self, update: int) -> float:
         """The learning rate of update ``update`` (0-based) as a fraction of ``lr``."""
@@ -43,6 +49,19 @@ class OptimConfig:
 
 
 SCHEDULES = ("constant", "cosine")
+
+
+def adamw(params, lr: float, weight_decay: float, impl: str = "auto") -> torch.optim.AdamW:
+    """torch's AdamW with the implementation ``impl`` (one of OPTIMIZER_IMPLS)."""
+    kind = {
+        "auto": {"foreach": True},
+        "loop": {"foreach": False},
+        "foreach": {"foreach": True},
+        "fused": {"fused": True},
+    }
+    if impl not in kind:
+        raise ValueError(f"unknown optimizer implementation {impl!r}; valid: {', '.join(OPTIMIZER_IMPLS)}")
+    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, **kind[impl])
 
 
 @dataclass
@@ -107,9 +126,8 @@ class Method(ABC):
         """AdamW over ``trainable_parameters()``, built on first use, so a subclass may add its own
         modules anywhere in its ``__init__`` (before or after ``super().__init__()``)."""
         if self._optimizer is None:
-            self._optimizer = torch.optim.AdamW(
-                self.trainable_parameters(), lr=self.optim_cfg.lr, weight_decay=self.optim_cfg.weight_decay
-            )
+            o = self.optim_cfg
+            self._optimizer = adamw(self.trainable_parameters(), o.lr, o.weight_decay, o.impl)
         return self._optimizer
 
     def trainable_parameters(self) -> list[nn.Parameter]:

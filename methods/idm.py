@@ -20,7 +20,7 @@ from torch import nn
 
 from harness.api.errors import UsageError
 from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels
+from methods.base import Method, PseudoLabels, adamw
 from methods.dynamics import IDM_INPUTS, InverseDynamics
 from methods.ssl import pseudo_batch
 
@@ -35,7 +35,7 @@ class _LabellerPseudo(Method):
     def __init__(self, student, cfg, optim, labeller: nn.Module, lr: float) -> None:
         super().__init__(student, cfg, optim)
         self.labeller = labeller
-        self.labeller_opt = torch.optim.AdamW(labeller.parameters(), lr=lr, weight_decay=1e-4)
+        self.labeller_opt = adamw(labeller.parameters(), lr, 1e-4, optim.impl)
         self.warmup_steps = int(round(cfg.warmup_fraction * optim.total_steps))
 
     def _label(self, unlabeled: dict) -> torch.Tensor:

@@ -11,7 +11,7 @@ from torch import nn
 
 from harness.api.errors import UsageError
 from harness.api.registry import METHODS
-from methods.base import LatentCodes, Method, PseudoLabels, probe_batch
+from methods.base import LatentCodes, Method, PseudoLabels, adamw, probe_batch
 from methods.dynamics import DECODER_INPUTS, LAM_OBJECTIVES, LatentActionModel
 from methods.ssl import pseudo_batch, sigmoid_rampup
 
@@ -64,7 +64,7 @@ class _LatentActions(Method):
             cfg.decoder_inputs,
         )
         super().__init__(student, cfg, optim)
-        self.lam_opt = torch.optim.AdamW(self.lam.parameters(), lr=cfg.lam_lr, weight_decay=1e-4)
+        self.lam_opt = adamw(self.lam.parameters(), cfg.lam_lr, 1e-4, optim.impl)
         self.warmup_steps = int(round(getattr(cfg, "warmup_fraction", 0.0) * optim.total_steps))
 
     def lam_step(self, labeled: dict, unlabeled: dict | None, step: int) -> dict[str, float]:

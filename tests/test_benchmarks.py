@@ -78,3 +78,29 @@ def test_bench_remote_rolls_out_in_process_and_over_the_wire():
     load_plugins()
     rates = bench_remote.measure(episodes=2, max_steps=3, repeats=1, profile="smoke")
     assert set(rates) == {"in-process", "remote, batched", "remote, per env"} and all(r > 0 for r in rates.values())
+
+
+def test_bench_roofline_counts_flops_and_times_every_pass():
+    import bench_roofline
+
+    from harness.api.registry import load_plugins
+
+    load_plugins()
+    peak, rows = bench_roofline.main(steps=1, only=["openvla"], threads=1)
+    assert peak["gemm"] > 0 and peak["conv"] > 0
+    by = {r["pass"]: r for r in rows}
+    assert by["openvla train step"]["gflop"] > by["openvla eval step (batch 10)"]["gflop"] > 0
+    assert by["SemiVLA step (tau_r = 0)"]["gflop"] > by["supervised step (same batches)"]["gflop"]
+    assert all(r["ms"] > 0 and 0 < r["of_bound"] for r in rows)
+    assert "openvla train step" in bench_roofline.table(rows)
+
+
+def test_bench_backbones_times_each_speed_lever():
+    import bench_backbones
+
+    from harness.api.registry import load_plugins
+
+    load_plugins()
+    t = bench_backbones.lever_times("openvla", steps=1, repeats=1, levers=("loop", "auto", "fused", "channels_last"))
+    assert set(t) == {"loop", "auto", "fused", "channels_last"} and all(v > 0 for v in t.values())
+    assert all(v > 0 for v in bench_backbones.predict_times("openvla", calls=1, repeats=1).values())

@@ -59,3 +59,7 @@ class PolicySpec:
     obs: ObsSpec
     action: ActionSpec
     instructions: tuple[str, ...]
+
+
+# AdamW's implementations a training config may choose (``train.optimizer_impl``; methods build theirs with it).
+OPTIMIZER_IMPLS = ("auto", "loop", "foreach", "fused")

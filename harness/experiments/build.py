@@ -65,7 +65,9 @@ def make_policy(
 
 def optim_config(cfg: RunConfig) -> OptimConfig:
     t = cfg.train
-    return OptimConfig(t.lr, t.weight_decay, t.grad_clip, t.steps, cfg.seed, t.schedule, t.warmup_steps)
+    return OptimConfig(
+        t.lr, t.weight_decay, t.grad_clip, t.steps, cfg.seed, t.schedule, t.warmup_steps, t.optimizer_impl
+    )
 
 
 def apply_peft(cfg: RunConfig, backbone: Any, labeled: LabeledDataset) -> Any:
