@@ -113,7 +113,7 @@ def eval_step(name: str, steps: int, peak: dict[str, float]) -> dict:
     m, b = bench_backbones.model(name)
     n = EvalConfig().parallel_envs
     obs = {k: b[k][:n] for k in ("images", "state", "instruction")}
-    m.eval()
+    m.eval().requires_grad_(False)  # FlopCounterMode's module hooks fail on parameters that want grads under no_grad
 
     def once() -> None:
         with torch.no_grad():

@@ -7,6 +7,7 @@ results do not depend on ``parallel_envs`` or ``workers``.
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -53,6 +54,7 @@ def evaluate(
     video_dir: Path | None = None,
     split: str = "eval",
     first_index: int = 0,
+    timing: dict[str, float] | None = None,
 ) -> list[EpisodeRecord]:
     """Run ``episodes_per_task`` episodes per task (initial states ``first_index`` .. + n-1 of
     ``split``: "eval", or "val" for the disjoint validation states); return the records.
@@ -60,6 +62,8 @@ def evaluate(
     ``parallel_envs`` episodes run at once (the policy's batch), in ``workers`` subprocesses
     (0: in this process). Results depend on neither: each episode's initial state comes from its
     own index, and the policy is deterministic given its observation.
+
+    ``timing``, when given, gains ``policy_s``: the seconds spent in the policy's predictions.
     """
     from harness.evaluation.vector import SlotVector
 
@@ -109,6 +113,7 @@ def evaluate(
         return np.stack([obs["images"][c][slot] for c in spec.obs.cameras])
 
     total = len(queue)
+    policy_s = 0.0
     vec = SlotVector(suite, image_size, min(parallel_envs, total), workers, variant=variant)
     try:
         with progress(total=total, desc="eval") as bar:
@@ -125,13 +130,17 @@ def evaluate(
                     }
                     if window > 1:
                         batch["history"] = torch.from_numpy(np.stack([np.stack(running[s]["window"]) for s in need]))
-                    with torch.no_grad():
+                    t_policy = time.perf_counter()
+                    # inference_mode, not no_grad: nothing here is ever differentiated, and it skips
+                    # autograd's bookkeeping (1.04-1.08x per prediction, bench_backbones --levers)
+                    with torch.inference_mode():
                         chunks = (
                             policy.predict(to_device(batch, device), with_confidence=False)
                             .actions.float()
                             .cpu()
                             .numpy()
                         )
+                    policy_s += time.perf_counter() - t_policy
                     for s, chunk in zip(need, chunks):
                         running[s]["executor"].push(chunk)
                 actions = np.zeros((vec.n, spec.action.dim), np.float32)
@@ -163,6 +172,8 @@ def evaluate(
                     obs = start(vec, finished)
     finally:
         vec.close()
+        if timing is not None:
+            timing["policy_s"] = timing.get("policy_s", 0.0) + policy_s
     if video_dir is not None:
         for task_id, vids in videos.items():
             _write_videos(vids, task_id, video_dir, fps=min(30, int(suite.control_hz) or 20))

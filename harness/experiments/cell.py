@@ -158,6 +158,8 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             else None
         )
 
+        eval_timing: dict[str, float] = {}
+
         def closed_loop(m: Method, episodes: int, split: str, **extra) -> list[EpisodeRecord]:
             return evaluate(
                 m.policy(),
@@ -171,13 +173,13 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                 image_size=cfg.data.image_size,
                 max_episode_steps=cfg.eval.max_episode_steps,
                 split=split,
-                **extra,
+                **({"timing": eval_timing} | extra),  # the evaluation's policy time (validation passes None)
             )
 
         def validate(m: Method) -> dict[str, float]:
             # The training RNG is put back afterwards: a learning curve must not change the run.
             rng = torch.get_rng_state()
-            records = closed_loop(m, cfg.train.val_episodes_per_task, "val")
+            records = closed_loop(m, cfg.train.val_episodes_per_task, "val", timing=None)
             torch.set_rng_state(rng)
             return {f"val/{k}": v for k, v in success_metrics(records, suite.chain_length).items()}
 
@@ -230,6 +232,9 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                     video_dir=out / "videos",
                 )
             metrics["eval_time_s"] = time.time() - t1
+            # the policy's share of the evaluation's wall time (the rest: simulators, rendering, bookkeeping)
+            metrics["eval_policy_s"] = eval_timing.get("policy_s", 0.0)
+            metrics["eval_policy_share"] = metrics["eval_policy_s"] / max(metrics["eval_time_s"], 1e-9)
             metrics.update(getattr(method.policy(), "eval_metrics", dict)())  # a remote policy's latency
             # The cell's working time (the sweep's estimates): this attempt, from start to the
             # end of evaluation, plus earlier attempts' training; not the wall clock between the

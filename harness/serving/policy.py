@@ -76,7 +76,7 @@ class ServedPolicy:
         """Actions for one observation (or a batch, when ``obs`` carries ``BATCH_KEY``)."""
         batched = BATCH_KEY in obs
         batch = self._batch(obs, int(obs[BATCH_KEY]) if batched else None)
-        with torch.no_grad():
+        with torch.inference_mode():  # as closed-loop evaluation: nothing is differentiated
             actions = self.backbone.predict(batch, with_confidence=False).actions.float().cpu().numpy()
         return {"actions": actions if batched else actions[0]}
 
