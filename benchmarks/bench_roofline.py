@@ -12,7 +12,7 @@
 - SemiVLA's extra passes at its last stage: the teacher's predictions (o_t and o_t-1), the frozen
   encoder h(.) on the four frame batches a step needs (uncached), F_psi, and its whole step.
 
-Run: .venv/bin/python benchmarks/bench_roofline.py [--steps 10] [--only openvla,octo] [--threads 2]
+Run: .venv/bin/python benchmarks/bench_roofline.py [--steps 10] [--only openvla,octo] [--threads 2] [--optimizer-impl fused]
 """
 
 from __future__ import annotations
@@ -94,10 +94,10 @@ def row(label: str, flops: int, conv: int, seconds: float, peak: dict[str, float
     }
 
 
-def train_step(name: str, steps: int, peak: dict[str, float]) -> dict:
-    """The harness's supervised step on ``name`` at the default profile's sizes."""
+def train_step(name: str, steps: int, peak: dict[str, float], impl: str = "auto") -> dict:
+    """The harness's supervised step on ``name`` at the default profile's sizes (AdamW ``impl``)."""
     m, b = bench_backbones.model(name)
-    method = Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=10**6))
+    method = Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=10**6, impl=impl))
 
     def once() -> None:
         m.loss(b).mean().backward()
@@ -116,7 +116,7 @@ def eval_step(name: str, steps: int, peak: dict[str, float]) -> dict:
     m.eval().requires_grad_(False)  # FlopCounterMode's module hooks fail on parameters that want grads under no_grad
 
     def once() -> None:
-        with torch.no_grad():
+        with torch.inference_mode():  # as closed-loop evaluation calls it
             m.predict(obs, with_confidence=False)
 
     flops, conv = counted(once)
@@ -173,10 +173,12 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(steps: int, only: list[str], threads: int, semivla: bool = True) -> tuple[dict, list[dict]]:
+def main(
+    steps: int, only: list[str], threads: int, semivla: bool = True, impl: str = "auto"
+) -> tuple[dict, list[dict]]:
     torch.set_num_threads(threads)
     peak = achievable()
-    rows = [train_step(n, steps, peak) for n in only] + [eval_step(n, steps, peak) for n in only]
+    rows = [train_step(n, steps, peak, impl) for n in only] + [eval_step(n, steps, peak) for n in only]
     if semivla:
         rows += semivla_passes(steps, peak)
     return peak, rows
@@ -187,9 +189,10 @@ if __name__ == "__main__":
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--only", default="openvla,octo,pi0,gr00t", help="comma-separated backbones")
     p.add_argument("--threads", type=int, default=TrainConfig().threads, help="torch threads (a cell's train.threads)")
+    p.add_argument("--optimizer-impl", default="auto", help="AdamW of the training steps (train.optimizer_impl)")
     args = p.parse_args()
     load_plugins()
-    peak, rows = main(args.steps, args.only.split(","), args.threads)
+    peak, rows = main(args.steps, args.only.split(","), args.threads, impl=args.optimizer_impl)
     print(
         f"achievable on {args.threads} thread(s), {torch.backends.cpu.get_cpu_capability()}: GEMM {peak['gemm']:.1f} "
         f"GFLOP/s (trunk shape {peak['gemm_trunk_shape']:.1f}), conv fwd+bwd {peak['conv']:.1f} GFLOP/s"

@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue this cell's interrupted run from its last checkpoint"
     )
     run.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    run.add_argument("-v", "--verbose", action="store_true", help="print the resolved config (with sources) first")
 
     pre = sub.add_parser("pretrain", help="pretrain a backbone on a suite's source tasks (cached; cells reuse it)")
     pre.add_argument("--backbone")
@@ -517,7 +518,8 @@ def cmd_run(args) -> int:
         from harness.kernels import ensure
 
         ensure(cfg.train.cpu_kernels, _ARGV)  # portable: this process starts again with the kernels fixed
-    print_config(cfg)
+    if args.print_config or args.verbose:  # otherwise the cell starts with one line (run_cell's); MLflow logs it all
+        print_config(cfg)
     if args.print_config:
         return 0
     from harness.experiments.cell import run_cell, summary_rows

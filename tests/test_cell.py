@@ -30,6 +30,11 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     assert run_cli("run", *SMOKE, "--method", "pseudoaction", "--seed", "0") == 0
     out = capsys.readouterr().out
     assert "mean success" in out and "95% CI" in out
+    # quiet by default: one line names the cell and the data directory; the config table waits for -v
+    assert out.startswith("cell ") and "supervised / openvla / dmc-reacher" in out.splitlines()[0]
+    assert "data directory: " in out.splitlines()[0] and "train.optimizer_impl" not in out
+    m = _runs("FINISHED")[0].data.metrics
+    assert 0.0 < m["eval_policy_time_s"] < m["eval_time_s"]
 
     runs = _runs("FINISHED")
     assert sorted(r.data.tags["method"] for r in runs) == ["pseudoaction", "supervised"]

@@ -59,7 +59,11 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
     """Run the cell end to end; the MLflow run ends FINISHED only when everything succeeded."""
     started = time.time()
     home = data_dir()
-    log(f"data directory: {home}")
+    changed = cfg.overrides()
+    log(
+        f"cell {cfg.config_hash()}: {cfg.method} / {cfg.backbone} / {cfg.suite} ({cfg.label_regime}, seed {cfg.seed}, "
+        f"profile {cfg.profile}{', ' + changed if changed else ''}); data directory: {home}"
+    )
     tracker = Tracker(home)  # a store that cannot be opened stops the cell before any expensive work
     set_determinism(cfg.seed, cfg.train.threads)
 
@@ -232,9 +236,8 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                     video_dir=out / "videos",
                 )
             metrics["eval_time_s"] = time.time() - t1
-            # the policy's share of the evaluation's wall time (the rest: simulators, rendering, bookkeeping)
-            metrics["eval_policy_s"] = eval_timing.get("policy_s", 0.0)
-            metrics["eval_policy_share"] = metrics["eval_policy_s"] / max(metrics["eval_time_s"], 1e-9)
+            # the policy's part of the evaluation's wall time (the rest: simulators, rendering, bookkeeping)
+            metrics["eval_policy_time_s"] = eval_timing.get("policy_s", 0.0)
             metrics.update(getattr(method.policy(), "eval_metrics", dict)())  # a remote policy's latency
             # The cell's working time (the sweep's estimates): this attempt, from start to the
             # end of evaluation, plus earlier attempts' training; not the wall clock between the
