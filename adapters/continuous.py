@@ -10,7 +10,6 @@ from typing import ClassVar
 import torch
 import torch.nn.functional as F
 
-from adapters.base import Prediction
 from adapters.heads import (
     ChunkBackbone,
     ChunkConfig,
@@ -21,6 +20,7 @@ from adapters.heads import (
     time_embedding,
 )
 from adapters.trunk import public_features
+from harness.api.backbone import Prediction
 from harness.api.registry import BACKBONES
 from harness.api.specs import PolicySpec
 

@@ -29,10 +29,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from adapters.base import Prediction
 from adapters.continuous import SampledConfig, sampled_prediction
 from adapters.heads import ChunkBackbone, chunk_loss, flow_times, time_embedding
 from adapters.trunk import public_features
+from harness.api.backbone import Prediction
 from harness.api.registry import BACKBONES
 from harness.api.specs import PolicySpec
 

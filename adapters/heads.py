@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from adapters.base import Backbone, Prediction
 from adapters.trunk import Trunk, TrunkConfig, masked_mean, public_features
+from harness.api.backbone import Backbone, Prediction
 from harness.api.specs import PolicySpec
 
 

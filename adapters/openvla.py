@@ -11,8 +11,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from adapters.base import Backbone, Prediction
 from adapters.trunk import Trunk, TrunkConfig, public_features
+from harness.api.backbone import Backbone, Prediction
 from harness.api.registry import BACKBONES
 from harness.api.specs import PolicySpec
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from adapters.base import Backbone
+from harness.api.backbone import Backbone
 from harness.api.registry import PEFT
 
 # Linear layers of the shared trunk that LoRA may adapt (feed-forward, projectors). Not the

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from adapters.base import Backbone, Prediction
+from harness.api.backbone import Backbone, Prediction
 from harness.api.errors import HarnessError, UsageError
 from harness.api.registry import BACKBONES
 from harness.api.specs import PolicySpec

@@ -35,9 +35,11 @@ def worker(seconds: float, threads: int) -> float:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_backbones
 
-    from methods.base import OptimConfig
+    from harness.api import load_plugins
+    from harness.api.method import OptimConfig
     from methods.supervised import Supervised
 
+    load_plugins()
     torch.set_num_threads(threads)
     m, batch = bench_backbones.model("openvla")
     method = Supervised(m, Supervised.Config(), OptimConfig(total_steps=10**6))

@@ -30,10 +30,10 @@ import time
 import numpy as np
 import torch
 
+from harness.api.method import OptimConfig
 from harness.api.registry import BACKBONES, METHODS, load_plugins
 from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 from harness.device import resolve_device, to_device
-from methods.base import OptimConfig
 
 
 def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:

@@ -26,9 +26,9 @@ import bench_methods
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from harness.api.method import OptimConfig
 from harness.api.registry import load_plugins
 from harness.config import EvalConfig, TrainConfig
-from methods.base import OptimConfig
 from methods.supervised import Supervised
 
 

@@ -534,7 +534,7 @@ def validate(cfg: RunConfig) -> None:
     _require(t.batch_size >= 1, f"train.batch_size {t.batch_size} must be >= 1")
     _require(t.unlabeled_batch_size >= 1, f"train.unlabeled_batch_size {t.unlabeled_batch_size} must be >= 1")
     _require(t.lr > 0, f"train.lr {t.lr:g} must be > 0")
-    from methods.base import SCHEDULES
+    from harness.api.method import SCHEDULES
 
     _require(t.schedule in SCHEDULES, f"unknown train.schedule {t.schedule!r}; valid: {', '.join(SCHEDULES)}")
     _require(t.warmup_steps >= 0, f"train.warmup_steps {t.warmup_steps} must be >= 0")

@@ -8,9 +8,9 @@ from typing import ClassVar
 import torch
 
 from harness.api.errors import UsageError
+from harness.api.method import Method, PseudoLabels
 from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels
-from methods.ssl import confidence_mask, pseudo_batch
+from harness.api.ssl import confidence_mask, pseudo_batch
 from methods.views import ViewConfig, strong_view, weak_view, with_images
 
 

@@ -19,10 +19,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from harness.api.errors import UsageError
+from harness.api.method import Method, PseudoLabels, adamw
 from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels, adamw
+from harness.api.ssl import pseudo_batch
 from methods.dynamics import IDM_INPUTS, InverseDynamics
-from methods.ssl import pseudo_batch
 
 
 class _LabellerPseudo(Method):

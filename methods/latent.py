@@ -10,10 +10,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from harness.api.errors import UsageError
+from harness.api.method import LatentCodes, Method, PseudoLabels, adamw, probe_batch
 from harness.api.registry import METHODS
-from methods.base import LatentCodes, Method, PseudoLabels, adamw, probe_batch
+from harness.api.ssl import pseudo_batch, sigmoid_rampup
 from methods.dynamics import DECODER_INPUTS, LAM_OBJECTIVES, LatentActionModel
-from methods.ssl import pseudo_batch, sigmoid_rampup
 
 
 @dataclass

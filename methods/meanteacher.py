@@ -6,9 +6,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from harness.api.errors import UsageError
+from harness.api.method import Method, PseudoLabels
 from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels
-from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup
+from harness.api.ssl import ema_update, pseudo_batch, sigmoid_rampup
 from methods.views import ViewConfig, weak_view, with_images
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import torch
 
 from harness.api.errors import UsageError
+from harness.api.method import Method, PseudoLabels
 from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels
-from methods.ssl import confidence_mask, pseudo_batch
+from harness.api.ssl import confidence_mask, pseudo_batch
 
 
 @dataclass

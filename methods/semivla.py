@@ -81,10 +81,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from harness.api.errors import UsageError
+from harness.api.method import Method, PseudoLabels, probe_batch
 from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels, probe_batch
+from harness.api.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
 from methods.frame_cache import FrameCache
-from methods.ssl import ema_update, pseudo_batch, sigmoid_rampup, weighted_mean
 from methods.views import ViewConfig, cat_batches, prev_frame, strong_view, take, weak_view, with_images
 
 RELIABILITY_TERMS = ("confidence", "vl", "act", "temp")

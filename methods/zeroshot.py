@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from harness.api.method import Method
 from harness.api.registry import METHODS
-from methods.base import Method
 
 
 @dataclass

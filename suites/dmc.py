@@ -17,7 +17,7 @@ import numpy as np
 
 from harness.api.registry import SUITES
 from harness.api.specs import ActionSpec, ObsSpec, Task
-from suites.base import EMBODIMENTS, ActionMap, Suite, SuiteConfig, episode_seed
+from harness.api.suite import EMBODIMENTS, ActionMap, Suite, SuiteConfig, episode_seed
 from suites.rendering import ensure_mujoco_gl
 from suites.variants import PERTURBATIONS, MujocoVariant, distractor_xml, variant_rng
 

@@ -17,7 +17,7 @@ import gymnasium as gym
 
 from harness.api.registry import SUITES
 from harness.api.specs import Task
-from suites.base import SuiteConfig
+from harness.api.suite import SuiteConfig
 from suites.rendering import check_visual_max_faces
 from suites.tabletop import TabletopSuite
 

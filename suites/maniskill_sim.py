@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 from harness.api.errors import HarnessError
-from suites.base import rate_limited
+from harness.api.suite import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.tabletop import TabletopTaskEnv
 from suites.variants import PERTURBATIONS, variant_rng

@@ -15,8 +15,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from harness.api.suite import rate_limited
 from suites import render_lod
-from suites.base import rate_limited
 from suites.layout import gripper_orientation, place, shuffled_slots
 from suites.rendering import ensure_mujoco_gl, fast_offscreen, make_current, set_offscreen_samples
 from suites.tabletop import TabletopTaskEnv

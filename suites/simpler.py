@@ -60,7 +60,7 @@ class _SimplerSuite(TabletopSuite):
     target_only_fields = ("arrangements", "target_turn")  # source scenes are not shuffled nor turned
 
     def action_map(self, task: Task):
-        from suites.base import ActionMap
+        from harness.api.suite import ActionMap
 
         plain = ActionMap.identity(self.action_spec().dim)
         if self.cfg.target_turn == 0.0 or task.id in {t.id for t in self.source_tasks()}:

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from harness.api.specs import ActionSpec, ObsSpec, Task
-from suites.base import ActionMap, Suite, SuiteConfig, episode_seed
+from harness.api.suite import ActionMap, Suite, SuiteConfig, episode_seed
 from suites.variants import PERTURBATIONS
 
 

@@ -118,7 +118,7 @@ def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretrain
     finally:
         SUITES._entries.pop("test-no-sources")  # later tests list every registered suite
     assert NoSources().variants() == ReacherSuite().variants()
-    from suites.base import Suite
+    from harness.api.suite import Suite
 
     # the base claims only what needs no env; a suite adds the perturbations its envs implement
     assert Suite.perturbations == () and Suite.variants(SimpleNamespace(perturbations=())) == ("unseen-task",)
@@ -126,7 +126,7 @@ def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretrain
 
 
 def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_one_line():
-    from adapters.base import Backbone
+    from harness.api.backbone import Backbone
     from harness.api.registry import BACKBONES, PEFT
 
     @BACKBONES.register("test-no-trunk")

@@ -10,8 +10,8 @@ import pytest
 import torch
 from test_heads import HEADS, _method, _model
 
+from harness.api.method import OptimConfig
 from harness.api.registry import METHODS, load_plugins
-from methods.base import OptimConfig
 
 load_plugins()
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from adapters.base import Prediction
+from harness.api.backbone import Prediction
 from harness.api.registry import SUITES, load_plugins
 from harness.api.specs import PolicySpec
 from harness.evaluation.closed_loop import evaluate

@@ -26,8 +26,8 @@ def _model(name):
 def _method(backbone, method, stage_fraction, total_steps):
     """A tiny backbone, its batch fitted into the action statistics, and ``method`` on it with every
     stage fraction set by ``stage_fraction(field)``; the unlabelled view of the batch too."""
+    from harness.api.method import OptimConfig
     from harness.api.registry import METHODS
-    from methods.base import OptimConfig
 
     model = _model(backbone)
     b = _batch(model)

@@ -8,11 +8,11 @@ import torch
 from test_backbone import SPEC, _batch
 from test_methods import _student
 
+from harness.api.method import OptimConfig
 from harness.data.demos import Trajectory
 from harness.data.protocol import UnlabeledDataset, split
 from harness.experiments.cell import PseudoDiagnostics
 from harness.training.diagnostics import codebook_collapsed, latent_metrics, probe_error
-from methods.base import OptimConfig
 from methods.dynamics import LatentActionModel
 from methods.idm import StatePseudo, StatePseudoConfig
 from methods.latent import LAMPseudo, LAMPseudoConfig
@@ -156,7 +156,7 @@ class _ConstantLabels:
         self.student = method.student
 
     def pseudo_actions(self, unlabeled):
-        from methods.base import PseudoLabels
+        from harness.api.method import PseudoLabels
 
         n = unlabeled["state"].shape[0]
         mean = self.student.normalizer.unnormalize(torch.zeros(1, 3)).expand(n, 3)

@@ -27,6 +27,26 @@ def test_plugins_import_only_the_contract_layer():
     assert not bad, "\n".join(bad)
 
 
+def test_the_engine_imports_no_plugin_package():
+    """harness/ reaches the built-in backbones, methods and suites through the registry only."""
+    bad = []
+    for path in sorted((REPO / "harness").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [node.module] if isinstance(node, ast.ImportFrom) and node.module else []
+            names += [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            bad += [f"{path.relative_to(REPO)}: {n}" for n in names if n.split(".")[0] in PLUGIN_TREES]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_example_plugin_needs_only_harness_api():
+    for path in sorted((REPO / "examples").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert node.module.split(".")[0] not in PLUGIN_TREES, f"{path}: {node.module}"
+                if node.module.split(".")[0] == "harness":
+                    assert node.module == "harness.api", f"{path}: {node.module} (harness.api alone is the contract)"
+
+
 def test_the_contract_layer_imports_nothing_else_of_the_harness():
     code = (
         "import sys, harness.api\n"

@@ -5,7 +5,7 @@ import torch
 from test_backbone import SPEC, _batch
 
 from adapters.openvla import OpenVLABackbone, OpenVLAConfig
-from methods.base import OptimConfig
+from harness.api.method import OptimConfig
 from methods.pseudoaction import PseudoAction, PseudoActionConfig
 from methods.supervised import Supervised
 
@@ -79,7 +79,7 @@ def test_learning_rate_schedule_warms_up_decays_and_resumes():
 
 
 def test_a_module_added_after_super_init_is_optimised():
-    from methods.base import Method
+    from harness.api.method import Method
 
     class WithHead(Method):
         uses_unlabeled = False

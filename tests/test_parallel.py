@@ -69,9 +69,10 @@ _ENDLESS_DEMOS = """
 import signal, sys
 from pathlib import Path
 from harness.cli import _sigterm
-from harness.api.registry import SUITES
+from harness.api.registry import SUITES, load_plugins
 from harness.data import demos
 signal.signal(signal.SIGTERM, _sigterm)  # as `harness run` does: a kill ends the run like Ctrl-C
+load_plugins()  # as `harness run` does: the engine reaches suites through the registry only
 suite = SUITES.get("dmc-point-mass").cls()
 demos.generate(suite, suite.tasks()[:2], 10**6, 16, Path(sys.argv[1]), workers=2)
 """

@@ -100,8 +100,8 @@ def test_qlora_base_is_really_4bit_and_trains_like_lora(backbone):
     import copy
     import re
 
-    from adapters.base import logical_numel
     from adapters.peft_strategies import QUANTIZED_LINEARS, quantized_modules
+    from harness.api.backbone import logical_numel
 
     lora, b, _ = _apply("lora", backbone, rank=2)
     q, _, _ = _apply("qlora", backbone, rank=2)

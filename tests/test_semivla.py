@@ -9,7 +9,8 @@ from test_backbone import SPEC, _batch
 from test_methods import _student, _unlabeled
 from torch import nn
 
-from methods.base import OptimConfig
+from harness.api.method import OptimConfig
+from harness.api.ssl import pseudo_batch, weighted_mean
 from methods.fixmatch import FixMatch, FixMatchConfig
 from methods.meanteacher import MeanTeacher, MeanTeacherConfig
 from methods.semivla import (
@@ -25,7 +26,6 @@ from methods.semivla import (
     token_channel_params,
     transition_error,
 )
-from methods.ssl import pseudo_batch, weighted_mean
 from methods.views import cat_batches
 
 torch.manual_seed(0)
@@ -331,7 +331,7 @@ def test_fixmatch_drops_everything_below_threshold():
 
 def test_meanteacher_unlabelled_loss_has_gradient_and_teacher_is_ema():
     m = MeanTeacher(_student(), MeanTeacherConfig(rampup_fraction=0.0, ema_decay=0.5), OptimConfig(total_steps=3))
-    from methods.ssl import pseudo_batch
+    from harness.api.ssl import pseudo_batch
     from methods.views import weak_view, with_images
 
     u = _unl()

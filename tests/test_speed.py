@@ -13,8 +13,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 def _train(method_name: str, impl: str, steps: int = 4) -> dict[str, torch.Tensor]:
     import bench_methods
 
+    from harness.api.method import OptimConfig
     from harness.api.registry import METHODS
-    from methods.base import OptimConfig
 
     bench_methods.DEVICE = torch.device("cpu")
     torch.manual_seed(0)

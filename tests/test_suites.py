@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from harness.api.registry import SUITES, load_plugins
-from suites.base import init_seed
+from harness.api.suite import init_seed
 
 pytestmark = pytest.mark.slow  # simulators, whole cells or sweeps: `pytest -m "not slow"` skips them
 
@@ -137,7 +137,7 @@ def test_reacher_instruction_matches_target_direction():
 
 
 def test_rewired_targets_keep_source_tasks_on_the_pretraining_robot():
-    from suites.base import ActionMap
+    from harness.api.suite import ActionMap
 
     for name in ("dmc-reacher", "dmc-point-mass", "dmc-cartpole"):
         entry = SUITES.get(name)

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import torch
 
+from harness.api.method import OptimConfig
 from harness.api.registry import BACKBONES, METHODS, load_plugins
 from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 from harness.config import resolve
 from harness.data.demos import Trajectory
 from harness.data.protocol import BatchSampler, LabeledDataset, UnlabeledDataset, split
-from methods.base import OptimConfig
 
 load_plugins()
 SPEC = PolicySpec(

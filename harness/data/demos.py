@@ -24,8 +24,8 @@ import numpy as np
 from harness.api.errors import HarnessError
 from harness.api.files import write_atomically
 from harness.api.specs import Task
+from harness.api.suite import Suite
 from harness.progress import progress
-from suites.base import Suite
 
 FORMAT_VERSION = 2  # 2: a checksum file beside each cache file
 MAX_ATTEMPTS_PER_DEMO = 5  # failed expert episodes are dropped; give up after this many per kept demo
@@ -162,7 +162,7 @@ def generate(
     Tasks are rolled in ``workers`` processes; the file is written in task order, so its content
     does not depend on the worker count. Returns the expert's success rate per task (kept / tried).
     """
-    from suites.base import init_seed
+    from harness.api.suite import init_seed
 
     rates: dict[str, float] = {}
     digest = ""

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from adapters.base import Backbone
+from harness.api.backbone import Backbone
 from harness.api.specs import PolicySpec, Task
+from harness.api.suite import Suite, init_seed
 from harness.device import model_device, to_device
 from harness.evaluation.execution import executor_for
 from harness.progress import progress
-from suites.base import Suite, init_seed
 
 
 @dataclass

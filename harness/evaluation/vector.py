@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from suites.base import Suite
+from harness.api.suite import Suite
 
 Episode = tuple[str, int, str]  # task id, initial-state index, split
 CONTINUE = ("", -1, "continue")  # a slot's marker for "keep running the current episode"

@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from harness.api.method import Method, OptimConfig
 from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES
 from harness.api.specs import PolicySpec
 from harness.config import RunConfig
 from harness.data.protocol import BatchSampler, LabeledDataset
 from harness.training.pretrain import ensure_pretrained, load_pretrained
-from methods.base import Method, OptimConfig
 
 
 def make_suite(cfg: RunConfig) -> Any:

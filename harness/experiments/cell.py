@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from harness.api.method import Method
 from harness.api.paths import data_dir, sub
 from harness.config import RunConfig, cell_tasks
 from harness.data import demos
@@ -31,7 +32,6 @@ from harness.tracking.provenance import git_commit, machine, package_versions
 from harness.tracking.store import Tracker
 from harness.training.diagnostics import codebook_collapsed, latent_metrics
 from harness.training.loop import train
-from methods.base import Method
 
 
 @dataclass

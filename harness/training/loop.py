@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from harness.api.method import Method
 from harness.config import TrainConfig
 from harness.data.protocol import BatchSampler
 from harness.device import autocast, model_device, resolve_precision, to_device
 from harness.progress import progress
 from harness.tracking.store import Tracker
 from harness.training import checkpoint
-from methods.base import Method
 
 
 def train(

@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from adapters.base import Backbone
+from harness.api.backbone import Backbone
 from harness.api.errors import UsageError
+from harness.api.method import OptimConfig
 from harness.api.paths import data_dir, sub
+from harness.api.registry import METHODS
 from harness.api.specs import PolicySpec
 from harness.config import RunConfig
 from harness.data import demos
@@ -29,7 +31,6 @@ from harness.data.protocol import BatchSampler, LabeledDataset
 from harness.device import resolve_device, resolve_precision
 from harness.tracking.store import Tracker
 from harness.training.loop import train
-from methods.base import OptimConfig
 
 EXPERIMENT = "vla-harness-pretrain"
 PRETRAIN_SEED = 0
@@ -129,10 +130,9 @@ def _pretrain(
         augment_shift=0,
         val_every=None,
     )
-    from methods.supervised import Supervised
-
+    supervised = METHODS.get("supervised")  # through the registry: the engine imports no plug-in package
     optim = OptimConfig(tc.lr, tc.weight_decay, tc.grad_clip, tc.steps, PRETRAIN_SEED)
-    method = Supervised(model, Supervised.Config(), optim).to(device)
+    method = supervised.cls(model, supervised.config_cls(), optim).to(device)
     ckpt_dir = sub("checkpoints") / "pretrain" / cfg.backbone / suite.name / key
     tracker = Tracker(data_dir(), experiment=EXPERIMENT)
     tracker.start(

@@ -13,10 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from harness.api.errors import UsageError
-from harness.api.registry import SUITES
-from harness.api.specs import ActionSpec, ObsSpec, Task
-from suites.base import Suite, SuiteConfig, episode_seed
+from harness.api import SUITES, ActionSpec, ObsSpec, Suite, SuiteConfig, Task, UsageError, episode_seed
 
 COLOURS = {
     "red": (220, 40, 40),

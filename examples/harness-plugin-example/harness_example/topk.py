@@ -9,10 +9,7 @@ from typing import Any, ClassVar
 
 import torch
 
-from harness.api.errors import UsageError
-from harness.api.registry import METHODS
-from methods.base import Method, PseudoLabels
-from methods.ssl import pseudo_batch, sigmoid_rampup
+from harness.api import METHODS, Method, PseudoLabels, UsageError, pseudo_batch, sigmoid_rampup
 
 
 @dataclass
