@@ -83,3 +83,17 @@ def test_example_plugin_cell_runs_end_to_end(installed, empty_home):
     # the harness scored the plug-in's selection against the hidden actions
     assert run.data.metrics["pseudo/accept_ratio"] == pytest.approx(0.5, abs=0.05)
     assert "pseudo/selection_spearman" in run.data.metrics and 0.0 <= run.data.metrics["success_mean"] <= 1.0
+
+
+@pytest.mark.slow
+def test_the_plugin_method_joins_a_preset_sweep_and_its_report(installed, empty_home, tmp_path):
+    env = {"PYTHONPATH": str(installed)}
+    sel = ["--preset", "many-model", "--methods", "topk-pseudo", "--suites", "dmc-reacher", "--backbones", "openvla"]
+    ran = harness_subprocess("sweep", *sel, "--profile", "smoke", "--seeds", "1", "--workers", "1", env_extra=env)
+    assert ran.returncode == 0, ran.stderr[-3000:]
+    (run,) = tracker().finished_runs()
+    assert run.data.tags["method"] == "topk-pseudo"
+    out = tmp_path / "report"
+    rep = harness_subprocess("report", *sel, "--profile", "smoke", "--seeds", "1", "--out", str(out), env_extra=env)
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    assert "topk-pseudo-openvla" in (out / "report.md").read_text()

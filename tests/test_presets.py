@@ -64,11 +64,23 @@ def test_selection_narrows_and_bad_names_are_one_line_errors():
         expand("main", Options(suites=("libero",)))
     with pytest.raises(UsageError, match="has no cells"):
         expand("main", Options(backbones=("octo",)))
-    # a registered method the preset has no row for is named, with the methods it does have
+    # a registered method a preset without SemiVLA rows cannot place is named, with the methods it has
     with pytest.raises(
-        UsageError, match="preset headroom has no row for method 'semivla'; its methods: supervised, zero"
+        UsageError,
+        match="preset headroom has no row for method 'semivla' and no SemiVLA row it could join as; "
+        "its methods: supervised, zero",
     ):
         expand("headroom", Options(suites=("dmc-reacher",), methods=("supervised", "semivla")))
+
+
+def test_a_method_a_preset_lacks_joins_it_as_semivla_does():
+    opts = Options(suites=("dmc-reacher",), methods=("supervised", "fixmatch"))
+    cells = expand("main", opts)
+    semivla = expand("main", Options(suites=("dmc-reacher",), methods=("semivla",)))
+    joined = [c for c in cells if c.method == "fixmatch"]
+    assert [(c.peft, c.row) for c in joined] == [(c.peft, c.row.replace("SemiVLA", "FixMatch-VLA")) for c in semivla]
+    assert {c.group for c in joined} == {c.group for c in semivla}
+    assert {c.method for c in cells} == {"supervised", "fixmatch"}
 
 
 def test_cli_arguments_reproduce_the_cell():

@@ -158,8 +158,18 @@ def _keep(values: tuple[str, ...], chosen: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def _cells(opts: Options, suites, rows, *, column=lambda s, **kw: s, **fixed) -> list[CellSpec]:
-    """Cells for rows (method, backbone, peft, label, extra) x suites x seeds, filtered by opts."""
+    """Cells for rows (method, backbone, peft, label, extra) x suites x seeds, filtered by opts. A
+    method in ``opts.methods`` that the rows lack (a plug-in's, or a built-in one the table leaves out)
+    joins as SemiVLA does: a copy of each SemiVLA row, named after it."""
     out = []
+    have = {r[0] for r in rows}
+    template = [r for r in rows if r[0] == "semivla"]
+    rows = list(rows) + [
+        (m, backbone, peft, row.replace("SemiVLA", _name(m, backbone)), extra)
+        for m in opts.methods
+        if m not in have
+        for _, backbone, peft, row, extra in template
+    ]
     for method, backbone, peft, row, extra in rows:
         if opts.methods and method not in opts.methods:
             continue
@@ -467,11 +477,13 @@ def expand(name: str, opts: Options) -> list[CellSpec]:
         raise UsageError(f"--seeds {opts.seeds} must be >= 1")
     cells = get_preset(name).build(opts)
     if opts.methods:  # a registered method the preset has no row for is dropped silently otherwise
-        placed = {c.method for c in get_preset(name).build(Options(opts.suites, opts.backbones, (), 1))}
+        placed = {c.method for c in get_preset(name).build(Options(opts.suites, opts.backbones, opts.methods, 1))}
         unplaced = [m for m in opts.methods if m not in placed]
         if unplaced:
+            own = {c.method for c in get_preset(name).build(Options(opts.suites, opts.backbones, (), 1))}
             raise UsageError(
-                f"preset {name} has no row for method {unplaced[0]!r}; its methods: {', '.join(sorted(placed))}"
+                f"preset {name} has no row for method {unplaced[0]!r} and no SemiVLA row it could join as; "
+                f"its methods: {', '.join(sorted(own))}"
             )
     if opts.rows:
         known = {c.row for c in get_preset(name).build(Options(opts.suites, opts.backbones, (), 1))}
