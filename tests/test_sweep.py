@@ -123,7 +123,10 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     from harness.tracking.store import Tracker
 
     args = ["--methods", "supervised", "--seeds", "2", "--executor", "ray", "--workers", "2"]
-    args += ["--set", "train.steps=400", "--set", "train.checkpoint_every=40"]
+    # 1000 steps: the victim is picked once every running cell has a checkpoint; on a loaded machine one
+    # cell may be far ahead of the other by then, and with 400 steps it finished before the kill landed
+    # (no retry to see; seen once in four runs)
+    args += ["--set", "train.steps=1000", "--set", "train.checkpoint_every=40"]
     proc = _sweep_process(home, *args)
     victim = None
     try:
