@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from adapters.trunk import Trunk, TrunkConfig, masked_mean, public_features
+from adapters.trunk import Trunk, TrunkCapabilities, TrunkConfig, masked_mean, public_features
 from harness.api.backbone import Backbone, Prediction
 from harness.api.specs import PolicySpec
 
@@ -88,11 +88,10 @@ class ChunkConfig(TrunkConfig):
             raise UsageError(f"backbone.execute {self.execute} must be in [0, backbone.chunk={self.chunk}]")
 
 
-class ChunkBackbone(Backbone):
+class ChunkBackbone(TrunkCapabilities, Backbone):
     """Shared trunk + readouts for heads that output a continuous action chunk."""
 
     n_readouts = 1
-    on_shared_trunk = True
 
     def __init__(self, spec: PolicySpec, cfg: ChunkConfig) -> None:
         super().__init__(spec, cfg)

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from adapters.trunk import Trunk, TrunkConfig, public_features
+from adapters.trunk import Trunk, TrunkCapabilities, TrunkConfig, public_features
 from harness.api.backbone import Backbone, Prediction
 from harness.api.registry import BACKBONES
 from harness.api.specs import PolicySpec
@@ -28,10 +28,9 @@ class TokenConfig(TrunkConfig):
     label_smoothing: float = 0.0
 
 
-class TokenBackbone(Backbone):
+class TokenBackbone(TrunkCapabilities, Backbone):
     """Shared: a causal decoder over action tokens that cross-attends to the fused trunk tokens."""
 
-    on_shared_trunk = True
     vocab: int
     n_tokens: int
 

@@ -18,11 +18,6 @@ from torch import nn
 from harness.api.backbone import Backbone
 from harness.api.registry import PEFT
 
-# Linear layers of the shared trunk that LoRA may adapt (feed-forward, projectors). Not the
-# attention's out_proj: nn.MultiheadAttention reads its weight directly, so an unmerged LoRA
-# there would be silently skipped (the merge test catches exactly that).
-TRUNK_LINEARS = r"trunk\.(fusion\.layers\.\d+\.(linear1|linear2)|vision\.proj|proprio)"
-
 
 def freeze_all_but(model: nn.Module, keep: Callable[[str], bool]) -> None:
     """Train the parameters ``keep`` names; never those of a module marked frozen (a frozen
@@ -48,9 +43,9 @@ class Strategy:
     """A PEFT strategy: ``apply`` changes the backbone in place (freezing, injecting modules)."""
 
     Config = None
-    # Reaches into the shared trunk's fusion layers: only backbones built on it
-    # (``Backbone.on_shared_trunk``) support the strategy; config validation says so in one line.
-    needs_trunk = False
+    # The backbone capabilities (``Backbone.adaptable_linears`` and the like) the strategy calls: a
+    # backbone without one of them does not support it, and config validation says so in one line.
+    needs: tuple[str, ...] = ()
 
     def __init__(self, cfg=None) -> None:
         self.cfg = cfg if cfg is not None else (self.Config() if self.Config else None)
@@ -112,15 +107,15 @@ def _adapter_hook(module: nn.Module, inputs, output):
 
 @PEFT.register("adapter")
 class Adapter(Strategy):
-    """Adapter: bottleneck adapters after every trunk fusion layer; adapters and action head train."""
+    """Adapter: bottleneck adapters after every fusion layer the backbone names; adapters and action head train."""
 
     Config = AdapterConfig
-    needs_trunk = True
+    needs = ("fusion_layers",)
 
     def apply(self, backbone, labeled_batches=None) -> None:
         keep = action_names(backbone)
         d = backbone.cfg.d_model
-        for layer in backbone.trunk.fusion.layers:  # Houlsby-style: one adapter after each fusion layer
+        for layer in backbone.fusion_layers():  # Houlsby-style: one adapter after each fusion layer
             layer.add_module("adapter", BottleneckAdapter(d, self.cfg.bottleneck))
             layer.register_forward_hook(_adapter_hook)
         freeze_all_but(backbone, lambda n: n in keep or ".adapter." in n)
@@ -143,6 +138,11 @@ def _quiet_bitsandbytes() -> None:
     logging.getLogger("bitsandbytes").setLevel(logging.ERROR)
 
 
+def _exactly(names) -> str:
+    """A peft ``target_modules`` pattern (peft full-matches a string) for exactly these module names."""
+    return "(" + "|".join(re.escape(n) for n in sorted(names)) + ")"
+
+
 def _inject_lora(backbone: Backbone, cfg: LoRAConfig, target: str) -> None:
     _quiet_bitsandbytes()
     from peft import LoraConfig as PeftLoraConfig
@@ -157,18 +157,18 @@ def _inject_lora(backbone: Backbone, cfg: LoRAConfig, target: str) -> None:
 
 @PEFT.register("lora")
 class LoRA(Strategy):
-    """LoRA (peft) on the trunk's linear layers; LoRA factors and action head train."""
+    """LoRA (peft) on the backbone's adaptable linear layers; LoRA factors and action head train."""
 
     Config = LoRAConfig
-    needs_trunk = True
+    needs = ("adaptable_linears",)
 
     def apply(self, backbone, labeled_batches=None) -> None:
-        _inject_lora(backbone, self.cfg, TRUNK_LINEARS)
+        _inject_lora(backbone, self.cfg, _exactly(backbone.adaptable_linears()))
 
 
 @dataclass
 class SelectiveLoRAConfig(LoRAConfig):
-    """LoRA on the top fraction of trunk linear layers ranked by gradient norm on labelled batches."""
+    """LoRA on the top fraction of the adaptable linear layers ranked by gradient norm on labelled batches."""
 
     fraction: float = 0.5
     scoring_batches: int = 4
@@ -176,18 +176,17 @@ class SelectiveLoRAConfig(LoRAConfig):
 
 @PEFT.register("selective-lora")
 class SelectiveLoRA(Strategy):
-    """Selective LoRA: LoRA only on the trunk layers with the largest gradient norm on the labelled data.
+    """Selective LoRA: LoRA only on the adaptable layers with the largest gradient norm on the labelled data.
 
     Score of a layer = ||grad W|| / sqrt(numel W), summed over ``scoring_batches`` labelled batches
     at the pretrained weights; the top ``fraction`` get LoRA. The chosen layers are logged.
     """
 
     Config = SelectiveLoRAConfig
-    needs_trunk = True
+    needs = ("adaptable_linears",)
 
     def scores(self, backbone: Backbone, labeled_batches: Callable[[], dict]) -> dict[str, float]:
-        pattern = re.compile(TRUNK_LINEARS)
-        modules = {n: m for n, m in backbone.named_modules() if isinstance(m, nn.Linear) and pattern.fullmatch(n)}
+        modules = backbone.adaptable_linears()
         backbone.zero_grad(set_to_none=True)
         for _ in range(self.cfg.scoring_batches):
             backbone.loss(labeled_batches()).mean().backward()
@@ -205,8 +204,7 @@ class SelectiveLoRA(Strategy):
         scores = self.scores(backbone, labeled_batches)
         k = max(1, round(self.cfg.fraction * len(scores)))
         self.selected = sorted(sorted(scores, key=scores.get, reverse=True)[:k])
-        target = "(" + "|".join(re.escape(n) for n in self.selected) + ")"
-        _inject_lora(backbone, self.cfg, target)
+        _inject_lora(backbone, self.cfg, _exactly(self.selected))
 
 
 @dataclass
@@ -265,13 +263,9 @@ def quantized_modules(backbone: nn.Module) -> list[str]:
     return [n for n, m in backbone.named_modules() if isinstance(m, bnb.nn.Linear4bit)]
 
 
-# Frozen trunk linears QLoRA stores in 4-bit: LoRA's targets plus the attention-pooling key.
-QUANTIZED_LINEARS = rf"({TRUNK_LINEARS}|trunk\.pool_key)"
-
-
 @PEFT.register("qlora")
 class QLoRA(Strategy):
-    """QLoRA: the trunk's frozen linear layers stored in NF4 4-bit (bitsandbytes), LoRA on top.
+    """QLoRA: the backbone's quantizable (frozen) linear layers stored in NF4 4-bit (bitsandbytes), LoRA on top.
 
     The base is really quantised (uint8-packed 4-bit weights with per-block scales); LoRA factors
     and the action head stay float32 and train. Layers peft cannot wrap (the attention's fused
@@ -279,14 +273,13 @@ class QLoRA(Strategy):
     """
 
     Config = QLoRAConfig
-    needs_trunk = True
+    needs = ("adaptable_linears", "quantizable_linears")
 
     def apply(self, backbone, labeled_batches=None) -> None:
         _quiet_bitsandbytes()
-        pattern = re.compile(QUANTIZED_LINEARS)
-        for name, mod in list(backbone.named_modules()):
-            if isinstance(mod, nn.Linear) and pattern.fullmatch(name):
-                parent, _, leaf = name.rpartition(".")
-                setattr(backbone.get_submodule(parent), leaf, _quantize_linear(mod, self.cfg))
+        target = _exactly(backbone.adaptable_linears())  # named before the layers are swapped
+        for name, mod in backbone.quantizable_linears().items():
+            parent, _, leaf = name.rpartition(".")
+            setattr(backbone.get_submodule(parent), leaf, _quantize_linear(mod, self.cfg))
         backbone.is_loaded_in_4bit = True  # peft then wraps the 4-bit layers with its bnb LoRA layer
-        _inject_lora(backbone, self.cfg, TRUNK_LINEARS)
+        _inject_lora(backbone, self.cfg, target)

@@ -205,6 +205,16 @@ class Trunk(nn.Module):
         """z_q (K, d) of instruction ids alone (the same embedding ``forward`` returns)."""
         return _mean_words(*self.language(instruction))
 
+    def adaptable_linears(self) -> dict[str, nn.Linear]:
+        """Linear layers LoRA may adapt: each fusion layer's feed-forward, the vision projector and
+        the proprio projector. Not the attention's out_proj: nn.MultiheadAttention reads its weight
+        directly, so an unmerged LoRA there would be silently skipped."""
+        out: dict[str, nn.Linear] = {}
+        for i, layer in enumerate(self.fusion.layers):
+            out[f"fusion.layers.{i}.linear1"], out[f"fusion.layers.{i}.linear2"] = layer.linear1, layer.linear2
+        out["vision.proj"], out["proprio"] = self.vision.proj, self.proprio
+        return out
+
     def policy_parameters(self) -> list[nn.Parameter]:
         """The late policy layers: the last fusion layer and the output norm (SemiVLA's BPA puts
         them in the action group)."""
@@ -214,6 +224,26 @@ class Trunk(nn.Module):
         """Vision, language, proprio and the earlier fusion layers: every parameter but the late ones."""
         late = {id(p) for p in self.policy_parameters()}
         return [p for p in self.parameters() if id(p) not in late]
+
+
+class TrunkCapabilities:
+    """The capabilities of a backbone built on ``Trunk`` as ``self.trunk`` (mixed in before
+    ``Backbone``): adapters after its fusion layers, LoRA on its linear layers, its pooling key
+    4-bit, and instruction features without an image."""
+
+    trunk: Trunk
+
+    def adaptable_linears(self) -> dict[str, nn.Linear]:
+        return {f"trunk.{n}": m for n, m in self.trunk.adaptable_linears().items()}
+
+    def fusion_layers(self) -> list[nn.Module]:
+        return list(self.trunk.fusion.layers)
+
+    def quantizable_linears(self) -> dict[str, nn.Linear]:
+        return {**self.adaptable_linears(), "trunk.pool_key": self.trunk.pool_key}
+
+    def instruction_features(self, instruction: torch.Tensor) -> torch.Tensor:
+        return self.trunk.instruction_features(instruction)
 
 
 def _mean_words(embedded: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
@@ -235,4 +265,4 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * m).sum(-1) / m.sum(-1).clamp(min=1)
 
 
-__all__ = ["Trunk", "TrunkConfig", "WordTokenizer", "masked_mean", "public_features"]
+__all__ = ["Trunk", "TrunkCapabilities", "TrunkConfig", "WordTokenizer", "masked_mean", "public_features"]

@@ -12,14 +12,13 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
 import torch
 
-from harness.api.method import OptimConfig
+from harness.api.method import Method, OptimConfig
 from harness.api.registry import BACKBONES, PEFT, load_plugins
 from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 from harness.device import resolve_device, to_device
-from methods.supervised import Supervised
+from harness.experiments import build
 
 SPEC = PolicySpec(
     ObsSpec(("fixed",), 64, 6), ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)), tuple(f"instruction {i}" for i in range(8))
@@ -27,15 +26,16 @@ SPEC = PolicySpec(
 
 
 def model(name: str, peft: str = "full", device: str = "cpu", **trunk):
-    torch.manual_seed(0)
-    entry = BACKBONES.get(name)
-    m = entry.cls(SPEC, entry.config_cls(**trunk))
-    m.set_action_stats(np.random.default_rng(0).uniform(-1, 1, (500, 2)))
-    b = batch(m)
-    strategy = PEFT.get(peft)
-    strategy.cls(strategy.config_cls()).apply(m, lambda: b)
+    """Backbone ``name`` (its config fields overridden by ``trunk``) with ``peft`` applied, and a
+    batch, built as a cell builds them (``harness.experiments.build``) on the synthetic spec."""
+    m, b, _ = build.synthetic_cell(name, peft=peft, spec=SPEC, batch=batch, backbone_overrides=trunk)
     dev = torch.device(device)
     return m.to(dev), to_device(b, dev)
+
+
+def supervised(m, steps: int, impl: str = "auto") -> Method:
+    """The harness's ``supervised`` method around ``m`` (through the registry, as a cell builds it)."""
+    return build.method_from("supervised", m, None, OptimConfig(lr=1e-4, total_steps=steps, impl=impl))
 
 
 def batch(m, n: int = 32) -> dict:
@@ -83,7 +83,7 @@ def overhead(m, b, steps: int, repeats: int = 3) -> tuple[float, float]:
     """Best of ``repeats`` interleaved timings of the bare loop and of the harness's ``supervised``
     step (the method's optimiser, gradient clipping, logging scalars), both warmed up first."""
     opt = torch.optim.AdamW([p for p in m.parameters() if p.requires_grad], lr=1e-4)
-    method = Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=steps))
+    method = supervised(m, steps)
     bare_loop(m, b, 2, opt)
     harness_loop(method, b, 2)
     bare, ours = [], []
@@ -108,7 +108,7 @@ def latency(m, b, calls: int = 10) -> float:
 LEVERS = ("loop", "auto", "fused", "channels_last", "compile")
 
 
-def lever_method(name: str, lever: str) -> tuple[Supervised, dict]:
+def lever_method(name: str, lever: str) -> tuple[Method, dict]:
     """The harness's supervised step on ``name`` with one speed lever: an AdamW implementation
     (``loop``, ``auto``: the default, ``fused``), the model in ``channels_last`` or its trunk (or, on
     a backbone without one, each top-level module) under ``torch.compile``."""
@@ -119,7 +119,7 @@ def lever_method(name: str, lever: str) -> tuple[Supervised, dict]:
         for part in [m.trunk] if hasattr(m, "trunk") else list(m.children()):
             part.compile()
     impl = lever if lever in ("loop", "auto", "fused") else "auto"
-    return Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=10**6, impl=impl)), b
+    return supervised(m, 10**6, impl), b
 
 
 def lever_times(name: str, steps: int, repeats: int = 3, levers: tuple[str, ...] = LEVERS) -> dict[str, float]:

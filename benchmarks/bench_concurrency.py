@@ -36,13 +36,11 @@ def worker(seconds: float, threads: int) -> float:
     import bench_backbones
 
     from harness.api import load_plugins
-    from harness.api.method import OptimConfig
-    from methods.supervised import Supervised
 
     load_plugins()
     torch.set_num_threads(threads)
     m, batch = bench_backbones.model("openvla")
-    method = Supervised(m, Supervised.Config(), OptimConfig(total_steps=10**6))
+    method = bench_backbones.supervised(m, 10**6)
     method.train_step(batch, None, 0)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:

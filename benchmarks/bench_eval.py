@@ -13,13 +13,13 @@ import time
 import numpy as np
 import torch
 
-from adapters.openvla import OpenVLABackbone, OpenVLAConfig
-from harness.experiments.build import policy_spec
-from suites.dmc import ReacherConfig, ReacherSuite
+from harness.api.registry import load_plugins
+from harness.config import resolve
+from harness.experiments import build
 
 
 def steps_per_second(fast: bool, image_size: int = 64, steps: int = 300) -> float:
-    suite = ReacherSuite(ReacherConfig(fast_render=fast))
+    suite = build.make_suite(resolve(flags={"suite.name": "dmc-reacher", "suite.fast_render": fast}))
     env = suite.make_env(suite.tasks()[0], image_size)
     env.reset(options={"init_index": 0})
     t = time.process_time()
@@ -30,9 +30,9 @@ def steps_per_second(fast: bool, image_size: int = 64, steps: int = 300) -> floa
 
 
 def predictions_per_second(batch: int, calls: int = 30) -> float:
-    suite = ReacherSuite()
-    spec = policy_spec(suite, 64)
-    model = OpenVLABackbone(spec, OpenVLAConfig()).eval()
+    cfg = resolve(flags={"suite.name": "dmc-reacher", "backbone.name": "openvla"})
+    spec = build.policy_spec(build.make_suite(cfg), 64)
+    model = build.backbone_factory(cfg, spec)().eval()
     b = {
         "images": torch.zeros(batch, 1, 64, 64, 3, dtype=torch.uint8),
         "state": torch.zeros(batch, 6),
@@ -45,6 +45,7 @@ def predictions_per_second(batch: int, calls: int = 30) -> float:
 
 
 if __name__ == "__main__":
+    load_plugins()
     torch.set_num_threads(1)
     fast, default = steps_per_second(True), steps_per_second(False)
     print(f"render  fast {fast:7.1f} steps/CPU-s  default {default:7.1f}  ratio {fast / default:.2f}x")

@@ -31,9 +31,10 @@ import numpy as np
 import torch
 
 from harness.api.method import OptimConfig
-from harness.api.registry import BACKBONES, METHODS, load_plugins
+from harness.api.registry import METHODS, load_plugins
 from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
 from harness.device import resolve_device, to_device
+from harness.experiments import build
 
 
 def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
@@ -64,17 +65,15 @@ def _sync() -> None:
 
 
 def make(method_name: str, backbone: str, steps: int, size: int, last_stage: bool):
-    torch.manual_seed(0)
+    """Method ``method_name`` around a fresh ``backbone``, built as a cell builds them
+    (``harness.experiments.build``) on a synthetic spec at ``size`` px."""
     spec = PolicySpec(
         ObsSpec(("fixed",), size, 6),
         ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
         tuple(f"instruction {i}" for i in range(8)),
     )
-    entry = BACKBONES.get(backbone)
-    model = entry.cls(spec, entry.config_cls())
-    model.set_action_stats(np.random.default_rng(0).uniform(-1, 1, (500, 2)))
-    m_entry = METHODS.get(method_name)
-    cfg = m_entry.config_cls()
+    model, _, run_cfg = build.synthetic_cell(backbone, method_name, spec=spec)
+    cfg = run_cfg.method_cfg
     for field in ("warmup_fraction", "bpa_start_fraction"):  # the full (last-stage) step
         if last_stage and hasattr(cfg, field):
             setattr(cfg, field, 0.0)
@@ -82,7 +81,7 @@ def make(method_name: str, backbone: str, steps: int, size: int, last_stage: boo
         # SemiVLA's distillation pass sees only accepted frames, and on these random frames it
         # would accept few: with tau_r = 0 it accepts every frame, the most a step can cost.
         cfg.tau_r = 0.0
-    return m_entry.cls(model, cfg, OptimConfig(total_steps=steps)).to(DEVICE)
+    return build.method_from(method_name, model, cfg, OptimConfig(total_steps=steps)).to(DEVICE)
 
 
 FRAMES_PER_STEP = 4901 / 1500  # set from --frames-per-step

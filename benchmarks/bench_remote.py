@@ -94,8 +94,20 @@ def steps_per_second(policy, cfg, episodes: int, max_steps: int) -> float:
 
 def measure(episodes: int, max_steps: int, repeats: int, profile: str = "default") -> dict[str, float]:
     """Steps/s in-process, remote batched and remote one request per env (best of ``repeats``)."""
-    from adapters.remote import RemoteBackbone, RemoteConfig
+    from harness.config import resolve
+    from harness.experiments import build
     from harness.serving.policy import ServedPolicy
+
+    def remote(url: str, batched: str):
+        remote_cfg = resolve(
+            flags={
+                "method.name": "zero-shot",
+                "backbone.name": "remote",
+                "backbone.url": url,
+                "backbone.batched": batched,
+            }
+        )
+        return build.backbone_factory(remote_cfg, local.spec)()
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg, folder = policy_folder(Path(tmp) / "policy", profile)
@@ -103,10 +115,7 @@ def measure(episodes: int, max_steps: int, repeats: int, profile: str = "default
         torch.set_num_threads(cfg.train.threads)
         rates: dict[str, list[float]] = {"in-process": [], "remote, batched": [], "remote, per env": []}
         with served(folder) as url:
-            remote = {
-                "remote, batched": RemoteBackbone(local.spec, RemoteConfig(url=url, batched="on")),
-                "remote, per env": RemoteBackbone(local.spec, RemoteConfig(url=url, batched="off")),
-            }
+            remote = {"remote, batched": remote(url, "on"), "remote, per env": remote(url, "off")}
             for _ in range(repeats):
                 rates["in-process"].append(steps_per_second(local.backbone, cfg, episodes, max_steps))
                 for name, policy in remote.items():

@@ -26,10 +26,8 @@ import bench_methods
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from harness.api.method import OptimConfig
 from harness.api.registry import load_plugins
 from harness.config import EvalConfig, TrainConfig
-from methods.supervised import Supervised
 
 
 def best_time(f: Callable[[], object], calls: int, repeats: int = 3) -> float:
@@ -97,7 +95,7 @@ def row(label: str, flops: int, conv: int, seconds: float, peak: dict[str, float
 def train_step(name: str, steps: int, peak: dict[str, float], impl: str = "auto") -> dict:
     """The harness's supervised step on ``name`` at the default profile's sizes (AdamW ``impl``)."""
     m, b = bench_backbones.model(name)
-    method = Supervised(m, Supervised.Config(), OptimConfig(lr=1e-4, total_steps=10**6, impl=impl))
+    method = bench_backbones.supervised(m, 10**6, impl)
 
     def once() -> None:
         m.loss(b).mean().backward()

@@ -53,6 +53,22 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     run.add_argument("-v", "--verbose", action="store_true", help="print the resolved config (with sources) first")
 
+    chk = sub.add_parser(
+        "check-plugin",
+        help="contract checks of a registered method, backbone or suite on smoke cells (fresh data directory)",
+    )
+    chk.add_argument("name", help="the registered name (`harness list`)")
+    chk.add_argument("--kind", help="method | backbone | suite (when the name is registered as several)")
+    chk.add_argument("--home", help="data directory for the check's cells (default: a temporary one, removed after)")
+    chk.add_argument("--method", help="the cell's method when the plug-in is not one (default: supervised)")
+    chk.add_argument("--backbone", help="the cell's backbone when the plug-in is not one (default: openvla)")
+    chk.add_argument("--suite", help="the cell's suite when the plug-in is not one (default: dmc-reacher)")
+    chk.add_argument(
+        "--checks",
+        default="same-seed,resume,hidden-actions",
+        help="which checks beside the smoke cell: same-seed, resume, hidden-actions (comma-separated)",
+    )
+
     pre = sub.add_parser("pretrain", help="pretrain a backbone on a suite's source tasks (cached; cells reuse it)")
     pre.add_argument("--backbone")
     pre.add_argument("--suite")
@@ -60,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--set", action="append", metavar="KEY=VALUE", help="override any config value")
 
     ls = sub.add_parser("list", help="list registered backbones, methods, suites, peft strategies")
-    ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites", "peft"])
+    ls.add_argument("kind", nargs="?", choices=["backbones", "methods", "suites", "peft", "presets"])
     ls.add_argument(
         "--details",
         action="store_true",
@@ -155,7 +171,7 @@ def _selection_args(p: argparse.ArgumentParser) -> None:
         required=True,
         help="main | cross-benchmark | many-model | label-ratio | few-shot | "
         "efficiency | ablation-components | ablation-reliability | "
-        "ablation-teacher | robustness | headroom",
+        "ablation-teacher | robustness | headroom, or one a plug-in registered (`harness list presets`)",
     )
     p.add_argument("--suites", help="comma-separated suites (default: the preset's)")
     p.add_argument("--backbones", help="comma-separated backbones to keep")
@@ -441,6 +457,11 @@ def cmd_list(args) -> int:
     kinds = [args.kind] if args.kind else list(KINDS)
     for kind in kinds:
         print(f"{kind}:")
+        if kind == "presets":  # the built-in tables first; the registry holds plug-ins' own
+            from harness.experiments.presets import PRESETS
+
+            for name, preset in PRESETS.items():
+                print(f"  {name:<20} {preset.caption}")
         for entry in KINDS[kind]:
             extra = ""
             if kind == "suites":  # tasks are listed without loading the simulator
@@ -556,6 +577,22 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_check_plugin(args) -> int:
+    from pathlib import Path
+
+    from harness.experiments.plugin_check import check_plugin
+
+    only = tuple(c.strip() for c in args.checks.split(",") if c.strip())
+    companions = {k: v for k in ("method", "backbone", "suite") if (v := getattr(args, k))}
+    checks = check_plugin(args.name, args.kind, Path(args.home) if args.home else None, only, companions)
+    for c in checks:
+        mark = {True: "PASS", False: "FAIL", None: "n/a "}[c.ok]
+        print(f"{mark}  {c.name}: {c.detail}")
+    failed = [c.name for c in checks if c.ok is False]
+    print(f"check-plugin {args.name}: " + (f"FAILED ({', '.join(failed)})" if failed else "every check passed"))
+    return 1 if failed else 0
+
+
 def cmd_pretrain(args) -> int:
     from harness.config import parse_set, resolve
     from harness.experiments.build import make_suite, policy_spec, pretrained
@@ -624,6 +661,7 @@ def main(argv: list[str] | None = None) -> int:
             "list": cmd_list,
             "leaderboard": cmd_leaderboard,
             "pretrain": cmd_pretrain,
+            "check-plugin": cmd_check_plugin,
             "sweep": cmd_sweep,
             "report": cmd_report,
             "server": cmd_server,

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from harness.api.errors import UsageError
-from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES, Registry
+from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES, Registry, load_plugins
 from harness.api.specs import OPTIMIZER_IMPLS
 
 PROFILES = ("smoke", "default", "paper")
@@ -354,7 +354,9 @@ def resolve(
     overrides = dict(overrides or {})
     flags = {k: v for k, v in (flags or {}).items() if v is not None}
 
-    # Plug-in names first: they decide which config dataclasses exist.
+    # Plug-in names first: they decide which config dataclasses exist (loaded here, idempotently, so a
+    # script or a benchmark that never ran the CLI resolves the same config).
+    load_plugins()
     names: dict[str, str] = {}
     for kind, registry in PLUGIN_KINDS.items():
         key = f"{kind}.name"
@@ -594,7 +596,8 @@ def validate(cfg: RunConfig) -> None:
     supported = backbone_cls.supported_peft()
     _require(
         cfg.peft in supported,
-        f"peft {cfg.peft} needs a backbone built on the shared trunk; backbone "
+        f"peft {cfg.peft} needs the backbone capabilities "
+        f"{', '.join(backbone_cls.missing_capabilities(cfg.peft)) if cfg.peft in PEFT else '?'}; backbone "
         f"{cfg.backbone} supports: {', '.join(supported)}",
     )
     # Before any demonstration is rolled: a plug-in suite without source tasks cannot pretrain.

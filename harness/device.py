@@ -5,7 +5,7 @@
 elsewhere), ``fp32`` or ``bf16``. The simulators always run on the CPU, in their worker processes;
 only the policy and the training move. Random draws of the methods come from their CPU generator
 and are moved to the device, so views and samples are the same on any device; CUDA kernels
-themselves are not bit-deterministic (see the README).
+themselves are not bit-deterministic (see docs/usage.md).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ convolution code and MKL its GEMM code path from the CPU it finds, so one cell k
 kernels, oneDNN capped at SSE4.1, MKL's conditional numerical reproducibility (``MKL_CBWR``) in its
 ``COMPATIBLE`` mode (every cell already runs torch's deterministic algorithms). The guarantee: the same numbers on x86-64
 machines with this setting and the same ``train.threads`` (the thread count splits reductions); not
-across CPU architectures (ARM), torch or MKL versions, or on a GPU. The cost is speed (README).
+across CPU architectures (ARM), torch or MKL versions, or on a GPU. The cost is speed (docs/usage.md).
 
 The variables must be in the environment when torch is first imported, and the CLI has imported
 torch by the time the config is resolved, so a ``portable`` command re-executes itself once with them.

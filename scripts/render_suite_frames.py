@@ -34,7 +34,7 @@ def frame(suite, size: int) -> np.ndarray:
 
 
 def mosaic(frames: dict[str, np.ndarray], size: int, per_row: int = 5) -> np.ndarray:
-    """The first camera of each suite, labelled, in rows (docs/suites.png, shown in the README)."""
+    """The first camera of each suite, labelled, in rows (docs/suites.png, shown in docs/suites.md)."""
     from PIL import Image, ImageDraw
 
     tiles = []

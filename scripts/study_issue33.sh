@@ -1,6 +1,6 @@
 #!/bin/bash
 # The sweeps of issue 33's study, in the order they ran (every sweep skips finished cells, so running
-# this again resumes where it stopped). Run it from a git worktree (the README says why), on a data
+# this again resumes where it stopped). Run it from a git worktree (docs/limits.md says why), on a data
 # directory that imported docs/runs/headroom-store.jsonl.gz; SIMPLER_WARM=1 adds the simpler-pick cells.
 set -u
 cd "$(dirname "$0")/.."

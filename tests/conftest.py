@@ -126,9 +126,14 @@ def interrupt_cell(home: Path, args: list[str], at_step: int, sig: int, after_s:
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.time() + 240
+    # Generous: on a loaded 2-core machine (a sweep beside the tests) 80 smoke steps took over 4 min,
+    # and a signal sent before the checkpoint would test nothing.
+    deadline = time.time() + 900
     while checkpoint_step(home) < at_step and proc.poll() is None and time.time() < deadline:
         time.sleep(0.05)
+    if checkpoint_step(home) < at_step and proc.poll() is None:
+        proc.kill()
+        pytest.fail(f"no checkpoint at step {at_step} within 900 s: the cell was too slow to interrupt")
     time.sleep(after_s)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)

@@ -67,10 +67,15 @@ def test_an_interrupted_compare_resumes_from_the_logged_pairs(two_runs):
     proc = subprocess.Popen(
         [sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=env, stdout=subprocess.PIPE, text=True
     )
-    deadline = time.time() + 300
+    deadline = time.time() + 900  # generous: a loaded 2-core machine took over 5 min to reach round 1
+    reached = False
     for line in proc.stdout:
-        if line.startswith("round 1:") or time.time() > deadline:
+        reached = line.startswith("round 1:")
+        if reached or time.time() > deadline:
             break
+    if not reached:
+        proc.kill()
+        pytest.fail("the comparison printed no 'round 1:' line within 900 s: nothing to interrupt")
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=60)
     _, runs = _compare_runs(home)

@@ -125,7 +125,7 @@ def test_a_suite_without_source_tasks_is_refused_before_any_demo_unless_pretrain
     assert NoSources().variants() == ("unseen-task", *ReacherSuite.perturbations)
 
 
-def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_one_line():
+def test_a_backbone_without_peft_capabilities_refuses_the_strategies_that_need_them_in_one_line():
     from harness.api.backbone import Backbone
     from harness.api.registry import BACKBONES, PEFT
 
@@ -138,7 +138,7 @@ def test_a_backbone_off_the_shared_trunk_refuses_the_trunk_peft_strategies_in_on
         assert set(BACKBONES.get("openvla").cls.supported_peft()) == set(PEFT.names())
         with pytest.raises(
             UsageError,
-            match="peft lora needs a backbone built on the shared trunk; backbone "
+            match="peft lora needs the backbone capabilities adaptable_linears; backbone "
             "test-no-trunk supports: full, linear-probe",
         ):
             resolve(flags={"backbone.name": "test-no-trunk", "peft.name": "lora"})

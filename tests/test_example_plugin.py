@@ -97,3 +97,33 @@ def test_the_plugin_method_joins_a_preset_sweep_and_its_report(installed, empty_
     rep = harness_subprocess("report", *sel, "--profile", "smoke", "--seeds", "1", "--out", str(out), env_extra=env)
     assert rep.returncode == 0, rep.stderr[-3000:]
     assert "topk-pseudo-openvla" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_the_example_plugin_passes_check_plugin(installed, empty_home):
+    """The contract checks an author runs (`harness check-plugin`): the package's method in a cell of
+    its own suite, so both plug-ins are checked by the same five cells (the dots simulator is numpy)."""
+    ran = harness_subprocess(
+        "check-plugin",
+        "topk-pseudo",
+        "--suite",
+        "dots",
+        "--home",
+        str(empty_home),
+        env_extra={"PYTHONPATH": str(installed)},
+    )
+    assert ran.returncode == 0, ran.stdout[-3000:] + ran.stderr[-2000:]
+    for check in ("smoke cell", "same seed, same result", "kill and --resume", "hidden actions"):
+        assert f"PASS  {check}:" in ran.stdout, ran.stdout
+
+
+@pytest.mark.slow
+def test_the_plugin_registers_a_preset_that_sweep_lists(installed, empty_home):
+    env = {"PYTHONPATH": str(installed)}
+    listed = harness_subprocess("list", "presets", env_extra=env)
+    assert listed.returncode == 0 and "dots-study" in listed.stdout and "many-model" in listed.stdout, listed.stdout
+    dry = harness_subprocess("sweep", "--preset", "dots-study", "--seeds", "2", "--dry-run", env_extra=env)
+    assert dry.returncode == 0, dry.stderr[-2000:]
+    for row in ("openvla-FT", "topk-pseudo", "topk-pseudo, all kept"):
+        assert row in dry.stdout, dry.stdout
+    assert "6 cells" in dry.stdout, dry.stdout

@@ -19,6 +19,13 @@ def _harness_imports(path):
             yield from (a.name for a in node.names if a.name.split(".")[0] == "harness")
 
 
+def _plugin_imports(path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = [node.module] if isinstance(node, ast.ImportFrom) and node.module else []
+        names += [a.name for a in node.names] if isinstance(node, ast.Import) else []
+        yield from (n for n in names if n.split(".")[0] in PLUGIN_TREES)
+
+
 def test_plugins_import_only_the_contract_layer():
     bad = []
     for tree in PLUGIN_TREES:
@@ -29,12 +36,16 @@ def test_plugins_import_only_the_contract_layer():
 
 def test_the_engine_imports_no_plugin_package():
     """harness/ reaches the built-in backbones, methods and suites through the registry only."""
-    bad = []
-    for path in sorted((REPO / "harness").rglob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = [node.module] if isinstance(node, ast.ImportFrom) and node.module else []
-            names += [a.name for a in node.names] if isinstance(node, ast.Import) else []
-            bad += [f"{path.relative_to(REPO)}: {n}" for n in names if n.split(".")[0] in PLUGIN_TREES]
+    bad = [f"{p.relative_to(REPO)}: {n}" for p in sorted((REPO / "harness").rglob("*.py")) for n in _plugin_imports(p)]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_benchmarks_build_through_the_harness_not_by_hand():
+    """A benchmark times what a cell runs: it builds backbones, methods and suites through the
+    registry and ``harness.experiments.build``, never by importing a plug-in class."""
+    bad = [
+        f"{p.relative_to(REPO)}: {n}" for p in sorted((REPO / "benchmarks").rglob("*.py")) for n in _plugin_imports(p)
+    ]
     assert not bad, "\n".join(bad)
 
 

@@ -98,19 +98,13 @@ def test_teacher_copy_of_an_adapted_model_uses_its_own_adapters():
 @pytest.mark.parametrize("backbone", ["openvla", "octo"])
 def test_qlora_base_is_really_4bit_and_trains_like_lora(backbone):
     import copy
-    import re
 
-    from adapters.peft_strategies import QUANTIZED_LINEARS, quantized_modules
+    from adapters.peft_strategies import quantized_modules
     from harness.api.backbone import logical_numel
 
+    wanted = set(_model(backbone).quantizable_linears())
     lora, b, _ = _apply("lora", backbone, rank=2)
     q, _, _ = _apply("qlora", backbone, rank=2)
-    wanted = {
-        n
-        for n, m in lora.named_modules()
-        if isinstance(m, torch.nn.Linear) and re.fullmatch(QUANTIZED_LINEARS, n.removesuffix(".base_layer"))
-    }
-    wanted = {n.removesuffix(".base_layer") for n in wanted}
     quantized = {n.removesuffix(".base_layer") for n in quantized_modules(q)}
     assert quantized == wanted and len(quantized) >= 4
     for name in quantized_modules(q):
@@ -144,3 +138,57 @@ def test_qlora_base_is_really_4bit_and_trains_like_lora(backbone):
         opt.step()
     assert float(loss) < float(first)
     assert all(q.get_submodule(n).weight.grad is None for n in quantized_modules(q))
+
+
+def test_strategies_reach_a_backbone_only_through_its_capabilities():
+    """A backbone of its own design (no ``trunk``, other module names) gets LoRA, adapters and
+    QLoRA on exactly the layers its capabilities name; the strategies match no module paths."""
+    import re
+
+    from harness.api.backbone import Backbone
+
+    class Own(Backbone):
+        """A two-block MLP policy with its own names (test)."""
+
+        def __init__(self) -> None:
+            torch.nn.Module.__init__(self)
+            self.cfg = type("C", (), {"d_model": 8})()
+            self.blocks = torch.nn.ModuleList(torch.nn.Linear(8, 8) for _ in range(2))
+            self.key, self.out = torch.nn.Linear(8, 8), torch.nn.Linear(8, 2)
+
+        def forward(self, x):
+            for blk in self.blocks:
+                x = torch.relu(blk(x))
+            return self.out(x + self.key(x))
+
+        def adaptable_linears(self):
+            return {f"blocks.{i}": m for i, m in enumerate(self.blocks)}
+
+        def fusion_layers(self):
+            return list(self.blocks)
+
+        def quantizable_linears(self):
+            return {**self.adaptable_linears(), "key": self.key}
+
+        def param_groups(self):
+            return {"semantic": [*self.blocks.parameters(), *self.key.parameters()], "action": [*self.out.parameters()]}
+
+        loss = predict = features = image_features = None
+
+    assert set(Own.supported_peft()) == set(PEFT.names())
+    for name, cfg in (("lora", {"rank": 2}), ("adapter", {"bottleneck": 2}), ("qlora", {"rank": 2})):
+        m = Own()
+        entry = PEFT.get(name)
+        entry.cls(entry.config_cls(**cfg)).apply(m)
+        trained = {n for n, p in m.named_parameters() if p.requires_grad}
+        assert {n for n in trained if n.startswith("out.")} == {"out.weight", "out.bias"}
+        extra = {re.sub(r"\.(lora_[AB]|adapter)\..*", "", n) for n in trained if not n.startswith("out.")}
+        assert extra == {"blocks.0", "blocks.1"}, (name, extra)  # never the key, nor the head
+        assert m(torch.zeros(3, 8)).shape == (3, 2)
+    from adapters.peft_strategies import quantized_modules
+
+    assert {n.removesuffix(".base_layer") for n in quantized_modules(m)} == {"blocks.0", "blocks.1", "key"}
+    import inspect
+    import sys
+
+    assert "trunk" not in inspect.getsource(sys.modules[PEFT.get("lora").cls.__module__])  # no path into one design

@@ -62,8 +62,9 @@ def test_selection_narrows_and_bad_names_are_one_line_errors():
         expand("mian", Options())
     with pytest.raises(UsageError, match="unknown suite 'libero'; valid: "):
         expand("main", Options(suites=("libero",)))
-    with pytest.raises(UsageError, match="has no cells"):
-        expand("main", Options(backbones=("octo",)))
+    # an evaluation-only backbone cannot train: the error names what the selection leaves
+    with pytest.raises(UsageError, match="preset main has no row for method 'supervised'.*its methods: zero-shot"):
+        expand("main", Options(backbones=("remote",), methods=("supervised",)))
     # a registered method a preset without SemiVLA rows cannot place is named, with the methods it has
     with pytest.raises(
         UsageError,
@@ -81,6 +82,19 @@ def test_a_method_a_preset_lacks_joins_it_as_semivla_does():
     assert [(c.peft, c.row) for c in joined] == [(c.peft, c.row.replace("SemiVLA", "FixMatch-VLA")) for c in semivla]
     assert {c.group for c in joined} == {c.group for c in semivla}
     assert {c.method for c in cells} == {"supervised", "fixmatch"}
+
+
+def test_a_backbone_a_preset_lacks_joins_it_as_openvla_does():
+    from harness.api.registry import BACKBONES
+
+    base = expand("main", Options(suites=("dmc-reacher",)))
+    cells = expand("main", Options(suites=("dmc-reacher",), backbones=("openvla", "octo")))
+    octo = [c for c in cells if c.backbone == "octo"]
+    assert [(c.method, c.peft) for c in octo] == [(c.method, c.peft) for c in base]
+    assert len({c.row for c in cells}) == len({(c.row, c.backbone) for c in cells})  # no row holds two backbones
+    # an evaluation-only backbone joins the zero-shot rows only
+    remote = [c for c in expand("main", Options(suites=("dmc-reacher",), backbones=("remote",)))]
+    assert {c.method for c in remote} == {"zero-shot"} and BACKBONES.get("remote").cls.evaluation_only
 
 
 def test_cli_arguments_reproduce_the_cell():
@@ -101,3 +115,38 @@ def test_cli_arguments_reproduce_the_cell():
         }
         cfg = resolve(profile=args.profile, overrides=parse_set(args.set), flags=flags)
         assert cfg.config_hash() == cell.resolve("smoke").config_hash()
+
+
+def test_a_plugin_preset_registered_through_the_api_expands_like_a_built_in_one():
+    from harness.api import PRESETS, Preset, PresetRow
+    from harness.experiments.presets import get_preset, preset_names
+
+    @PRESETS.register("test-table")
+    class Table(Preset):
+        """A plug-in's table (test)."""
+
+        caption = "Test table"
+        default_suites = ("dmc-reacher", "dmc-point-mass")
+
+        def rows(self):
+            return [PresetRow("supervised"), PresetRow("semivla", sets=(("method.tau_r", "0.1"),), label="SemiVLA tau")]
+
+    try:
+        assert "test-table" in preset_names() and get_preset("test-table").caption == "Test table"
+        cells = expand("test-table", Options(seeds=2))
+        assert {(c.method, c.suite, c.seed) for c in cells} == {
+            (m, s, seed)
+            for m in ("supervised", "semivla")
+            for s in ("dmc-reacher", "dmc-point-mass")
+            for seed in (0, 1)
+        }
+        assert {c.row for c in cells} == {"openvla", "SemiVLA tau"}  # a supervised row is named after its backbone
+        assert all(dict(c.sets) == {"method.tau_r": "0.1"} for c in cells if c.method == "semivla")
+        # the selection flags narrow it, and a method it lacks joins as a copy of its SemiVLA rows
+        assert {c.suite for c in expand("test-table", Options(suites=("dmc-reacher",)))} == {"dmc-reacher"}
+        joined = expand("test-table", Options(methods=("fixmatch",)))
+        assert {c.row for c in joined} == {"FixMatch-VLA tau"}
+    finally:
+        PRESETS._entries.pop("test-table")
+    with pytest.raises(UsageError, match="unknown preset 'test-table'; valid presets: main"):
+        get_preset("test-table")

@@ -6,7 +6,8 @@ It imports nothing else of the harness, so a plug-in depends on this sub-package
 
 from harness.api.errors import HarnessError, UsageError
 from harness.api.paths import data_dir, sub
-from harness.api.registry import BACKBONES, METHODS, PEFT, SUITES, load_plugins
+from harness.api.preset import Preset, PresetRow
+from harness.api.registry import BACKBONES, METHODS, PEFT, PRESETS, SUITES, load_plugins
 from harness.api.specs import ActionSpec, ObsSpec, PolicySpec, Task
 
 # The base classes and helpers a plug-in subclasses or calls; they import torch (and gymnasium), so they
@@ -33,7 +34,10 @@ __all__ = [
     "BACKBONES",
     "METHODS",
     "PEFT",
+    "PRESETS",
     "SUITES",
+    "Preset",
+    "PresetRow",
     "ActionSpec",
     "HarnessError",
     "ObsSpec",

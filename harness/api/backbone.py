@@ -63,9 +63,6 @@ class Backbone(nn.Module, ABC):
     execute_steps: int = 1  # actions of each predicted chunk executed before the next call
     obs_window: int = 1  # frames per observation: batches carry the W-1 earlier ones as ``history``
     temporal_ensemble: float | None = None  # None: execute chunks; m >= 0: ACT's ensemble, weights exp(-m i)
-    # Built on the shared trunk (``self.trunk`` with its fusion layers): the PEFT strategies that
-    # adapt those layers apply. Others support ``full`` and ``linear-probe`` only.
-    on_shared_trunk: bool = False
 
     def __init__(self, spec: PolicySpec, cfg) -> None:
         super().__init__()
@@ -112,17 +109,43 @@ class Backbone(nn.Module, ABC):
     def instruction_features(self, instruction: torch.Tensor) -> torch.Tensor:
         """``z_q`` (K, d) of instruction ids without any image (a method contrasts a frame with
         every instruction of the suite). Backbones on the shared trunk have it; others may add it."""
-        trunk = getattr(self, "trunk", None)
-        if trunk is None or not hasattr(trunk, "instruction_features"):
-            raise NotImplementedError(f"{type(self).__name__} does not expose instruction features")
-        return trunk.instruction_features(instruction)
+        raise NotImplementedError(f"{type(self).__name__} does not expose instruction features")
+
+    # PEFT capabilities: what a backbone lets the strategies adapt. The strategies call these and
+    # never match module paths, so a backbone of any design supports a strategy by overriding the
+    # capabilities it ``needs``; one that does not is refused the strategy in one line.
+    def adaptable_linears(self) -> dict[str, nn.Linear]:
+        """The linear layers LoRA may adapt, by qualified name in this module. Not a fused attention
+        projection that reads its weight directly (an unmerged LoRA there would be skipped)."""
+        raise NotImplementedError(f"{type(self).__name__} names no adaptable linear layers")
+
+    def fusion_layers(self) -> list[nn.Module]:
+        """The layers whose output an adapter (a residual bottleneck) may transform, in order."""
+        raise NotImplementedError(f"{type(self).__name__} names no fusion layers")
+
+    def quantizable_linears(self) -> dict[str, nn.Linear]:
+        """The frozen linear layers QLoRA may store in 4 bits: the adaptable ones and any other
+        linear layer that stays frozen under LoRA (an attention-pooling key, say)."""
+        raise NotImplementedError(f"{type(self).__name__} names no quantizable linear layers")
+
+    @classmethod
+    def has_capability(cls, name: str) -> bool:
+        """Whether this backbone overrides the PEFT capability ``name``."""
+        return getattr(cls, name, None) is not getattr(Backbone, name)
 
     @classmethod
     def supported_peft(cls) -> tuple[str, ...]:
-        """The registered PEFT strategies this backbone supports."""
+        """The registered PEFT strategies this backbone supports (it has every capability one needs)."""
         from harness.api.registry import PEFT
 
-        return tuple(e.name for e in PEFT if cls.on_shared_trunk or not getattr(e.cls, "needs_trunk", False))
+        return tuple(e.name for e in PEFT if all(cls.has_capability(c) for c in getattr(e.cls, "needs", ())))
+
+    @classmethod
+    def missing_capabilities(cls, peft: str) -> tuple[str, ...]:
+        """The capabilities PEFT strategy ``peft`` needs that this backbone lacks."""
+        from harness.api.registry import PEFT
+
+        return tuple(c for c in getattr(PEFT.get(peft).cls, "needs", ()) if not cls.has_capability(c))
 
     @abstractmethod
     def param_groups(self) -> dict[str, list[nn.Parameter]]:

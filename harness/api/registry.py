@@ -103,7 +103,16 @@ BACKBONES = Registry("backbone")
 METHODS = Registry("method")
 SUITES = Registry("suite")
 PEFT = Registry("peft strategy")
-KINDS: dict[str, Registry] = {"backbones": BACKBONES, "methods": METHODS, "suites": SUITES, "peft": PEFT}
+PRESETS = Registry(
+    "preset"
+)  # plug-in packages' tables (harness.api.preset.Preset); the built-in ones live in the engine
+KINDS: dict[str, Registry] = {
+    "backbones": BACKBONES,
+    "methods": METHODS,
+    "suites": SUITES,
+    "peft": PEFT,
+    "presets": PRESETS,
+}
 
 # Built-in plug-in modules. Importing them must stay cheap: suites import their simulator only
 # when an environment is made, so `harness list` never loads MuJoCo or SAPIEN.

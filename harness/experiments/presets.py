@@ -170,6 +170,7 @@ def _cells(opts: Options, suites, rows, *, column=lambda s, **kw: s, **fixed) ->
         if m not in have
         for _, backbone, peft, row, extra in template
     ]
+    rows += _joined_backbones(opts, rows)
     for method, backbone, peft, row, extra in rows:
         if opts.methods and method not in opts.methods:
             continue
@@ -193,6 +194,31 @@ def _cells(opts: Options, suites, rows, *, column=lambda s, **kw: s, **fixed) ->
                         **kw,
                     )
                 )
+    return out
+
+
+def _joined_backbones(opts: Options, rows: list) -> list:
+    """A backbone in ``opts.backbones`` that the rows lack (a plug-in's, or a built-in one the table
+    leaves out) joins as openvla does: a copy of each openvla row it can run (its PEFT strategy
+    supported; an evaluation-only backbone only in zero-shot rows), named after it."""
+    from harness.api.registry import BACKBONES
+
+    have = {r[1] for r in rows}
+    out = []
+    for b in opts.backbones:
+        if b in have or b not in BACKBONES:
+            continue
+        cls = BACKBONES.get(b).cls
+        for method, backbone, peft, row, extra in rows:
+            trains = method != "zero-shot"
+            if (
+                backbone != "openvla"
+                or peft not in cls.supported_peft()
+                or (trains and getattr(cls, "evaluation_only", False))
+            ):
+                continue
+            label = row.replace("openvla", b) if "openvla" in row else f"{row} ({b})"  # rows stay unique
+            out.append((method, b, peft, label, extra))
     return out
 
 
@@ -455,10 +481,37 @@ PRESETS: dict[str, Preset] = {
 }
 
 
+def preset_names() -> list[str]:
+    """The built-in presets, then those plug-in packages registered (``harness.api.PRESETS``)."""
+    from harness.api.registry import PRESETS as PLUGIN_PRESETS
+
+    return [*PRESETS, *(n for n in PLUGIN_PRESETS.names() if n not in PRESETS)]
+
+
+def _plugin_preset(name: str) -> Preset:
+    """A plug-in's ``harness.api.Preset`` as a table of the sweep and the report (a column per suite)."""
+    from harness.api.registry import PRESETS as PLUGIN_PRESETS
+
+    table = PLUGIN_PRESETS.get(name).cls()
+
+    def build(opts: Options) -> list[CellSpec]:
+        rows = [
+            (r.method, r.backbone, r.peft, r.label or _name(r.method, r.backbone), {"sets": r.sets} if r.sets else {})
+            for r in table.rows()
+        ]
+        return _cells(opts, _suites(opts, tuple(table.default_suites)), rows)
+
+    return Preset(name, table.caption or name, "suite", build, tuple(table.default_suites))
+
+
 def get_preset(name: str) -> Preset:
-    if name not in PRESETS:
-        raise UsageError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
-    return PRESETS[name]
+    if name in PRESETS:
+        return PRESETS[name]
+    from harness.api.registry import PRESETS as PLUGIN_PRESETS
+
+    if name in PLUGIN_PRESETS:
+        return _plugin_preset(name)
+    raise UsageError(f"unknown preset {name!r}; valid presets: {', '.join(preset_names())}")
 
 
 def expand(name: str, opts: Options) -> list[CellSpec]:
@@ -498,7 +551,7 @@ def expand(name: str, opts: Options) -> list[CellSpec]:
     return cells
 
 
-__all__ = ["CellSpec", "Options", "PRESETS", "Preset", "expand", "get_preset"]
+__all__ = ["CellSpec", "Options", "PRESETS", "Preset", "expand", "get_preset", "preset_names"]
 
 
 SEQUENTIAL_KEY = "eval.sequential_against"

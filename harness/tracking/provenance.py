@@ -41,7 +41,7 @@ def git_commit() -> tuple[str, bool]:
 
 def machine(device: str = "cpu") -> dict[str, str]:
     """What computed a run: the CPU model, its cores, torch's threads and the training device. Seeds
-    reproduce a run on one machine, not across CPUs (the README measured a cell moving 9 points), so
+    reproduce a run on one machine, not across CPUs (docs/headroom.md measured a cell moving 9 points), so
     a report says which machines its rows came from."""
     import os
     import platform

@@ -3,6 +3,8 @@ both log, checkpoint and resume the same way."""
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -41,6 +43,12 @@ def train(
     (and never the hours it lay interrupted)."""
     window: dict[str, list[float]] = defaultdict(list)
     step = 0
+    # Fault injection for contract checks (`harness check-plugin`): SIGINT to this process right after
+    # the first checkpoint at or past this step, so "kill, then --resume" is tested without a race
+    # against a fast cell. Unset in every normal run.
+    interrupt_at = (
+        int(os.environ["HARNESS_INTERRUPT_AFTER_STEP"]) if os.environ.get("HARNESS_INTERRUPT_AFTER_STEP") else None
+    )
     before = 0.0  # training seconds of earlier attempts, up to their last checkpoint
     started = time.time()
     state = checkpoint.load(ckpt_dir, log)
@@ -97,4 +105,6 @@ def train(
                     ckpt_dir,
                 )
                 tracker.flush()  # what is logged never runs ahead of the last checkpoint
+                if interrupt_at is not None and interrupt_at <= step < t.steps:
+                    os.kill(os.getpid(), signal.SIGINT)  # the real signal path, at a known step
     return before + time.time() - started

@@ -21,9 +21,8 @@ import torch
 
 from harness.api.backbone import Backbone
 from harness.api.errors import UsageError
-from harness.api.method import OptimConfig
+from harness.api.method import Method, OptimConfig
 from harness.api.paths import data_dir, sub
-from harness.api.registry import METHODS
 from harness.api.specs import PolicySpec
 from harness.config import RunConfig
 from harness.data import demos
@@ -69,9 +68,16 @@ def pretrain_key(cfg: RunConfig, suite, spec: PolicySpec) -> str:
 
 
 def ensure_pretrained(
-    cfg: RunConfig, suite, spec: PolicySpec, build: Callable[[], Backbone], log: Callable[[str], None] = print
+    cfg: RunConfig,
+    suite,
+    spec: PolicySpec,
+    build: Callable[[], Backbone],
+    trainer: Callable[[Backbone, OptimConfig], Method],
+    log: Callable[[str], None] = print,
 ) -> tuple[Path, str]:
-    """Path of the cached pretrained weights (trained now when missing) and their key."""
+    """Path of the cached pretrained weights (trained now when missing) and their key. ``build``
+    makes the fresh backbone and ``trainer`` the method that pretrains it (``supervised``: both
+    come from ``harness.experiments.build``, the one place that constructs a cell's pieces)."""
     sources = suite.source_tasks()
     if not sources:
         raise UsageError(f"suite {suite.name} defines no source tasks to pretrain on; set pretrain.use=false")
@@ -85,7 +91,7 @@ def ensure_pretrained(
         if path.exists():
             log(f"pretrained: cached {cfg.backbone} on {suite.name} source tasks ({path})")
             return path, key
-        _pretrain(cfg, suite, spec, build, log, key, path)
+        _pretrain(cfg, suite, spec, build, trainer, log, key, path)
     return path, key
 
 
@@ -94,6 +100,7 @@ def _pretrain(
     suite,
     spec: PolicySpec,
     build: Callable[[], Backbone],
+    trainer: Callable[[Backbone, OptimConfig], Method],
     log: Callable[[str], None],
     key: str,
     path: Path,
@@ -130,9 +137,8 @@ def _pretrain(
         augment_shift=0,
         val_every=None,
     )
-    supervised = METHODS.get("supervised")  # through the registry: the engine imports no plug-in package
     optim = OptimConfig(tc.lr, tc.weight_decay, tc.grad_clip, tc.steps, PRETRAIN_SEED)
-    method = supervised.cls(model, supervised.config_cls(), optim).to(device)
+    method = trainer(model, optim).to(device)
     ckpt_dir = sub("checkpoints") / "pretrain" / cfg.backbone / suite.name / key
     tracker = Tracker(data_dir(), experiment=EXPERIMENT)
     tracker.start(
