@@ -87,16 +87,19 @@ def run(cells: int, home: Path, server: bool = False, timeout: float = 900.0) ->
         ]
         codes = [p.wait(timeout=timeout) for p in procs]
         wall = time.time() - t0
-        from mlflow.tracking import MlflowClient
+        from unittest import mock
 
+        from harness.results import model
         from harness.results.leaderboard import collect
-        from harness.tracking.store import EXPERIMENT
+        from harness.tracking.store import Tracker
 
-        client = MlflowClient(env.get("MLFLOW_TRACKING_URI") or f"sqlite:///{home / 'mlflow.db'}")
-        exp = client.get_experiment_by_name(EXPERIMENT)
-        runs = client.search_runs([exp.experiment_id]) if exp else []
-        finished = [r for r in runs if r.info.status == "FINISHED"]
-        rows = collect(finished)
+        with mock.patch.dict(os.environ):  # the cells' store (a server's, when one ran), for this read only
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+            os.environ.update({k: env[k] for k in ("MLFLOW_TRACKING_URI",) if k in env})
+            tracker = Tracker(home)
+            runs = tracker.search()
+            finished = [r for r in runs if r.info.status == "FINISHED"]
+            rows = collect(model.collect(tracker))
     finally:
         if srv is not None:
             srv.terminate()

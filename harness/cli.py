@@ -613,12 +613,13 @@ def cmd_pretrain(args) -> int:
 
 def cmd_leaderboard(args) -> int:
     from harness.api.paths import data_dir
+    from harness.results import model
     from harness.results.leaderboard import FORMATS, collect, render
     from harness.tracking.store import Tracker
 
     if args.format not in FORMATS:
         raise UsageError(f"unknown format {args.format!r}; valid formats: {', '.join(FORMATS)}")
-    rows = collect(Tracker(data_dir()).finished_runs(args.suite))
+    rows = collect(model.collect(Tracker(data_dir()), args.suite))
     if not rows:
         print("no finished runs" + (f" for suite {args.suite}" if args.suite else "") + " yet: try `harness run`")
         return 0

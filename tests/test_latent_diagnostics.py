@@ -192,8 +192,7 @@ def test_the_report_marks_a_row_whose_codebook_collapsed():
         run("LARA", {"diagnostics.collapsed": "true"}, {"lam/codes_used": 1.0, "lam/batch_codes_used": 1.0}),
     ]
     assert [collapsed(r) for r in runs] == [False, True, True]
-    _, body = table_lines(build_table(runs), runs, "suite")
-    labels = [line[0] for _, line in body]
+    labels = [line[0] for line in table_lines(build_table(runs), runs, "suite").rows]
     assert labels == ["LAM-Pseudo", "LAM-Pseudo (v1) (collapsed codebook)", "LARA (collapsed codebook)"]
 
 

@@ -33,6 +33,8 @@ def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["meth
                 "peft": cell.peft,
                 "seed": str(cell.seed),
                 "config_hash": cfg.config_hash(),
+                "group_hash": cfg.group_hash(),
+                "overrides": cfg.overrides() or "-",
                 "profile": "smoke",
                 "labels": cfg.label_regime,
                 "version.torch": "2.13.0",
@@ -60,6 +62,27 @@ def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["meth
         tracker.log_artifacts([(path, None)])
         tracker.end("FINISHED")
     return tracker
+
+
+def test_the_leaderboard_and_the_report_give_the_same_numbers_for_the_same_runs(empty_home, tmp_path):
+    """One results model: both collect the same runs and score each group of seeds with the same
+    estimator, so every report entry equals the leaderboard row made of the same runs."""
+    from harness.results import model
+    from harness.results.leaderboard import collect
+    from harness.results.report import write_report
+
+    cells = expand("ablation-teacher", Options(**SEL))
+    per_cell = {c.label(): 0.125 * (1 + i % 7) for i, c in enumerate(cells)}  # seeds of a row differ
+    tracker = _fake_runs(tmp_path, cells, rate_of=lambda c: per_cell[c.label()])
+    write_report("ablation-teacher", cells, "smoke", {}, tmp_path / "report", empty_home)
+    with open(tmp_path / "report" / "cells.csv") as f:
+        report = {frozenset(r["run_ids"].split()): r for r in csv.DictReader(f)}
+    board = {frozenset(r.run_ids): r for r in collect(model.collect(tracker))}
+    assert len(report) == len(cells) // 2 and set(report) == set(board)  # a row per teacher, 2 seeds each
+    for ids, r in report.items():
+        e = board[ids].estimate
+        assert [r["mean"], r["ci_low"], r["ci_high"]] == [f"{e.mean:.4f}", f"{e.low:.4f}", f"{e.high:.4f}"], r
+    assert len({r["ci_low"] for r in report.values()}) > 1  # the rows differ: the check compares something
 
 
 def test_report_table_statistics_plots_and_appendix(empty_home, tmp_path):

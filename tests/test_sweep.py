@@ -119,6 +119,7 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     sweep retries the cell from its last checkpoint, and every cell ends FINISHED exactly once."""
     import psutil
 
+    from harness.results import model
     from harness.results.leaderboard import collect
     from harness.tracking.store import Tracker
 
@@ -158,7 +159,7 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     assert "retry" in out.lower() and "0 failed" in out, out
     logs = "".join(p.read_text() for p in home.glob("sweeps/many-model/*.log"))
     assert "resume: using" in logs, out + logs  # the retry went on from the checkpoint, not from step 0
-    (row,) = collect(Tracker(home).finished_runs())  # one configuration: its label carries the --set
+    (row,) = collect(model.collect(Tracker(home)))  # one configuration: its label carries the --set
     assert sorted(row.seeds) == [0, 1]  # the leaderboard counts each seed once
 
 

@@ -1,23 +1,20 @@
-"""The comparison matrix from FINISHED MLflow runs: methods x backbones x label regimes x suites.
+"""The comparison matrix of every finished run in the store: methods x backbones x label regimes x suites.
 
-Runs of the same cell (same config hash) are counted once (the latest); seeds of one configuration
-(same ``group_hash``: the config without its seed) aggregate with a hierarchical bootstrap over
-seeds and episodes (:mod:`harness.evaluation.stats`); runs with other settings are other rows, labelled with
-their ``--set`` overrides.
+It reads the same results as the report (:mod:`harness.results.model`: the latest run of each cell,
+scored from its per-episode records with the same estimator) and writes them with the same renderers
+(:mod:`harness.results.grid`). Seeds of one configuration (same ``group_hash``: the config without its
+seed) are one row; runs with other settings are other rows, labelled with their ``--set`` overrides.
 """
 
 from __future__ import annotations
 
-import csv
-import html
-import io
 from dataclasses import dataclass
 from typing import Any
 
 from harness.api.errors import UsageError
-from harness.evaluation.stats import Estimate, Rank, bootstrap_chain_length, bootstrap_success, rank_intervals
-from harness.results.runs import latest_per_cell
-from harness.results.text import latex_escape
+from harness.evaluation.stats import Estimate, Rank, bootstrap_chain_length, rank_intervals
+from harness.results import grid
+from harness.results.model import Result, estimate
 
 FORMATS = ("table", "md", "csv", "html", "latex")
 CSV_COLUMNS = [
@@ -83,18 +80,6 @@ class Row:
         return self.length.mean if self.by_length and self.length is not None else self.estimate.mean
 
 
-def _lengths(metrics: dict[str, float], tasks: list[str]) -> dict[str, list[float]] | None:
-    """task -> episodes that completed exactly k sub-tasks (k = 0..n), from ``completed/<task>/<k>``."""
-    out = {}
-    for t in tasks:
-        prefix = f"completed/{t}/"
-        ks = sorted(int(k[len(prefix) :]) for k in metrics if k.startswith(prefix))
-        if not ks:
-            return None
-        out[t] = [metrics[f"{prefix}{k}"] for k in range(ks[-1] + 1)]
-    return out
-
-
 def _scored_by_length(suite: str) -> bool:
     from harness.api.registry import SUITES, load_plugins
 
@@ -102,12 +87,12 @@ def _scored_by_length(suite: str) -> bool:
     return suite in SUITES.names() and SUITES.get(suite).cls.primary_metric == "avg_len"
 
 
-def collect(runs: list[Any]) -> list[Row]:
-    latest = latest_per_cell(runs)
-    groups: dict[tuple, list[Any]] = {}
+def collect(results: list[Result]) -> list[Row]:
+    """The matrix's rows from the store's results (:func:`harness.results.model.collect`)."""
+    groups: dict[tuple, list[Result]] = {}
     plain: dict[tuple, dict[str, str]] = {}
-    for run in latest.values():
-        t = run.data.tags
+    for run in results:
+        t = run.tags
         method = t.get("method", "?")
         if t.get("peft", "full") != "full":
             method = f"{method}+{t['peft']}"
@@ -121,7 +106,7 @@ def collect(runs: list[Any]) -> list[Row]:
         if t.get("eval_split", "eval") != "eval":  # validation states: never pooled with evaluation ones
             suite = f"{suite}@{t['eval_split']}"
         labels = "none" if t.get("method") == "zero-shot" else t.get("labels", "?")  # nothing trains on labels
-        key = (method, t.get("backbone", "?"), suite, labels, t.get("group_hash", ""))
+        key = (method, t.get("backbone", "?"), suite, labels, run.group_hash)
         groups.setdefault(key, []).append(run)
         plain[key] = {
             "name": t.get("method", "?"),
@@ -141,28 +126,26 @@ def collect(runs: list[Any]) -> list[Row]:
         config = ""
         if shown[(method, backbone, suite, labels)] > 1:  # same label, other settings: tell them apart
             method, config = f"{method} #{ghash[:6]}", ghash[:6]
-        per_run = []
-        for run in group:
-            m = run.data.metrics
-            tasks = [k[len("success/") :] for k in m if k.startswith("success/")]
-            per_run.append({t: (round(m[f"success/{t}"] * m[f"episodes/{t}"]), int(m[f"episodes/{t}"])) for t in tasks})
-        common = set.intersection(*(set(r) for r in per_run))
-        per_run = [{t: r[t] for t in common} for r in per_run]
-        lengths = [_lengths(r.data.metrics, sorted(common)) for r in group]
+        cell = estimate(group)  # the report's estimator: the same runs give the same numbers
+        per_run = [{t: r.counts()[t] for t in cell.tasks} for r in group]
+        by_length = _scored_by_length(fields["suite_name"])
+        length = None
+        if by_length:
+            length = bootstrap_chain_length([{t: r.completed()[t] for t in cell.tasks} for r in group])
         rows.append(
             Row(
                 method,
                 backbone,
                 suite,
                 labels,
-                sorted(int(r.data.tags.get("seed", -1)) for r in group),
-                bootstrap_success(per_run),
+                sorted(r.seed for r in group),
+                cell.mean,
                 sum(n for r in per_run for _, n in r.values()),
-                [r.info.run_id for r in group],
+                [r.run_id for r in group],
                 config=config,
                 **fields,
-                length=bootstrap_chain_length(lengths) if all(x is not None for x in lengths) else None,
-                by_length=_scored_by_length(fields["suite_name"]),
+                length=length,
+                by_length=by_length,
                 per_run=per_run,
             )
         )
@@ -192,143 +175,95 @@ def matrix(rows: list[Row]) -> tuple[list[str], list[tuple[str, str, str]], dict
     return suites, keys, cells, best
 
 
+def _tidy(rows: list[Row]) -> grid.Grid:
+    """One line per row, one column per setting, the registered names as they are (a script filters
+    on method == "pseudoaction")."""
+
+    def f4(x: float) -> str:
+        return f"{x:.4f}"
+
+    body = []
+    for r in rows:
+        length = [f4(r.length.mean), f4(r.length.low), f4(r.length.high)] if r.length else ["", "", ""]
+        rank = ["", "", "", ""]
+        if r.rank:
+            p = "" if r.rank.p_beats_next is None else f"{r.rank.p_beats_next:.3f}"
+            rank = [str(r.rank.rank), str(r.rank.low), str(r.rank.high), p]
+        body.append(
+            [
+                r.name,
+                r.peft,
+                r.backbone,
+                r.suite_name,
+                r.variant,
+                r.eval_split,
+                r.labels,
+                r.profile,
+                r.overrides,
+                r.config,
+                str(len(r.seeds)),
+                f4(r.estimate.mean),
+                f4(r.estimate.low),
+                f4(r.estimate.high),
+                *length,
+                str(r.episodes),
+                *rank,
+                " ".join(r.run_ids),
+            ]
+        )
+    return grid.Grid(CSV_COLUMNS, body)
+
+
+def board(rows: list[Row]) -> grid.Grid:
+    """The matrix: a line per (method, backbone, labels), a column per suite, the best per column marked."""
+    suites, keys, cells, best = matrix(rows)
+    body = []
+    for k in keys:
+        line: list[Any] = list(k)
+        for s in suites:
+            r = cells.get(k + (s,))
+            if r is None:
+                line.append(None)
+                continue
+            text = f"{_cell(r.estimate)} (n={len(r.seeds)})"
+            if r.length is not None:  # CALVIN's average length: alone where it is the suite's score
+                length = f"len {r.length.mean:.2f} [{r.length.low:.2f}, {r.length.high:.2f}]"
+                text = f"{length} (n={len(r.seeds)})" if r.by_length else f"{text}; {length}"
+            if r.rank is not None:
+                span = f"{r.rank.low}" if r.rank.low == r.rank.high else f"{r.rank.low}-{r.rank.high}"
+                beats = "" if r.rank.p_beats_next is None else f", beats next {r.rank.p_beats_next:.2f}"
+                text = f"{text} #{r.rank.rank} [{span}]{beats}"
+            line.append(grid.Mark(text, rank=1 if best.get(s) == k else 0))
+        body.append(line)
+    return grid.Grid(["method", "backbone", "labels", *suites], body, id="leaderboard")
+
+
+NOTE = (
+    "Success rate % (mean over tasks and seeds) with its 95% interval (stratified bootstrap over seeds; a "
+    "single seed resamples its episodes), as the report computes it; n = seeds; #rank within the suite "
+    "with its 95% interval and the probability of beating the next row (hierarchical bootstrap over seeds "
+    "and episodes); best per suite in bold."
+)
+
+
 def render(rows: list[Row], fmt: str) -> str:
     if fmt not in FORMATS:
         raise UsageError(f"unknown format {fmt!r}; valid formats: {', '.join(FORMATS)}")
     if fmt == "csv":
-        buf = io.StringIO()
-        w = csv.writer(buf)
-        # tidy: one column per setting, the registered names as they are
-        w.writerow(CSV_COLUMNS)
-        for r in rows:
-            w.writerow(
-                [
-                    r.name,
-                    r.peft,
-                    r.backbone,
-                    r.suite_name,
-                    r.variant,
-                    r.eval_split,
-                    r.labels,
-                    r.profile,
-                    r.overrides,
-                    r.config,
-                    len(r.seeds),
-                    f"{r.estimate.mean:.4f}",
-                    f"{r.estimate.low:.4f}",
-                    f"{r.estimate.high:.4f}",
-                    *(
-                        [f"{r.length.mean:.4f}", f"{r.length.low:.4f}", f"{r.length.high:.4f}"]
-                        if r.length
-                        else ["", "", ""]
-                    ),
-                    r.episodes,
-                    *(
-                        [
-                            r.rank.rank,
-                            r.rank.low,
-                            r.rank.high,
-                            "" if r.rank.p_beats_next is None else f"{r.rank.p_beats_next:.3f}",
-                        ]
-                        if r.rank
-                        else ["", "", "", ""]
-                    ),
-                    " ".join(r.run_ids),
-                ]
-            )
-        return buf.getvalue()
-    suites, keys, cells, best = matrix(rows)
-    header = ["method", "backbone", "labels", *suites]
-    body = []
-    for k in keys:
-        line = list(k)
-        for s in suites:
-            r = cells.get(k + (s,))
-            if r is None:
-                line.append("-")
-            else:
-                text = f"{_cell(r.estimate)} (n={len(r.seeds)})"
-                if r.length is not None:  # CALVIN's average length: alone where it is the suite's score
-                    length = f"len {r.length.mean:.2f} [{r.length.low:.2f}, {r.length.high:.2f}]"
-                    text = f"{length} (n={len(r.seeds)})" if r.by_length else f"{text}; {length}"
-                if r.rank is not None:
-                    span = f"{r.rank.low}" if r.rank.low == r.rank.high else f"{r.rank.low}-{r.rank.high}"
-                    beats = "" if r.rank.p_beats_next is None else f", beats next {r.rank.p_beats_next:.2f}"
-                    text = f"{text} #{r.rank.rank} [{span}]{beats}"
-                line.append((text, best.get(s) == k))
-        body.append(line)
-    return _FORMATTERS[fmt](header, body)
+        return grid.csv_text(_tidy(rows))
+    g = board(rows)
+    if fmt == "table":
+        return grid.terminal(
+            g,
+            "success rate % [95% CI] (n = seeds), #rank [95% interval], P(beats the next row); best per suite in bold",
+        )
+    if fmt == "md":
+        return "\n".join(grid.markdown(g)) + f"\n\n{NOTE}\n"
+    if fmt == "latex":
+        return grid.latex(g, left=3)
+    import html
 
-
-def _plain(value: Any, mark: tuple[str, str]) -> str:
-    if isinstance(value, tuple):
-        text, is_best = value
-        return f"{mark[0]}{text}{mark[1]}" if is_best else text
-    return str(value)
-
-
-def _table(header, body) -> str:
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(
-        title="success rate % [95% CI] (n = seeds), #rank [95% interval], P(beats the next row); best per suite in bold",
-        show_lines=False,
-    )
-    for h in header:
-        table.add_column(h)
-    for line in body:
-        table.add_row(*(_plain(v, ("[bold green]", "[/bold green]")) for v in line))
-    console = Console(record=True, width=200, force_terminal=False)
-    with console.capture() as cap:
-        console.print(table)
-    return cap.get()
-
-
-def _md(header, body) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(_plain(v, ("**", "**")) for v in line) + " |" for line in body]
-    return "\n".join(out) + (
-        "\n\nSuccess rate % with a 95% bootstrap interval; n = seeds; #rank within the suite with its 95% "
-        "interval and the probability of beating the next row (hierarchical bootstrap over seeds and "
-        "episodes); best per suite in bold.\n"
-    )
-
-
-def _html(header, body) -> str:
-    def cell(v):
-        if isinstance(v, tuple):
-            return f"<td><b>{html.escape(v[0])}</b></td>" if v[1] else f"<td>{html.escape(v[0])}</td>"
-        return f"<td>{html.escape(str(v))}</td>"
-
-    rows = "".join("<tr>" + "".join(cell(v) for v in line) + "</tr>" for line in body)
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     return (
         "<!doctype html><html><head><meta charset='utf-8'><title>leaderboard</title>"
-        "<style>table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 8px}</style></head>"
-        f"<body><table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
-        "<p>Success rate % with a 95% bootstrap interval; n = seeds; best per suite in bold.</p></body></html>\n"
+        f"<style>{grid.HTML_STYLE}</style></head><body>{grid.html_table(g)}<p>{html.escape(NOTE)}</p></body></html>\n"
     )
-
-
-def _latex(header, body) -> str:
-    esc = latex_escape
-    lines = [
-        r"\begin{tabular}{" + "l" * 3 + "c" * (len(header) - 3) + "}",
-        r"\toprule",
-        " & ".join(esc(h) for h in header) + r" \\",
-        r"\midrule",
-    ]
-    for line in body:
-        cells = []
-        for v in line:
-            if isinstance(v, tuple):
-                cells.append(r"\textbf{" + esc(v[0]) + "}" if v[1] else esc(v[0]))
-            else:
-                cells.append(esc(v))
-        lines.append(" & ".join(cells) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}"]
-    return "\n".join(lines) + "\n"
-
-
-_FORMATTERS = {"table": _table, "md": _md, "html": _html, "latex": _latex}

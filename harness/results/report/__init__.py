@@ -58,7 +58,7 @@ def write_report(
     references, _ = gather(reference_specs(cells), profile, extra, Tracker(home))
     out.mkdir(parents=True, exist_ok=True)
     table = build_table(runs)
-    header, body = table_lines(table, runs, preset.columns)
+    main = table_lines(table, runs, preset.columns)
     stats = statistics_rows(table, runs, baseline, references)
     ranks = rankings(table)
     tasks = per_task(runs, table.rows)
@@ -75,18 +75,16 @@ def write_report(
         [preset.summary(runs) if preset.summary else None, chain_summary(runs), sequential_summary(runs)]
     )
     files[0].write_text(
-        render_markdown(title, caption, header, body, stats, gaps, plots, app_md, missing, tasks, summaries, ranks)
+        render_markdown(title, caption, main, stats, gaps, plots, app_md, missing, tasks, summaries, ranks)
     )
-    files[1].write_text(
-        render_html(title, caption, header, body, stats, gaps, plots, app_html, missing, tasks, summaries)
-    )
+    files[1].write_text(render_html(title, caption, main, stats, gaps, plots, app_html, missing, tasks, summaries))
     for summary in summaries:
         files.append(out / f"{summary['name']}.csv")
         with open(files[-1], "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(summary["header"])
             w.writerows(summary["rows"])
-    files[2].write_text(render_latex(preset.caption, header, body))
+    files[2].write_text(render_latex(preset.caption, main))
     with open(files[3], "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(

@@ -1,83 +1,23 @@
-"""Collecting a preset's finished cells from the store with their per-episode records."""
+"""A preset's finished cells from the store, through the one results model (:mod:`harness.results.model`)."""
 
 from __future__ import annotations
 
-import csv
-import tempfile
-from collections import defaultdict
-from dataclasses import dataclass, replace
-from functools import cached_property
-from typing import Any
+from dataclasses import replace
 
 from harness.experiments.presets import CellSpec
-from harness.results.runs import latest_per_cell
+from harness.results.model import Result, collect
+
+CellRun = Result  # a report's run: a Result that knows its preset cell (``spec``)
 
 
-@dataclass
-class CellRun:
-    """A finished run of one cell and its episodes."""
-
-    spec: CellSpec
-    run_id: str
-    config_hash: str
-    metrics: dict[str, float]
-    params: dict[str, str]
-    tags: dict[str, str]
-    episodes: list[dict[str, Any]]
-
-    @cached_property
-    def _counts(self) -> dict[str, tuple[int, int]]:
-        by: dict[str, list[float]] = defaultdict(list)
-        for e in self.episodes:
-            by[f"{self.spec.suite}/{e['task']}"].append(e["success"])
-        return {t: (int(sum(v)), len(v)) for t, v in by.items()}
-
-    def counts(self) -> dict[str, tuple[int, int]]:
-        """suite/task -> (successes, episodes) of this run (computed once)."""
-        return self._counts
-
-    def rates(self) -> dict[str, float]:
-        """suite/task -> success rate of this run."""
-        return {t: k / n for t, (k, n) in self._counts.items()}
-
-
-def gather(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker) -> tuple[list[CellRun], list[CellSpec]]:
+def gather(cells: list[CellSpec], profile: str, extra: dict[str, str], tracker) -> tuple[list[Result], list[CellSpec]]:
     """The latest FINISHED run of every cell of the preset; and the cells that have none yet."""
-    import os
-
-    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     wanted: dict[str, CellSpec] = {}
     for spec in cells:
         wanted.setdefault(spec.resolve(profile, extra).config_hash(), spec)
-    latest = {k: run for k, run in latest_per_cell(tracker.finished_runs()).items() if k in wanted}
-    out = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for key, run in latest.items():
-            path = tracker.artifact(run, "episodes.csv", tmp)
-            with open(path) as f:
-                episodes = [
-                    {
-                        "task": r["task"],
-                        "init_index": int(r["init_index"]),
-                        "seed": int(r["seed"]),
-                        "success": float(r["success"] in ("True", "true", "1")),
-                        "completed": int(r.get("completed") or 0),
-                    }
-                    for r in csv.DictReader(f)
-                ]
-            out.append(
-                CellRun(
-                    wanted[key],
-                    run.info.run_id,
-                    key,
-                    dict(run.data.metrics),
-                    dict(run.data.params),
-                    dict(run.data.tags),
-                    episodes,
-                )
-            )
-    missing = [s for k, s in wanted.items() if k not in latest]
-    return out, missing
+    out = collect(tracker, wanted=wanted)
+    have = {r.config_hash for r in out}
+    return out, [s for k, s in wanted.items() if k not in have]
 
 
 FULL_SUFFIX = " (all labels)"

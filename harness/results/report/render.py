@@ -6,9 +6,9 @@ import base64
 import html
 
 from harness.evaluation.stats import Estimate
+from harness.results import grid
 from harness.results.report.collect import CellRun
 from harness.results.report.tables import EXTRA_METRICS, GROUP_TITLES, Table, collapsed_rows, row_metric
-from harness.results.text import latex_escape
 
 
 # -- rendering ----------------------------------------------------------------------------------
@@ -16,14 +16,14 @@ def _fmt(e: Estimate) -> tuple[str, str]:
     return f"{100 * e.mean:.1f}", f"[{100 * e.low:.1f}, {100 * e.high:.1f}]"
 
 
-def table_lines(table: Table, runs: list[CellRun], kind: str) -> tuple[list[str], list[tuple[str, list]]]:
-    """Header and (group, [row label, *(text, ci, rank) | str]) lines shared by every format."""
+def table_lines(table: Table, runs: list[CellRun], kind: str) -> grid.Grid:
+    """The main table as a grid every format writes: a line per row (its group's title above it), a
+    column per preset column, then the diagnostic columns this kind of table carries."""
     # a column no row has a value for (no method of this table filters its pseudo-actions) is left out
     extra = [
         e for e in EXTRA_METRICS.get(kind, []) if any(row_metric(runs, row, e[1]) is not None for _, row in table.rows)
     ]
-    header = ["Method", "Labels", *table.columns, *(h for h, _, _ in extra)]
-    body = []
+    g = grid.Grid(["Method", "Labels", *table.columns, *(h for h, _, _ in extra)], groups=[], id="main-table")
     marked = collapsed_rows(runs)
     for group, row in table.rows:
         specs = [r.spec for r in runs if r.spec.row == row]
@@ -41,12 +41,13 @@ def table_lines(table: Table, runs: list[CellRun], kind: str) -> tuple[list[str]
         line: list = [label, ", ".join(regimes) if kind not in ("label_ratio", "shots") else "-"]
         for col in table.columns:
             c = table.cells.get((row, col))
-            line.append(("-", "", 0) if c is None else (*_fmt(c.mean), table.rank.get((row, col), 0)))
+            line.append(None if c is None else grid.Mark(*_fmt(c.mean), table.rank.get((row, col), 0)))
         for _, metric, f in extra:
             v = row_metric(runs, row, metric)
-            line.append("-" if v is None else f(v))
-        body.append((group, line))
-    return header, body
+            line.append(None if v is None else f(v))
+        g.rows.append(line)
+        g.groups.append(GROUP_TITLES.get(group, group))
+    return g
 
 
 def _diff_text(s: dict) -> str:
@@ -64,79 +65,120 @@ def rank_text(r) -> str:
     return f"{r.rank} [{r.low}-{r.high}]" if r.low != r.high else f"{r.rank} [{r.low}]"
 
 
-def _rankings_markdown(ranks: dict) -> list[str]:
-    if not ranks:
-        return []
-    out = [
-        "",
-        "## Rankings",
-        "",
-        "Rank by mean success (1 best) with its 95% interval, and the probability that a row beats the row "
-        "below it, from the hierarchical bootstrap over seeds and episodes (2000 draws; ties share a rank).",
+def statistics_grid(stats: list[dict]) -> grid.Grid:
+    return grid.Grid(
+        [
+            "Row",
+            "seeds",
+            "tasks",
+            "mean [95% CI]",
+            "IQM [95% CI]",
+            "paired difference vs baseline",
+            "gap to full labels closed",
+        ],
+        [
+            [
+                s["row"],
+                s["seeds"],
+                s["tasks"],
+                " ".join(_fmt(s["mean"])),
+                " ".join(_fmt(s["iqm"])),
+                _diff_text(s),
+                _gap_text(s),
+            ]
+            for s in stats
+        ],
+        id="stats",
+    )
+
+
+def ranking_grids(ranks: dict) -> list[tuple[str, grid.Grid]]:
+    """Per column: its rows by rank with the interval and P(beats the next row)."""
+    return [
+        (
+            col,
+            grid.Grid(
+                ["Row", "mean %", "rank [95% interval]", "P(beats the next row)"],
+                [
+                    [row, f"{100 * mean:.1f}", rank_text(r), "-" if r.p_beats_next is None else f"{r.p_beats_next:.2f}"]
+                    for row, mean, r in rows
+                ],
+            ),
+        )
+        for col, rows in ranks.items()
     ]
-    for col, rows in ranks.items():
-        out += [
-            "",
-            f"**{col}**",
-            "",
-            "| Row | mean % | rank [95% interval] | P(beats the next row) |",
-            "|---|---|---|---|",
-        ]
-        for row, mean, r in rows:
-            p = "-" if r.p_beats_next is None else f"{r.p_beats_next:.2f}"
-            out.append(f"| {row} | {100 * mean:.1f} | {rank_text(r)} | {p} |")
-    return out
+
+
+RANKINGS_NOTE = (
+    "Rank by mean success (1 best) with its 95% interval, and the probability that a row beats the row "
+    "below it, from the hierarchical bootstrap over seeds and episodes (2000 draws; ties share a rank)."
+)
 
 
 def _task_text(v) -> str:
     return "-" if v is None else f"{v[0]}/{v[1]} = {100 * v[0] / v[1]:.0f} [{100 * v[2]:.0f}, {100 * v[3]:.0f}]"
 
 
+def per_task_grid(per_task_data) -> grid.Grid:
+    tasks, cells = per_task_data
+    return grid.Grid(
+        ["Row", *tasks],
+        [[row, *(_task_text(cells.get((row, t))) for t in tasks)] for row in dict.fromkeys(r for r, _ in cells)],
+        id="per-task",
+    )
+
+
+def gap_grid(gaps: dict) -> grid.Grid:
+    cols = sorted({c for _, c in gaps}, key=lambda c: float(c.rstrip("%")))
+    return grid.Grid(
+        ["Row", *cols],
+        [
+            [row, *(f"{gaps[(row, c)]:.2f}" if (row, c) in gaps else None for c in cols)]
+            for row in dict.fromkeys(r for r, _ in gaps)
+        ],
+        id="gaps",
+    )
+
+
 def summary_list(summary) -> list[dict]:
     return [] if not summary else [summary] if isinstance(summary, dict) else [x for x in summary if x]
+
+
+def summary_grid(summary: dict) -> grid.Grid:
+    return grid.Grid(
+        summary["header"], [[v or "-" for v in row] for row in summary["rows"]], id=f"summary-{summary['name']}"
+    )
 
 
 def _summary_markdown(summary) -> list[str]:
     out = []
     for one in summary_list(summary):
-        out += _one_summary_markdown(one)
+        out += [f"## {one['title']}", "", *grid.markdown(summary_grid(one)), "", one["note"], ""]
+        out += [f"- {k}: {v}" for k, v in one.get("notes", {}).items()]
+        out += [""]
     return out
 
 
 def _summary_html(summary) -> str:
-    return "".join(_one_summary_html(one) for one in summary_list(summary))
-
-
-def _one_summary_markdown(summary: dict) -> list[str]:
-    out = [
-        f"## {summary['title']}",
-        "",
-        "| " + " | ".join(summary["header"]) + " |",
-        "|" + "---|" * len(summary["header"]),
-    ]
-    out += ["| " + " | ".join(v or "-" for v in row) + " |" for row in summary["rows"]]
-    out += ["", summary["note"], ""]
-    out += [f"- {k}: {v}" for k, v in summary.get("notes", {}).items()]
-    return out + [""]
-
-
-def _one_summary_html(summary: dict) -> str:
     esc = html.escape
-    rows = "".join("<tr>" + "".join(f"<td>{esc(v or '-')}</td>" for v in row) + "</tr>" for row in summary["rows"])
-    notes = "".join(f"<li>{esc(k)}: {esc(v)}</li>" for k, v in summary.get("notes", {}).items())
-    return (
-        f"<h2>{esc(summary['title'])}</h2><table id='summary-{esc(summary['name'])}'><tr>"
-        + "".join(f"<th>{esc(h)}</th>" for h in summary["header"])
-        + f"</tr>{rows}</table><p>{esc(summary['note'])}</p>"
-        + (f"<ul>{notes}</ul>" if notes else "")
-    )
+    out = ""
+    for one in summary_list(summary):
+        notes = "".join(f"<li>{esc(k)}: {esc(v)}</li>" for k, v in one.get("notes", {}).items())
+        out += f"<h2>{esc(one['title'])}</h2>{grid.html_table(summary_grid(one))}<p>{esc(one['note'])}</p>"
+        out += f"<ul>{notes}</ul>" if notes else ""
+    return out
+
+
+MAIN_NOTE = (
+    "Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per "
+    "task; a single-seed row resamples its episodes per task); "
+)
 
 
 def render_markdown(
     title,
     caption,
-    header,
-    body,
+    main: grid.Grid,
     stats,
     gaps,
     plots,
@@ -146,68 +188,18 @@ def render_markdown(
     summary: dict | list | None = None,
     ranks: dict | None = None,
 ) -> str:
-    def cell(v):
-        if isinstance(v, tuple):
-            text, ci, rank = v
-            text = f"**{text}**" if rank == 1 else f"<u>{text}</u>" if rank == 2 else text
-            return f"{text} {ci}".strip()
-        return str(v)
-
-    out = [
-        f"# {title}",
-        "",
-        caption,
-        "",
-        *_summary_markdown(summary),
-        "| " + " | ".join(header) + " |",
-        "|" + "---|" * len(header),
-    ]
-    group = None
-    for g, line in body:
-        if g != group:
-            out.append(f"| *{GROUP_TITLES.get(g, g)}* |" + " |" * (len(header) - 1))
-            group = g
-        out.append("| " + " | ".join(cell(v) for v in line) + " |")
-    out += [
-        "",
-        "Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; "
-        "a single-seed row resamples its episodes per task); "
-        "**best** and <u>second best</u> per column.",
-        "",
-    ]
-    out += [
-        "## Statistics",
-        "",
-        "| Row | seeds | tasks | mean [95% CI] | IQM [95% CI] | paired difference vs baseline "
-        "| gap to full labels closed |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for s in stats:
-        out.append(
-            f"| {s['row']} | {s['seeds']} | {s['tasks']} | {' '.join(_fmt(s['mean']))} | {' '.join(_fmt(s['iqm']))} "
-            f"| {_diff_text(s)} | {_gap_text(s)} |"
-        )
-    out += _rankings_markdown(ranks or {})
-    tasks, cells = per_task_data
-    out += [
-        "",
-        "## Per task",
-        "",
-        "Successes / episodes over seeds and columns, rate % and Wilson 95% interval.",
-        "",
-        "| Row | " + " | ".join(tasks) + " |",
-        "|---|" + "---|" * len(tasks),
-    ]
-    for row in dict.fromkeys(r for r, _ in cells):
-        out.append(f"| {row} | " + " | ".join(_task_text(cells.get((row, t))) for t in tasks) + " |")
+    out = [f"# {title}", "", caption, "", *_summary_markdown(summary), *grid.markdown(main)]
+    out += ["", MAIN_NOTE + "**best** and <u>second best</u> per column.", ""]
+    out += ["## Statistics", "", *grid.markdown(statistics_grid(stats))]
+    if ranks:
+        out += ["", "## Rankings", "", RANKINGS_NOTE]
+        for col, g in ranking_grids(ranks):
+            out += ["", f"**{col}**", "", *grid.markdown(g)]
+    out += ["", "## Per task", "", "Successes / episodes over seeds and columns, rate % and Wilson 95% interval.", ""]
+    out += grid.markdown(per_task_grid(per_task_data))
     if gaps:
         out += ["", "Share of the gap between supervised at that ratio and supervised with every label, closed:", ""]
-        cols = sorted({c for _, c in gaps}, key=lambda c: float(c.rstrip("%")))
-        out += ["| Row | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-        for row in dict.fromkeys(r for r, _ in gaps):
-            out.append(
-                f"| {row} | " + " | ".join(f"{gaps[(row, c)]:.2f}" if (row, c) in gaps else "-" for c in cols) + " |"
-            )
+        out += grid.markdown(gap_grid(gaps))
     out += ["", "## Plots", ""] + [f"![{name}]({path.name})" for name, path in plots]
     out += ["", "## Appendix: runs and protocol", "", *appendix]
     if missing:
@@ -219,8 +211,7 @@ def render_markdown(
 def render_html(
     title,
     caption,
-    header,
-    body,
+    main: grid.Grid,
     stats,
     gaps,
     plots,
@@ -230,58 +221,11 @@ def render_html(
     summary: dict | list | None = None,
 ) -> str:
     esc = html.escape
-
-    def cell(v):
-        if isinstance(v, tuple):
-            text, ci, rank = v
-            style = " class='best'" if rank == 1 else " class='second'" if rank == 2 else ""
-            return f"<td{style}>{esc(text)} <span class='ci'>{esc(ci)}</span></td>"
-        return f"<td>{esc(str(v))}</td>"
-
-    rows, group = [], None
-    for g, line in body:
-        if g != group:
-            rows.append(f"<tr class='group'><td colspan='{len(header)}'>{esc(GROUP_TITLES.get(g, g))}</td></tr>")
-            group = g
-        rows.append("<tr>" + "".join(cell(v) for v in line) + "</tr>")
-    stat_rows = "".join(
-        f"<tr><td>{esc(s['row'])}</td><td>{s['seeds']}</td><td>{s['tasks']}</td><td>{' '.join(map(esc, _fmt(s['mean'])))}</td>"
-        f"<td>{' '.join(map(esc, _fmt(s['iqm'])))}</td><td>{esc(_diff_text(s))}</td><td>{esc(_gap_text(s))}</td></tr>"
-        for s in stats
-    )
-    tasks, tcells = per_task_data
     task_html = (
         "<h2>Per task</h2><p>Successes / episodes over seeds and columns, rate % and Wilson 95% interval.</p>"
-        "<table id='per-task'><tr><th>Row</th>"
-        + "".join(f"<th>{esc(t)}</th>" for t in tasks)
-        + "</tr>"
-        + "".join(
-            "<tr><td>"
-            + esc(row)
-            + "</td>"
-            + "".join(f"<td>{esc(_task_text(tcells.get((row, t))))}</td>" for t in tasks)
-            + "</tr>"
-            for row in dict.fromkeys(r for r, _ in tcells)
-        )
-        + "</table>"
+        + grid.html_table(per_task_grid(per_task_data))
     )
-    gap_html = ""
-    if gaps:
-        cols = sorted({c for _, c in gaps}, key=lambda c: float(c.rstrip("%")))
-        gap_html = (
-            "<h2>Gap to full labels closed</h2><table><tr><th>Row</th>"
-            + "".join(f"<th>{esc(c)}</th>" for c in cols)
-            + "</tr>"
-            + "".join(
-                "<tr><td>"
-                + esc(row)
-                + "</td>"
-                + "".join(f"<td>{gaps[(row, c)]:.2f}</td>" if (row, c) in gaps else "<td>-</td>" for c in cols)
-                + "</tr>"
-                for row in dict.fromkeys(r for r, _ in gaps)
-            )
-            + "</table>"
-        )
+    gap_html = f"<h2>Gap to full labels closed</h2>{grid.html_table(gap_grid(gaps))}" if gaps else ""
     imgs = "".join(
         f"<figure><img id='plot-{name}' alt='{name}' src='data:image/png;base64,"
         f"{base64.b64encode(path.read_bytes()).decode()}'></figure>"
@@ -294,53 +238,18 @@ def render_html(
         + "".join(f"<li>{esc(s.label())}</li>" for s in missing)
         + "</ul>"
     )
-    return f"""<!doctype html><html><head><meta charset="utf-8"><title>{esc(title)}</title><style>
-body{{font-family:sans-serif;margin:24px;color:#111}} table{{border-collapse:collapse;margin:12px 0}}
-td,th{{border:1px solid #bbb;padding:4px 8px;font-size:13px}} th{{background:#dde8f5}}
-tr.group td{{background:#f1f1f1;font-style:italic}} .best{{font-weight:bold}} .second{{text-decoration:underline}}
-.ci{{color:#666;font-size:11px}} img{{max-width:100%;border:1px solid #ddd}} figure{{margin:8px 0}}
-</style></head><body><h1>{esc(title)}</h1><p>{esc(caption)}</p>{_summary_html(summary)}
-<table id="main-table"><thead><tr>{"".join(f"<th>{esc(h)}</th>" for h in header)}</tr></thead><tbody>{"".join(rows)}</tbody></table>
-<p>Success rate % (mean over tasks and seeds) with its 95% stratified bootstrap interval (seeds resampled per task; a single-seed row resamples its episodes per task); best in bold, second underlined.</p>
-<h2>Statistics</h2><table id="stats"><tr><th>Row</th><th>seeds</th><th>tasks</th><th>mean [95% CI]</th><th>IQM [95% CI]</th>
-<th>paired difference vs baseline</th><th>gap to full labels closed</th></tr>{stat_rows}</table>{gap_html}
-{task_html}
-<h2>Plots</h2>{imgs}<h2>Appendix: runs and protocol</h2>{appendix_html}{miss}</body></html>
-"""
+    return (
+        f'<!doctype html><html><head><meta charset="utf-8"><title>{esc(title)}</title><style>{grid.HTML_STYLE}'
+        f"</style></head><body><h1>{esc(title)}</h1><p>{esc(caption)}</p>{_summary_html(summary)}\n"
+        f"{grid.html_table(main)}\n<p>{esc(MAIN_NOTE)}best in bold, second underlined.</p>\n"
+        f"<h2>Statistics</h2>{grid.html_table(statistics_grid(stats))}{gap_html}\n{task_html}\n"
+        f"<h2>Plots</h2>{imgs}<h2>Appendix: runs and protocol</h2>{appendix_html}{miss}</body></html>\n"
+    )
 
 
-def render_latex(caption, header, body) -> str:
-    esc = latex_escape
-    lines = [
-        r"\begin{table}[t]",
-        r"\centering",
-        r"\caption{" + esc(caption) + "}",
-        r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}",
-        r"\toprule",
-        " & ".join(r"\textbf{" + esc(h) + "}" for h in header) + r" \\",
-        r"\midrule",
-    ]
-    group = None
-    for g, line in body:
-        if g != group:
-            if group is not None:
-                lines.append(r"\midrule")
-            lines.append(
-                r"\multicolumn{" + str(len(header)) + r"}{l}{\textit{" + esc(GROUP_TITLES.get(g, g)) + r"}} \\"
-            )
-            group = g
-        cells = []
-        for v in line:
-            if isinstance(v, tuple):
-                text, _, rank = v
-                cells.append(
-                    r"\textbf{" + text + "}" if rank == 1 else r"\underline{" + text + "}" if rank == 2 else esc(text)
-                )
-            else:
-                cells.append(esc(v))
-        lines.append(" & ".join(cells) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
-    return "\n".join(lines) + "\n"
+def render_latex(caption: str, main: grid.Grid) -> str:
+    """The main table as the paper prints it: means, best in bold, second underlined."""
+    return grid.latex(main, caption, notes=False)
 
 
 def appendix(runs: list[CellRun]) -> tuple[list[str], str]:

@@ -10,17 +10,9 @@ from typing import Any
 import numpy as np
 
 from harness.api.errors import UsageError
-from harness.evaluation.stats import (
-    Estimate,
-    Rank,
-    bootstrap_success,
-    gap_closed,
-    iqm,
-    paired_difference,
-    rank_intervals,
-    stratified_bootstrap,
-)
+from harness.evaluation.stats import Rank, gap_closed, paired_difference, rank_intervals
 from harness.experiments.presets import SEMI, SUP, ZERO
+from harness.results.model import CellEstimate, estimate
 from harness.results.report.collect import FULL_SUFFIX, CellRun
 
 GROUP_TITLES = {
@@ -30,15 +22,7 @@ GROUP_TITLES = {
 }
 
 
-@dataclass
-class Cell:
-    """One table entry: the runs (seeds) of one row and column, and their statistics."""
-
-    runs: list[CellRun]
-    mean: Estimate
-    iqm: Estimate
-    scores: np.ndarray  # seeds x tasks
-    tasks: list[str]
+Cell = CellEstimate  # one table entry: the runs (seeds) of one row and column, and their statistics
 
 
 @dataclass
@@ -106,26 +90,6 @@ def chain_summary(runs: list[CellRun]) -> dict | None:
     }
 
 
-def _matrix(runs: list[CellRun], prefix=lambda r: "") -> tuple[np.ndarray, list[str]]:
-    """seeds x tasks success rates over the tasks every seed has."""
-    by_seed: dict[int, dict[str, float]] = defaultdict(dict)
-    for r in runs:
-        by_seed[r.spec.seed].update({prefix(r) + t: v for t, v in r.rates().items()})
-    tasks = sorted(set.intersection(*(set(v) for v in by_seed.values())))
-    return np.array([[by_seed[s][t] for t in tasks] for s in sorted(by_seed)]), tasks
-
-
-def _cell(runs: list[CellRun], prefix=lambda r: "") -> Cell:
-    scores, tasks = _matrix(runs, prefix)
-    if scores.shape[0] > 1:
-        return Cell(runs, stratified_bootstrap(scores), stratified_bootstrap(scores, statistic=iqm), scores, tasks)
-    # One seed: resampling seeds has nothing to vary (a zero-width interval); resample its episodes
-    # within each task instead (the hierarchical bootstrap with one seed).
-    one = [{prefix(r) + t: c for r in runs for t, c in r.counts().items()}]
-    one = [{t: one[0][t] for t in tasks}]
-    return Cell(runs, bootstrap_success(one), bootstrap_success(one, statistic=iqm), scores, tasks)
-
-
 AVG = "Avg."
 
 
@@ -146,9 +110,9 @@ def build_table(runs: list[CellRun]) -> Table:
         for col in order_cols:
             sel = [r for r in mine if r.spec.column == col]
             if sel:
-                table.cells[(row, col)] = _cell(sel)
+                table.cells[(row, col)] = estimate(sel)
         if len(order_cols) > 1:
-            table.cells[(row, AVG)] = _cell(mine, prefix=lambda r: f"{r.spec.column}|")
+            table.cells[(row, AVG)] = estimate(mine, prefix=lambda r: f"{r.spec.column}|")
     for col in columns:  # ties share a rank: every row at the best value is best
         values = {row: round(c.mean.mean, 6) for (row, cc), c in table.cells.items() if cc == col}
         levels = sorted(set(values.values()), reverse=True)[:2]
@@ -205,7 +169,7 @@ def statistics_rows(
         ):
             col = AVG if (row, AVG) in table.cells else table.columns[0]
             base_mean = table.cells[(base, col)].mean.mean
-            full_mean = _cell(full, prefix=lambda r, col=col: f"{r.spec.column}|" if col == AVG else "").mean.mean
+            full_mean = estimate(full, prefix=lambda r, col=col: f"{r.spec.column}|" if col == AVG else "").mean.mean
             gap = (gap_closed(cell.mean.mean, base_mean, full_mean), base + FULL_SUFFIX)
         out.append(
             {
