@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -113,28 +114,19 @@ def checkpoint_step(home: Path, pattern: str = "checkpoints/*/*/last.pt") -> int
     return max(steps, default=0)
 
 
-def interrupt_cell(home: Path, args: list[str], at_step: int, sig: int, after_s: float = 0.0) -> tuple[int, str]:
-    """Start ``harness <args>`` in a subprocess, send ``sig`` once a checkpoint at ``at_step`` or
-    later exists (and ``after_s`` more seconds passed); return its exit code and stderr."""
-    import time
-
-    proc = subprocess.Popen(
+def interrupt_cell(home: Path, args: list[str], at_step: int, sig: int) -> tuple[int, str]:
+    """Run ``harness <args>`` in a subprocess that receives ``sig`` (SIGINT or SIGTERM) right after its
+    training step ``at_step`` (harness.faults: the process signals itself at that step, so a fast or a
+    starved cell is interrupted at the same place); return its exit code and stderr."""
+    name = {signal.SIGINT: "INT", signal.SIGTERM: "TERM"}[sig]
+    env = dict(os.environ, HARNESS_INTERRUPT_AFTER_STEP=str(at_step), HARNESS_INTERRUPT_SIGNAL=name)
+    proc = subprocess.run(
         [sys.executable, "-m", "harness.cli", *args],
         cwd=REPO,
-        env=dict(os.environ),
+        env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        timeout=900,
     )
-    # Generous: on a loaded 2-core machine (a sweep beside the tests) 80 smoke steps took over 4 min,
-    # and a signal sent before the checkpoint would test nothing.
-    deadline = time.time() + 900
-    while checkpoint_step(home) < at_step and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    if checkpoint_step(home) < at_step and proc.poll() is None:
-        proc.kill()
-        pytest.fail(f"no checkpoint at step {at_step} within 900 s: the cell was too slow to interrupt")
-    time.sleep(after_s)
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
-    return proc.returncode, err
+    return proc.returncode, proc.stderr

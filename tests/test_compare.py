@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import time
 
 import pytest
 from conftest import REPO, SMOKE
@@ -63,21 +61,12 @@ def test_compare_decides_or_caps_and_logs_every_pair(two_runs):
 def test_an_interrupted_compare_resumes_from_the_logged_pairs(two_runs):
     home, a, b = two_runs
     args = ["compare", b, a, "--suite", "dmc-reacher", "--cap", "16"]  # the other order: its own comparison
-    env = dict(os.environ, HARNESS_HOME=str(home))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=env, stdout=subprocess.PIPE, text=True
+    # the comparison signals itself after its first round (harness.faults): no race with a fast one
+    env = dict(os.environ, HARNESS_HOME=str(home), HARNESS_INTERRUPT_AFTER_ROUND="1")
+    proc = subprocess.run(
+        [sys.executable, "-m", "harness.cli", *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=900
     )
-    deadline = time.time() + 900  # generous: a loaded 2-core machine took over 5 min to reach round 1
-    reached = False
-    for line in proc.stdout:
-        reached = line.startswith("round 1:")
-        if reached or time.time() > deadline:
-            break
-    if not reached:
-        proc.kill()
-        pytest.fail("the comparison printed no 'round 1:' line within 900 s: nothing to interrupt")
-    proc.send_signal(signal.SIGINT)
-    proc.wait(timeout=60)
+    assert proc.returncode == 130 and "round 1:" in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
     _, runs = _compare_runs(home)
     killed = [r for r in runs if r.info.status == "KILLED"]
     assert killed, "the comparison ended within its first round; nothing was left to resume"

@@ -69,7 +69,7 @@ def test_the_contract_layer_imports_nothing_else_of_the_harness():
 
 
 STAGES = ("tracking", "evaluation", "data", "training", "experiments", "serving", "results", "cli")  # lowest first
-SHARED = ("api", "config", "device", "kernels", "progress")  # importable from every stage
+SHARED = ("api", "config", "device", "faults", "kernels", "progress")  # importable from every stage
 
 
 def _part(module: str) -> str:

@@ -115,14 +115,15 @@ def test_sigint_then_resume_logs_every_step_once(home):
         "--set",
         "eval.episodes_per_task=1",
     ]
-    code, err = interrupt_cell(home, args, 40, signal.SIGINT, after_s=0.3)  # some steps past the checkpoint
+    code, err = interrupt_cell(home, args, 47, signal.SIGINT)  # some steps past the checkpoint at 40
     assert code == 130, err[-2000:]
     t = tracker()
     (run,) = t.client.search_runs([t.experiment_id])
     assert run.info.status == "KILLED"
     at_kill = checkpoint_step(home)
+    assert at_kill == 40
     logged = [m.step for m in t.client.get_metric_history(run.info.run_id, "train/loss")]
-    assert max(logged, default=0) <= at_kill  # nothing past the last checkpoint was flushed
+    assert max(logged, default=0) <= at_kill  # nothing past the last checkpoint was flushed (step 40 was)
 
     assert run_cli(*args, "--resume") == 0
     steps = [m.step for m in t.client.get_metric_history(run.info.run_id, "train/loss")]

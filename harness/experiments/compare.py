@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from harness import faults
 from harness.api.errors import UsageError
 from harness.api.paths import data_dir
 from harness.config import cell_tasks
@@ -126,6 +127,8 @@ def compare(
                 f"round {index}: {test.pairs} pairs, A {test.successes_a}/{test.pairs}, "
                 f"B {test.successes_b}/{test.pairs}: {test.decision}"
             )
+            if not test.done:
+                faults.interrupt_at("round", index)  # tests only (HARNESS_INTERRUPT_AFTER_ROUND)
         v = test.verdict()
         n_fixed = fixed_n(v.successes_a / v.pairs, v.successes_b / v.pairs, alpha, 0.8)
         result = Comparison(

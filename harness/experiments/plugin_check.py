@@ -255,7 +255,14 @@ def check_plugin(
         if rc is None:
             pass
         elif rc == 0:
-            checks.append(Check("kill and --resume", None, "the cell finished before it could be interrupted"))
+            # the interrupt fires after training step EVERY: a cell whose training never reaches it has nothing to resume
+            checks.append(
+                Check(
+                    "kill and --resume",
+                    None,
+                    f"the cell ended without reaching training step {EVERY}: {_last_line(err)}",
+                )
+            )
         else:
             rc, err = cells.run("--resume")
             resumed = cells.runs()

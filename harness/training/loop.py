@@ -3,8 +3,6 @@ both log, checkpoint and resume the same way."""
 
 from __future__ import annotations
 
-import os
-import signal
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -13,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from harness import faults
 from harness.api.method import Method
 from harness.config import TrainConfig
 from harness.data.protocol import BatchSampler
@@ -43,12 +42,6 @@ def train(
     (and never the hours it lay interrupted)."""
     window: dict[str, list[float]] = defaultdict(list)
     step = 0
-    # Fault injection for contract checks (`harness check-plugin`): SIGINT to this process right after
-    # the first checkpoint at or past this step, so "kill, then --resume" is tested without a race
-    # against a fast cell. Unset in every normal run.
-    interrupt_at = (
-        int(os.environ["HARNESS_INTERRUPT_AFTER_STEP"]) if os.environ.get("HARNESS_INTERRUPT_AFTER_STEP") else None
-    )
     before = 0.0  # training seconds of earlier attempts, up to their last checkpoint
     started = time.time()
     state = checkpoint.load(ckpt_dir, log)
@@ -105,6 +98,6 @@ def train(
                     ckpt_dir,
                 )
                 tracker.flush()  # what is logged never runs ahead of the last checkpoint
-                if interrupt_at is not None and interrupt_at <= step < t.steps:
-                    os.kill(os.getpid(), signal.SIGINT)  # the real signal path, at a known step
+            if step < t.steps:
+                faults.interrupt_at("step", step)  # tests and check-plugin only (HARNESS_INTERRUPT_AFTER_STEP)
     return before + time.time() - started

@@ -1,0 +1,23 @@
+"""Fault injection for the tests and `harness check-plugin`: a process sends itself SIGINT at a named
+point, so "interrupt, then --resume" is tested at a known place instead of racing a fast process with a
+signal sent from outside (which, on a loaded machine, lands before the first checkpoint or after the
+end). Unset in every normal run, where it costs one environment lookup."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+POINTS = ("step", "round")  # a training loop's step (metrics logged, checkpoint written), a comparison's round
+
+
+SIGNALS = {"INT": signal.SIGINT, "TERM": signal.SIGTERM}  # Ctrl-C; a kill from outside (a scheduler)
+
+
+def interrupt_at(point: str, count: int) -> None:
+    """A signal to this process, through the real signal path, when ``HARNESS_INTERRUPT_AFTER_<POINT>``
+    is ``count``: after step ``count`` of the first training loop that reaches it, or after round
+    ``count`` of a sequential comparison. ``HARNESS_INTERRUPT_SIGNAL`` picks it: INT (default) or TERM."""
+    want = os.environ.get(f"HARNESS_INTERRUPT_AFTER_{point.upper()}")
+    if want and int(want) == count:
+        os.kill(os.getpid(), SIGNALS[os.environ.get("HARNESS_INTERRUPT_SIGNAL", "INT")])
