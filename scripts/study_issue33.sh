@@ -23,3 +23,14 @@ $H sweep $MM --rows "$ROWS" --seeds 3 --set suite.shift=warm $W
 [ "${SIMPLER_WARM:-0}" = 1 ] && $H sweep $SP --rows "$SPROWS" --seeds 3 $W
 $H sweep $MM --rows "$KEY" --seeds 3 $W
 $H sweep --preset ablation-components --suites dmc-reacher --backbones openvla --seeds 3 --set suite.shift=warm $W
+# The manipulation warm recipe, chosen on validation states (seed 0, supervised): simpler-pick's warm
+# cells at 3000 steps gave full - low 12 < 15 on the evaluation states; 6000 steps against 3000, both
+# on the validation states. --resume picks up a run an earlier session left unfinished.
+if [ "${SIMPLER_RECIPE:-0}" = 1 ]; then
+  for steps in 6000 3000; do
+    for r in 1.0 0.1; do
+      $H run --suite simpler-pick --set suite.shift=warm --method supervised --backbone openvla --label-ratio $r \
+        --seed 0 --set train.steps=$steps --set eval.split=val --resume
+    done
+  done
+fi
