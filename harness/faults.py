@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 POINTS = ("step", "round")  # a training loop's step (metrics logged, checkpoint written), a comparison's round
 
@@ -21,3 +22,11 @@ def interrupt_at(point: str, count: int) -> None:
     want = os.environ.get(f"HARNESS_INTERRUPT_AFTER_{point.upper()}")
     if want and int(want) == count:
         os.kill(os.getpid(), SIGNALS[os.environ.get("HARNESS_INTERRUPT_SIGNAL", "INT")])
+
+
+def pause_at(point: str, count: int) -> None:
+    """Sleep ``HARNESS_PAUSE_SECONDS`` (default 30) when ``HARNESS_PAUSE_AFTER_<POINT>`` is ``count``:
+    a window in which a test kills this process (or its parent) from outside at a known place."""
+    want = os.environ.get(f"HARNESS_PAUSE_AFTER_{point.upper()}")
+    if want and int(want) == count:
+        time.sleep(float(os.environ.get("HARNESS_PAUSE_SECONDS", "30")))

@@ -52,8 +52,8 @@ def _finished_by_key(home):
     return out
 
 
-def _sweep_process(home, *extra):
-    env = dict(os.environ, HARNESS_HOME=str(home))
+def _sweep_process(home, *extra, env_extra=None):
+    env = dict(os.environ, HARNESS_HOME=str(home), **(env_extra or {}))
     return subprocess.Popen(
         [sys.executable, "-m", "harness.cli", *SWEEP, *extra],
         cwd=REPO,
@@ -124,11 +124,10 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     from harness.tracking.store import Tracker
 
     args = ["--methods", "supervised", "--seeds", "2", "--executor", "ray", "--workers", "2"]
-    # 1000 steps: the victim is picked once every running cell has a checkpoint; on a loaded machine one
-    # cell may be far ahead of the other by then, and with 400 steps it finished before the kill landed
-    # (no retry to see; seen once in four runs)
-    args += ["--set", "train.steps=1000", "--set", "train.checkpoint_every=40"]
-    proc = _sweep_process(home, *args)
+    # Each cell pauses 10 s after its checkpoint at step 40 (harness.faults), so the victim is killed
+    # mid-cell however fast or starved the cells run (a race against 1000 steps before it)
+    args += ["--set", "train.steps=200", "--set", "train.checkpoint_every=40"]
+    proc = _sweep_process(home, *args, env_extra={"HARNESS_PAUSE_AFTER_STEP": "40", "HARNESS_PAUSE_SECONDS": "10"})
     victim = None
     try:
         deadline = time.time() + 400

@@ -100,4 +100,5 @@ def train(
                 tracker.flush()  # what is logged never runs ahead of the last checkpoint
             if step < t.steps:
                 faults.interrupt_at("step", step)  # tests and check-plugin only (HARNESS_INTERRUPT_AFTER_STEP)
+                faults.pause_at("step", step)  # tests only (HARNESS_PAUSE_AFTER_STEP)
     return before + time.time() - started
