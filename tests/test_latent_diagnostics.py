@@ -213,6 +213,12 @@ def test_the_first_latent_models_keep_the_keys_of_their_carried_runs():
             carried[tags["config_hash"]] = tags["method"]
     opts = Options(("dmc-reacher",), ("openvla",), (), 3, ("LAM-Pseudo (v1)", "LARA-style Align (v1)", "LAM-Pseudo"))
     cells = expand("many-model", opts)
-    for c in cells:
-        found = carried.get(c.resolve("default").config_hash())
-        assert (found == c.method) if c.row.endswith("(v1)") else found is None, c.row
+    keys = {c: c.resolve("default").config_hash() for c in cells}
+    v1 = {key for c, key in keys.items() if c.row.endswith("(v1)")}
+    assert v1 and len(v1) < len(keys)
+    for c, key in keys.items():
+        if c.row.endswith("(v1)"):
+            assert carried.get(key) == c.method, c.row
+        else:
+            # The fixed model may have carried runs of its own (the study logs them), but never a v1 key.
+            assert key not in v1, c.row

@@ -516,8 +516,9 @@ def get_preset(name: str) -> Preset:
 
 def expand(name: str, opts: Options) -> list[CellSpec]:
     """The preset's cells, narrowed by ``opts``; a selection that leaves nothing is an error."""
-    from harness.api.registry import BACKBONES, METHODS, SUITES
+    from harness.api.registry import BACKBONES, METHODS, SUITES, load_plugins
 
+    load_plugins()  # idempotent: a script or test that expands a preset outside the CLI sees the same registry
     for kind, values, registry in (
         ("suite", opts.suites, SUITES),
         ("backbone", opts.backbones, BACKBONES),
