@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+if "PYTEST_XDIST_WORKER" in os.environ:  # torch jobs side by side: idle threads sleep instead of spinning
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ["MLFLOW_DISABLE_TELEMETRY"] = "true"
 os.environ.pop("MLFLOW_TRACKING_URI", None)
 
@@ -19,13 +21,28 @@ REPO = Path(__file__).resolve().parent.parent
 SMOKE = ["--profile", "smoke"]
 
 
+def _shared_dir(tmp_path_factory, name: str) -> Path:
+    """A directory every worker of one parallel run (pytest-xdist) shares: the base temp's parent
+    when there are workers, this process's own base temp otherwise."""
+    base = tmp_path_factory.getbasetemp()
+    return (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / name
+
+
 @pytest.fixture(scope="session")
 def smoke_demo_cache(tmp_path_factory) -> Path:
     """The smoke-profile demos of dmc-reacher (target and source tasks) and the smoke-pretrained
-    openvla checkpoint, made once per test session."""
-    home = tmp_path_factory.mktemp("demo-cache")
-    env = dict(os.environ, HARNESS_HOME=str(home))
-    subprocess.run([sys.executable, "-c", _GEN], env=env, check=True, cwd=REPO)
+    openvla checkpoint, made once per test run (the first worker to ask makes them; the others wait
+    on the lock and read them)."""
+    from filelock import FileLock
+
+    home = _shared_dir(tmp_path_factory, "demo-cache")
+    with FileLock(str(home) + ".lock"):
+        if not (home / "done").exists():
+            shutil.rmtree(home, ignore_errors=True)  # a half-made cache of a killed run
+            home.mkdir(parents=True)
+            env = dict(os.environ, HARNESS_HOME=str(home))
+            subprocess.run([sys.executable, "-c", _GEN], env=env, check=True, cwd=REPO)
+            (home / "done").touch()
     return home
 
 

@@ -70,6 +70,7 @@ def test_bench_concurrency_runs_jobs_side_by_side():
     assert len(rates) == 2 and all(r > 0 for r in rates)
 
 
+@pytest.mark.slow
 def test_bench_remote_rolls_out_in_process_and_over_the_wire():
     import bench_remote
 

@@ -11,6 +11,9 @@ import sys
 import pytest
 from conftest import REPO, SMOKE
 
+# Every test here compares two trained cells (a module fixture trains them).
+pytestmark = pytest.mark.slow
+
 CELL = ["--backbone", "openvla", "--suite", "dmc-reacher", *SMOKE]
 
 

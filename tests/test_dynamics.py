@@ -1,5 +1,6 @@
 """Inverse dynamics and the latent action model on toy sequences with known motion."""
 
+import pytest
 import torch
 
 from methods.dynamics import InverseDynamics, LatentActionModel
@@ -20,6 +21,7 @@ def _toy(n: int, g: torch.Generator, size: int = 16):
     return {"images": img, "next_images": img2, "state": torch.zeros(n, 2), "next_state": torch.zeros(n, 2)}, which
 
 
+@pytest.mark.slow
 def test_latent_action_codebook_is_used_not_collapsed():
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)

@@ -53,6 +53,7 @@ def test_paired_differences_and_verdict():
     assert h.verdict == "no" and h.sup_full is None and h.row()[4] == "" and h.regime == ""
 
 
+@pytest.mark.slow
 def test_headroom_preset_and_report_write_headroom_csv(empty_home, tmp_path):
     from harness.results.report import write_report
 

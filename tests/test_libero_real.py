@@ -148,18 +148,14 @@ for name in sys.argv[1:]:
 
 
 @pytest.mark.slow
-def test_every_task_is_not_done_at_its_official_start_and_done_at_a_teleported_goal(tmp_path):
-    # Every task of the four suites: the success predicate is False at an official initial state and
-    # True once the goal's objects and joints are put in place by hand (the predicates are wired).
-    # Two interpreters with two suites each: building 40 scenes is single-threaded work, and the
-    # machine has two cores.
-    from concurrent.futures import ThreadPoolExecutor
-
-    halves = [list(LIMITS)[:2], list(LIMITS)[2:]]
-    with ThreadPoolExecutor(2) as pool:
-        outs = list(pool.map(lambda names: run_script(GOAL_CHECK, tmp_path, *names, timeout=1800), halves))
-    rows = [line.split() for out in outs for line in out.stdout.splitlines() if line.startswith("libero-real-")]
-    assert len(rows) == 40, "\n".join(out.stderr[-3000:] for out in outs)
+@pytest.mark.parametrize("name", list(LIMITS))
+def test_every_task_is_not_done_at_its_official_start_and_done_at_a_teleported_goal(tmp_path, name):
+    # Every task of the suite: the success predicate is False at an official initial state and True
+    # once the goal's objects and joints are put in place by hand (the predicates are wired). One suite
+    # per test: building ten scenes is single-threaded work, and a parallel run spreads the four.
+    out = run_script(GOAL_CHECK, tmp_path, name, timeout=1800)
+    rows = [line.split() for line in out.stdout.splitlines() if line.startswith("libero-real-")]
+    assert len(rows) == 10, out.stderr[-3000:]
     bad = [" ".join(r) for r in rows if r[3] != "False" or r[5] == "None"]
     assert not bad, "\n".join(bad)
 

@@ -1,6 +1,7 @@
 """Evaluation in env subprocesses and parallel demo generation give what the in-process path gives."""
 
 import numpy as np
+import pytest
 import torch
 
 from harness.api.registry import BACKBONES, SUITES, load_plugins
@@ -20,6 +21,7 @@ def _policy(suite, size):
     return policy, spec
 
 
+@pytest.mark.slow
 def test_evaluation_results_do_not_depend_on_workers_or_batch(tmp_path):
     suite = SUITES.get("dmc-point-mass").cls()
     tasks = suite.tasks()[:2]

@@ -42,6 +42,7 @@ def _install_fake_distribution(root, source=PLUGIN):
     (dist / "entry_points.txt").write_text("[harness.plugins]\ndemo = harness_plugin_demo\n")
 
 
+@pytest.mark.slow
 def test_plugin_appears_in_list_and_runs(tmp_path, home):
     site = tmp_path / "site"
     _install_fake_distribution(site)

@@ -21,6 +21,9 @@ import numpy as np
 import pytest
 from conftest import REPO, SMOKE
 
+# All but one test here serve or call a trained cell over a websocket (a module fixture trains it).
+pytestmark = pytest.mark.slow
+
 CELL = ["--backbone", "openvla", "--suite", "dmc-reacher", *SMOKE]
 
 

@@ -142,6 +142,7 @@ def test_the_twin_draws_coarser_meshes_in_the_same_pictures_and_follows_the_live
     assert np.abs(moved - _picture(reference)).mean() < 4.0
 
 
+@pytest.mark.slow
 def test_the_twin_never_reaches_the_physics(scene, freed):
     ensure_mujoco_gl()
     from robosuite.utils.binding_utils import MjRenderContextOffscreen, MjSim

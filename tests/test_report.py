@@ -6,6 +6,7 @@ import shutil
 import subprocess
 
 import numpy as np
+import pytest
 
 from harness.api.registry import load_plugins
 from harness.experiments.presets import Options, expand
@@ -64,6 +65,7 @@ def _fake_runs(tmp_path, cells, rate_of=lambda cell: RATES[dict(cell.sets)["meth
     return tracker
 
 
+@pytest.mark.slow
 def test_the_leaderboard_and_the_report_give_the_same_numbers_for_the_same_runs(empty_home, tmp_path):
     """One results model: both collect the same runs and score each group of seeds with the same
     estimator, so every report entry equals the leaderboard row made of the same runs."""

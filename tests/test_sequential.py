@@ -42,6 +42,7 @@ def _null_rate(p: float, sims: int) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("p", [0.2, 0.5, 0.8])
+@pytest.mark.slow
 def test_the_error_rate_holds_over_ten_thousand_null_comparisons(p):
     """About 20 s each on 2 cores: STEP's step is a table lookup, and most null comparisons run to the cap."""
     rate, tol = _null_rate(p, 10000)
