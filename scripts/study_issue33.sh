@@ -26,7 +26,8 @@ $H sweep --preset ablation-components --suites dmc-reacher --backbones openvla -
 # The manipulation warm recipe, chosen on validation states (seed 0, supervised): simpler-pick's warm
 # cells at 3000 steps gave full - low 12 < 15 on the evaluation states; 6000 steps against 3000, both
 # on the validation states. --resume picks up a run an earlier session left unfinished.
-# (6000 steps: 76.0 / 68.0, 3000: 72.0 / 54.0: more steps narrow the gap.) Then fewer labels at 3000 steps.
+# (6000 steps: 76.0 / 68.0, 3000: 72.0 / 54.0: more steps narrow the gap.) Then fewer labels at 3000 steps
+# (0.04: 66.0, within the noise of both).
 if [ "${SIMPLER_RECIPE:-0}" = 1 ]; then
   for steps in 6000 3000; do
     for r in 1.0 0.1; do
