@@ -12,6 +12,11 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# A test run started in the background of a non-interactive shell (`pytest &` in a script) inherits
+# SIGINT ignored, and so would every cell it starts: Python then installs no KeyboardInterrupt handler
+# and the Ctrl-C tests' interrupts are silently dropped. The cells must see SIGINT as a user's would.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 if "PYTEST_XDIST_WORKER" in os.environ:  # torch jobs side by side: idle threads sleep instead of spinning
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ["MLFLOW_DISABLE_TELEMETRY"] = "true"

@@ -102,14 +102,20 @@ def test_ray_executor_runs_the_cells(home):
     assert methods == {"fixmatch"}
 
 
-def _cell_processes():
+def _cell_processes(home):
+    """The cell processes of this test's sweep: those whose data directory is ``home`` (another job on
+    the machine, or a test beside this one, runs cells of its own)."""
     import psutil
 
     out = []
     for p in psutil.process_iter(["cmdline"]):
         cmd = p.info["cmdline"] or []
         if "harness.cli" in cmd and "run" in cmd and "--resume" in cmd:
-            out.append(p)
+            try:
+                if p.environ().get("HARNESS_HOME") == str(home):
+                    out.append(p)
+            except (psutil.NoSuchProcess, psutil.AccessDenied):
+                pass  # ended since the listing
     return out
 
 
@@ -133,7 +139,7 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
         deadline = time.time() + 400
         while time.time() < deadline and victim is None:
             time.sleep(0.5)
-            cells = _cell_processes()
+            cells = _cell_processes(home)
             if not cells or len(list(home.glob("checkpoints/*/*/last.pt"))) < len(cells):
                 continue  # wait until every running cell is past its first checkpoint
             for cell in cells:
