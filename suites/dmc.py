@@ -119,8 +119,18 @@ class _DMCEnv(gym.Env):
         self._t = 0
         self._held = 0  # consecutive steps the success condition has held
 
+    def _camera(self, name: str):
+        # physics.render builds a Camera (and its mjvScene) on every call; one kept per camera renders
+        # the same pixels without that allocation. Its render() returns a reused buffer: copy it.
+        cams = self.__dict__.setdefault("_cams", {})
+        if name not in cams:
+            from dm_control.mujoco.engine import Camera
+
+            cams[name] = Camera(self.physics, self.image_size, self.image_size, camera_id=name)
+        return cams[name]
+
     def _obs(self) -> dict[str, Any]:
-        images = {c: self.physics.render(self.image_size, self.image_size, camera_id=c) for c in self.cameras}
+        images = {c: self._camera(c).render().copy() for c in self.cameras}
         return {"images": images, "state": self.suite._state(self.physics).astype(np.float32)}
 
     def is_success(self) -> bool:
@@ -160,6 +170,7 @@ class _DMCEnv(gym.Env):
     def close(self) -> None:
         physics = getattr(self, "physics", None)
         if physics is not None:
+            self.__dict__.pop("_cams", None)
             physics.free()  # release the GL context now, not at interpreter exit
             self.physics = None
 

@@ -111,7 +111,9 @@ def test_smoke_cells_log_everything_and_show_on_leaderboard(home, capsys):
     assert all(row.split(",")[10] == "1" for row in rows)
 
 
-@pytest.mark.parametrize("method", ["pseudoaction", "semivla"])  # semivla: its checkpoint carries the h(.) cache
+# semivla: its checkpoint carries the h(.) cache; 120 steps put the kill at 80 past pseudoaction's frozen
+# teacher (step 48) and in semivla's third stage (teacher updates from step 72)
+@pytest.mark.parametrize("method", ["pseudoaction", "semivla"])
 def test_killed_cell_resumes_to_the_same_metrics(home, method):
     args = [
         "run",
@@ -119,7 +121,7 @@ def test_killed_cell_resumes_to_the_same_metrics(home, method):
         "--method",
         method,
         "--set",
-        "train.steps=240",
+        "train.steps=120",
         "--set",
         "train.checkpoint_every=40",
         "--set",
@@ -128,7 +130,7 @@ def test_killed_cell_resumes_to_the_same_metrics(home, method):
     code, err = interrupt_cell(home, args, 80, signal.SIGTERM)
     at_kill = checkpoint_step(home)
     assert code == 130, err[-2000:]
-    assert 80 <= at_kill < 240
+    assert 80 <= at_kill < 120
     killed = _runs("KILLED")
     assert len(killed) == 1 and not _runs("FINISHED")
 

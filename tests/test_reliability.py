@@ -333,7 +333,9 @@ def test_portable_kernels_give_two_machines_the_same_numbers(home, tmp_path):
         h = tmp_path / f"{machine}-{kernels}"
         shutil.copytree(home, h)
         env = {"HARNESS_HOME": str(h), "ATEN_CPU_CAPABILITY": machine, "MUJOCO_GL": "egl"}
-        args = ["run", *SMOKE, "--set", "train.steps=20", "--set", "eval.episodes_per_task=1"]
+        # one task: the numbers compared are the losses and the weights, so evaluation is kept to one episode
+        args = ["run", *SMOKE, "--set", "train.steps=20", "--set", "data.tasks=upper-left-close"]
+        args += ["--set", "eval.episodes_per_task=1", "--set", "eval.videos_per_task=0"]
         done = harness_subprocess(*args, "--set", f"train.cpu_kernels={kernels}", env_extra=env)
         assert done.returncode == 0, done.stderr[-3000:]
         t = Tracker(h)

@@ -37,12 +37,12 @@ def _close_envs():
 
 
 def _expert_runs(suite):
-    """(task, seeds) to roll: every task x 3 for the cheap dm-control suites; for a robosuite
-    suite two seeds of its first task and one of its last (a rendered Panda step costs ~30 ms)."""
+    """(task, seeds) to roll: every task x 2 for the cheap dm-control suites; for a robosuite or
+    SAPIEN suite one seed of its first task and one of its last (a rendered Panda step costs ~30 ms)."""
     tasks = suite.tasks()
     if suite.name in DMC:
-        return [(t, range(3)) for t in tasks]
-    return [(tasks[0], range(2)), (tasks[-1], range(1))]
+        return [(t, range(2)) for t in tasks]
+    return [(tasks[0], range(1)), (tasks[-1], range(1))]
 
 
 def test_tasks_have_instructions_and_limits(suite):

@@ -91,17 +91,6 @@ def test_local_sweep_killed_half_way_resumes_without_repeating_finished_cells(ho
     assert len(_runs(home)) == n_runs and _finished_by_key(home) == after  # no new run
 
 
-def test_ray_executor_runs_the_cells(home):
-    args = ["--methods", "fixmatch", "--seeds", "2", "--executor", "ray", "--workers", "2"]
-    proc = _sweep_process(home, *args)
-    out, _ = proc.communicate(timeout=600)
-    assert proc.returncode == 0, out
-    finished = _finished_by_key(home)
-    assert len(finished) == 2 and "2 run, 0 already finished, 0 failed" in out
-    methods = {r.data.tags["method"] for r in _runs(home)}
-    assert methods == {"fixmatch"}
-
-
 def _cell_processes(home):
     """The cell processes of this test's sweep: those whose data directory is ``home`` (another job on
     the machine, or a test beside this one, runs cells of its own)."""
@@ -121,19 +110,21 @@ def _cell_processes(home):
 
 @pytest.mark.slow
 def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
-    """SIGKILL of the Ray worker running a cell: its cell process ends with it (its run KILLED), the
-    sweep retries the cell from its last checkpoint, and every cell ends FINISHED exactly once."""
+    """The Ray executor runs the cells (a semi-supervised method's, two seeds on two workers), and a
+    SIGKILL of the Ray worker running one ends its cell process with it (its run KILLED): the sweep
+    retries the cell from its last checkpoint, and every cell ends FINISHED exactly once."""
     import psutil
 
     from harness.results import model
     from harness.results.leaderboard import collect
     from harness.tracking.store import Tracker
 
-    args = ["--methods", "supervised", "--seeds", "2", "--executor", "ray", "--workers", "2"]
-    # Each cell pauses 30 s after its checkpoint at step 40 (harness.faults), so the victim is killed
-    # mid-cell however fast or starved the cells run (a race against 1000 steps before it)
-    args += ["--set", "train.steps=200", "--set", "train.checkpoint_every=40"]
-    proc = _sweep_process(home, *args, env_extra={"HARNESS_PAUSE_AFTER_STEP": "40", "HARNESS_PAUSE_SECONDS": "30"})
+    args = ["--methods", "fixmatch", "--seeds", "2", "--executor", "ray", "--workers", "2"]
+    # Each cell pauses 20 s after its checkpoint at step 40 (harness.faults), so the victim is killed
+    # mid-cell however fast or starved the cells run (a race against 1000 steps before it); the
+    # test polls every 0.5 s, so the pause only has to outlast the other cell's start.
+    args += ["--set", "train.steps=80", "--set", "train.checkpoint_every=40"]
+    proc = _sweep_process(home, *args, env_extra={"HARNESS_PAUSE_AFTER_STEP": "40", "HARNESS_PAUSE_SECONDS": "20"})
     victim = None
     try:
         deadline = time.time() + 400
@@ -161,7 +152,8 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     assert {r.info.status for r in runs} == {"FINISHED"}, [(r.info.run_id, r.info.status) for r in runs]
     finished = _finished_by_key(home)
     assert len(finished) == 2 and all(len(ids) == 1 for ids in finished.values()), finished  # once each
-    assert "retry" in out.lower() and "0 failed" in out, out
+    assert "retry" in out.lower() and "2 run, 0 already finished, 0 failed" in out, out
+    assert {r.data.tags["method"] for r in runs} == {"fixmatch"}
     logs = "".join(p.read_text() for p in home.glob("sweeps/many-model/*.log"))
     assert "resume: using" in logs, out + logs  # the retry went on from the checkpoint, not from step 0
     (row,) = collect(model.collect(Tracker(home)))  # one configuration: its label carries the --set

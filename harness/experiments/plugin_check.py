@@ -40,7 +40,9 @@ TIMING = re.compile(r"(time|_s$|rss|per_s|it_s|throughput)")
 # Metrics computed against the hidden actions by the harness's diagnostics (they must move when the
 # hidden actions do) and the expert's own statistics over every demonstration.
 FROM_HIDDEN = re.compile(r"^pseudo/(action_error|error_|selection_)|probe_error|action_change|expert")
-STEPS, EVERY = 60, 20  # long enough to interrupt after a checkpoint, short enough for a check
+STEPS, EVERY = 40, 20  # long enough to interrupt after a checkpoint, short enough for a check
+# One episode per task and no videos: the checks compare numbers, and a check runs up to five cells.
+EVAL = ("eval.episodes_per_task=1", "eval.videos_per_task=0")
 CHECKS = ("same-seed", "resume", "hidden-actions")  # beside the smoke cell, which always runs
 
 
@@ -85,6 +87,8 @@ def cell_args(name: str, kind: str, companions: dict[str, str] | None = None) ->
         "--set",
         f"train.checkpoint_every={EVERY}",
     ]
+    for setting in EVAL:
+        args += ["--set", setting]
     if not SUITES.get(slots["suite"]).cls().source_tasks():
         args += ["--set", "pretrain.use=false"]  # a suite without source tasks adapts from scratch
     return args
