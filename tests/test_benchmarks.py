@@ -27,6 +27,7 @@ def test_bench_backbones_measures_latency_and_overhead():
     assert bare > 0 and ours > 0
 
 
+@pytest.mark.slow  # two torch processes: about 13 s
 def test_bench_kernels_times_both_kernel_settings_in_their_own_processes():
     import bench_kernels
 

@@ -86,7 +86,8 @@ def test_example_plugin_cell_runs_end_to_end(installed, empty_home):
 
 
 @pytest.mark.slow
-def test_the_plugin_method_joins_a_preset_sweep_and_its_report(installed, empty_home, tmp_path):
+def test_the_plugin_method_joins_a_preset_sweep_and_its_report(installed, home, tmp_path):
+    # ``home``: the session's smoke demos and pretrained openvla, which the dmc-reacher cell reuses
     env = {"PYTHONPATH": str(installed)}
     sel = ["--preset", "many-model", "--methods", "topk-pseudo", "--suites", "dmc-reacher", "--backbones", "openvla"]
     ran = harness_subprocess("sweep", *sel, "--profile", "smoke", "--seeds", "1", "--workers", "1", env_extra=env)

@@ -123,6 +123,7 @@ class _NoActions(dict):
         return super().get(key, default)
 
 
+@pytest.mark.slow  # trains a method on smoke demos: about 13 s
 def test_state_pseudo_never_reads_an_unlabelled_action_and_learns_from_the_state():
     parts = split(_trajs(), seed=0, label_ratio=0.5)
     from harness.data.protocol import LabeledDataset

@@ -58,6 +58,7 @@ def test_list_one_kind():
     assert "dmc-reacher" in r.stdout and "supervised" not in r.stdout
 
 
+@pytest.mark.slow  # needs the smoke demo cache (about 35 s to build when no other test has)
 def test_list_suites_details_reads_the_expert_from_cached_demos(home):
     r = harness_subprocess("list", "suites", "--details")
     assert r.returncode == 0, r.stderr

@@ -120,11 +120,10 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     from harness.tracking.store import Tracker
 
     args = ["--methods", "fixmatch", "--seeds", "2", "--executor", "ray", "--workers", "2"]
-    # Each cell pauses 20 s after its checkpoint at step 40 (harness.faults), so the victim is killed
-    # mid-cell however fast or starved the cells run (a race against 1000 steps before it); the
-    # test polls every 0.5 s, so the pause only has to outlast the other cell's start.
+    # Each cell pauses 30 s after its checkpoint at step 40 (harness.faults), so the victim is killed
+    # mid-cell however fast or starved the cells run (a race against 1000 steps before it)
     args += ["--set", "train.steps=80", "--set", "train.checkpoint_every=40"]
-    proc = _sweep_process(home, *args, env_extra={"HARNESS_PAUSE_AFTER_STEP": "40", "HARNESS_PAUSE_SECONDS": "20"})
+    proc = _sweep_process(home, *args, env_extra={"HARNESS_PAUSE_AFTER_STEP": "40", "HARNESS_PAUSE_SECONDS": "30"})
     victim = None
     try:
         deadline = time.time() + 400

@@ -4,6 +4,7 @@ reports the same numbers, a sweep there skips the imported cells, and a second i
 import csv
 import shutil
 
+import pytest
 from conftest import run_cli
 from test_report import SEL, _fake_runs
 
@@ -14,6 +15,7 @@ def _cells_without_ids(path):
     return [{k: v for k, v in row.items() if k != "run_ids"} for row in csv.DictReader(open(path))]
 
 
+@pytest.mark.slow  # two stores, two reports: about 12 s
 def test_exported_runs_report_and_sweep_the_same_in_another_store(
     empty_home, empty_store, tmp_path, monkeypatch, capsys
 ):
