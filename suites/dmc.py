@@ -118,16 +118,16 @@ class _DMCEnv(gym.Env):
         self.action_map = suite.action_map(task)
         self._t = 0
         self._held = 0  # consecutive steps the success condition has held
+        self._cams: dict[str, Any] = {}  # camera name -> dm_control Camera, made at its first frame
 
     def _camera(self, name: str):
         # physics.render builds a Camera (and its mjvScene) on every call; one kept per camera renders
         # the same pixels without that allocation. Its render() returns a reused buffer: copy it.
-        cams = self.__dict__.setdefault("_cams", {})
-        if name not in cams:
+        if name not in self._cams:
             from dm_control.mujoco.engine import Camera
 
-            cams[name] = Camera(self.physics, self.image_size, self.image_size, camera_id=name)
-        return cams[name]
+            self._cams[name] = Camera(self.physics, self.image_size, self.image_size, camera_id=name)
+        return self._cams[name]
 
     def _obs(self) -> dict[str, Any]:
         images = {c: self._camera(c).render().copy() for c in self.cameras}
@@ -170,7 +170,7 @@ class _DMCEnv(gym.Env):
     def close(self) -> None:
         physics = getattr(self, "physics", None)
         if physics is not None:
-            self.__dict__.pop("_cams", None)
+            self._cams.clear()
             physics.free()  # release the GL context now, not at interpreter exit
             self.physics = None
 

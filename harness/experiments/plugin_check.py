@@ -87,8 +87,7 @@ def cell_args(name: str, kind: str, companions: dict[str, str] | None = None) ->
         "--set",
         f"train.checkpoint_every={EVERY}",
     ]
-    for setting in EVAL:
-        args += ["--set", setting]
+    args += [w for setting in EVAL for w in ("--set", setting)]
     if not SUITES.get(slots["suite"]).cls().source_tasks():
         args += ["--set", "pretrain.use=false"]  # a suite without source tasks adapts from scratch
     return args
