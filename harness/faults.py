@@ -26,7 +26,19 @@ def interrupt_at(point: str, count: int) -> None:
 
 def pause_at(point: str, count: int) -> None:
     """Sleep ``HARNESS_PAUSE_SECONDS`` (default 30) when ``HARNESS_PAUSE_AFTER_<POINT>`` is ``count``:
-    a window in which a test kills this process (or its parent) from outside at a known place."""
+    a window in which a test kills this process (or its parent) from outside at a known place.
+
+    With ``HARNESS_PAUSE_ONCE`` set to a file path, only the first process to get there pauses: it
+    creates the file and writes its pid (the test's victim); the others, and a retry, go on at once."""
     want = os.environ.get(f"HARNESS_PAUSE_AFTER_{point.upper()}")
-    if want and int(want) == count:
-        time.sleep(float(os.environ.get("HARNESS_PAUSE_SECONDS", "30")))
+    if not want or int(want) != count:
+        return
+    once = os.environ.get("HARNESS_PAUSE_ONCE")
+    if once:
+        try:
+            fd = os.open(once, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+    time.sleep(float(os.environ.get("HARNESS_PAUSE_SECONDS", "30")))

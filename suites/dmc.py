@@ -120,6 +120,18 @@ class _DMCEnv(gym.Env):
         self._held = 0  # consecutive steps the success condition has held
         self._cams: dict[str, Any] = {}  # camera name -> dm_control Camera, made at its first frame
 
+    def switch_task(self, task: Task) -> bool:
+        """Play another task of the suite from the next reset on: every task shares the physics
+        model (a task only places the target and reads its action map), so no new simulator or
+        GL context (~0.3 s) is needed. A reset sets everything a task owns."""
+        if not self.suite.tasks_share_model or task.id not in {
+            t.id for t in (*self.suite.tasks(), *self.suite.source_tasks())
+        }:
+            return False
+        self.task, self.instruction, self.max_episode_steps = task, task.instruction, task.max_episode_steps
+        self.action_map = self.suite.action_map(task)
+        return True
+
     def _camera(self, name: str):
         # physics.render builds a Camera (and its mjvScene) on every call; one kept per camera renders
         # the same pixels without that allocation. Its render() returns a reused buffer: copy it.
@@ -182,6 +194,9 @@ class _DMCSuite(Suite):
     default_cameras = ("fixed",)
     perturbations = PERTURBATIONS  # its env implements them all
     success_hold = 1  # steps the task's success condition must hold in a row
+    # Every task loads the same physics model (_load ignores the task; reset places what a task
+    # owns), so an env switches task in place (_DMCEnv.switch_task). False for a suite that does not.
+    tasks_share_model = True
     # The adaptation recipe chosen on validation states with supervised cells (README: Headroom):
     # every method adapts 3000 steps with a cosine-decayed learning rate.
     defaults = {"train.steps": 3000, "train.schedule": "cosine"}

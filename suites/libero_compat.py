@@ -105,12 +105,14 @@ def load() -> dict[str, Any]:
 
     logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
     from libero.libero.envs import OffScreenRenderEnv
+    from libero.libero.envs.env_wrapper import ControlEnv
     from libero.libero.envs.robots.on_the_ground_panda import OnTheGroundPanda
 
     # The floor scenes (libero_object, libero_10) mount their robot on OnTheGroundPanda, whose
     # default_base None robosuite 1.5's robot_base_factory rejects; "NullMount" is its no-mount base.
     OnTheGroundPanda.default_base = property(lambda self: "NullMount")
-    return {"env": OffScreenRenderEnv}
+    # ControlEnv: the same env without a renderer (OffScreenRenderEnv forces one on)
+    return {"env": OffScreenRenderEnv, "env_without_renderer": ControlEnv}
 
 
 def init_states(folder: str, task_name: str):

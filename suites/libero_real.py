@@ -31,13 +31,18 @@ class LiberoRealConfig(SuiteConfig):
     # full meshes. Physics and success checks always use the full model.
     visual_max_faces: int = 1000
     settle_steps: int = 10  # no-op steps after a reset while objects come to rest (LIBERO's evaluations wait 10)
+    # False: no renderer and no pictures (observations hold the state only), for checks of the physics
+    # and the success predicates: an env builds ~3x faster without its GL context and meshes.
+    pictures: bool = True
 
     def validate(self) -> None:
+        from harness.api.errors import UsageError
+
         check_visual_max_faces(self.visual_max_faces)
         if self.settle_steps < 0:
-            from harness.api.errors import UsageError
-
             raise UsageError(f"suite.settle_steps {self.settle_steps} must be >= 0")
+        if not self.pictures:  # a run's demos, policy and evaluation all see the pictures
+            raise UsageError("suite.pictures false is for physics and success checks; a run needs pictures (true)")
 
 
 # Pretraining's source tasks: LIBERO-90 tasks (disjoint from the four evaluated suites) whose skill

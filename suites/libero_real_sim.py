@@ -81,16 +81,22 @@ class LiberoRealEnv(TabletopTaskEnv):
         lib = libero_compat.load()
         folder, name = task.params["folder"], task.params["name"]
         self.official = libero_compat.init_states(folder, name)
-        self.env = lib["env"](
+        pictures = suite.cfg.pictures
+        if not pictures:
+            self.cameras = ()
+            self.observation_space["images"] = gym.spaces.Dict({})
+        self.env = lib["env" if pictures else "env_without_renderer"](
             bddl_file_name=str(libero_compat.bddl_file(folder, name)),
-            camera_names=list(self.cameras),
+            camera_names=list(suite.cameras()),
             camera_heights=image_size,
             camera_widths=image_size,
             # A hard reset rebuilds the MuJoCo model, GL context and render twin (~10 s); an official
             # state is set on any model, and a fresh placement is drawn alike (_unplace_fixtures).
             hard_reset=False,
+            **({} if pictures else {"use_camera_obs": False, "has_offscreen_renderer": False}),
         )
-        self._render_setup()
+        if pictures:
+            self._render_setup()
         self._fixture_poses = _fixture_xml_poses(self.sim_env)
         model = self.sim_env.sim.model
         self.perturb = (
@@ -128,7 +134,8 @@ class LiberoRealEnv(TabletopTaskEnv):
             model.body_quat[body] = quat
 
     def _make_current(self) -> None:
-        make_current(self.sim_env.sim)
+        if self.cameras:  # no GL context without pictures
+            make_current(self.sim_env.sim)
 
     def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
         self.raw_obs = raw
@@ -174,7 +181,7 @@ class LiberoRealEnv(TabletopTaskEnv):
         return bool(self.env.check_success())
 
     def render(self) -> np.ndarray | None:
-        return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs else None
+        return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs and self.cameras else None
 
     def close(self) -> None:
         env = getattr(self, "env", None)

@@ -131,7 +131,7 @@ load_plugins()
 # settles LIBERO's scenes soonest; a placement without physics last (a region's check needs no contact).
 TRIES = [("", 0.01, 25), ("", 0.04, 25), ("x", 0.01, 25), ("zy", 0.01, 25), ("", 0.01, 0)]
 for name in sys.argv[1:]:
-    suite = SUITES.get(name).cls(LiberoRealConfig(settle_steps=0, visual_max_faces=0))  # no pictures: no twin
+    suite = SUITES.get(name).cls(LiberoRealConfig(settle_steps=0, pictures=False))  # predicates only: no renderer
     for task in suite.tasks():
         env = suite.make_env(task, 32)
         _, info = env.reset(options={"init_index": 0, "split": "eval"})
@@ -165,7 +165,7 @@ import numpy as np
 from harness.api.registry import SUITES, load_plugins
 from suites.libero_real import LiberoRealConfig
 load_plugins()
-suite = SUITES.get("libero-real-spatial").cls(LiberoRealConfig(settle_steps=0, visual_max_faces=0))
+suite = SUITES.get("libero-real-spatial").cls(LiberoRealConfig(settle_steps=0, pictures=False))
 tasks = suite.tasks()
 # Bowls that start on a fixture's site: in the cabinet's top drawer, on the stove
 for i in (4, 7):
@@ -283,3 +283,11 @@ def test_liberos_language_rule():
         == "turn on the stove and put the moka pot on it"
     )
     assert language("open_the_middle_drawer_of_the_cabinet") == "open the middle drawer of the cabinet"
+
+
+def test_a_run_without_pictures_is_refused_in_one_line():
+    from harness.api.errors import UsageError
+    from suites.libero_real import LiberoRealConfig
+
+    with pytest.raises(UsageError, match="suite.pictures"):
+        LiberoRealConfig(pictures=False).validate()

@@ -231,3 +231,39 @@ def test_funnel_target_rises_with_the_horizontal_distance_up_to_its_height():
     np.testing.assert_allclose(far, point + [0, 0, 0.12])  # capped at the carry height
     with pytest.raises(ValueError, match="valid: funnel, waypoints"):
         TabletopExpert("teleport")
+
+
+@pytest.mark.parametrize("name", DMC)
+def test_a_switched_env_plays_as_a_fresh_one_and_evaluation_builds_one_per_slot(name, monkeypatch):
+    from harness.evaluation.vector import EnvGroup
+
+    s = SUITES.get(name).cls()
+    a, b = s.tasks()[0], s.tasks()[-1]
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (5, s.action_spec().dim)).astype(np.float32)
+
+    def play(env):
+        obs, _ = env.reset(options={"init_index": 2, "split": "eval"})
+        seen = [obs]
+        for act in actions:
+            seen.append(env.step(act)[0])
+        return seen
+
+    fresh, switched = s.make_env(b, SIZE), s.make_env(a, SIZE)
+    play(switched)  # an episode of another task first: nothing of it may carry over
+    assert switched.unwrapped.switch_task(b)
+    for x, y in zip(play(fresh), play(switched), strict=True):
+        assert np.array_equal(x["state"], y["state"])
+        assert all(np.array_equal(x["images"][c], y["images"][c]) for c in x["images"])
+    assert switched.unwrapped.instruction == b.instruction
+    fresh.close(), switched.close()
+
+    built = []
+    make = s.make_env
+    monkeypatch.setattr(s, "make_env", lambda *a, **k: built.append(1) or make(*a, **k))
+    group = EnvGroup(s, SIZE, 1)
+    for task in s.tasks():
+        group.next_episodes = [(task.id, 0, "eval")]
+        group.reset()
+    assert len(built) == 1  # one simulator for every task
+    group.close()

@@ -91,23 +91,6 @@ def test_local_sweep_killed_half_way_resumes_without_repeating_finished_cells(ho
     assert len(_runs(home)) == n_runs and _finished_by_key(home) == after  # no new run
 
 
-def _cell_processes(home):
-    """The cell processes of this test's sweep: those whose data directory is ``home`` (another job on
-    the machine, or a test beside this one, runs cells of its own)."""
-    import psutil
-
-    out = []
-    for p in psutil.process_iter(["cmdline"]):
-        cmd = p.info["cmdline"] or []
-        if "harness.cli" in cmd and "run" in cmd and "--resume" in cmd:
-            try:
-                if p.environ().get("HARNESS_HOME") == str(home):
-                    out.append(p)
-            except (psutil.NoSuchProcess, psutil.AccessDenied):
-                pass  # ended since the listing
-    return out
-
-
 @pytest.mark.slow
 def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     """The Ray executor runs the cells (a semi-supervised method's, two seeds on two workers), and a
@@ -120,23 +103,24 @@ def test_a_ray_sweep_survives_a_worker_killed_mid_cell(home):
     from harness.tracking.store import Tracker
 
     args = ["--methods", "fixmatch", "--seeds", "2", "--executor", "ray", "--workers", "2"]
-    # Each cell pauses 30 s after its checkpoint at step 40 (harness.faults), so the victim is killed
-    # mid-cell however fast or starved the cells run (a race against 1000 steps before it)
+    # The first cell to write its checkpoint at step 40 pauses there for 30 s and names itself in
+    # `marker` (harness.faults): it is killed mid-cell, past a checkpoint, however fast or starved the
+    # cells run, while the other cell and the retry run on without a pause.
     args += ["--set", "train.steps=80", "--set", "train.checkpoint_every=40"]
-    proc = _sweep_process(home, *args, env_extra={"HARNESS_PAUSE_AFTER_STEP": "40", "HARNESS_PAUSE_SECONDS": "30"})
+    marker = home / "paused-cell.pid"
+    pause = {"HARNESS_PAUSE_AFTER_STEP": "40", "HARNESS_PAUSE_SECONDS": "30", "HARNESS_PAUSE_ONCE": str(marker)}
+    proc = _sweep_process(home, *args, env_extra=pause)
     victim = None
     try:
         deadline = time.time() + 400
         while time.time() < deadline and victim is None:
-            time.sleep(0.5)
-            cells = _cell_processes(home)
-            if not cells or len(list(home.glob("checkpoints/*/*/last.pt"))) < len(cells):
-                continue  # wait until every running cell is past its first checkpoint
-            for cell in cells:
+            time.sleep(0.25)
+            pid = marker.read_text().strip() if marker.exists() else ""
+            if pid:  # written just after the file is made
+                cell = psutil.Process(int(pid))
                 parent = cell.parent()
-                if parent is not None and "harness.cli" not in " ".join(parent.cmdline()):
-                    victim = (cell, parent)  # a cell past its first checkpoint, and its Ray worker
-                    break
+                assert parent is not None and "harness.cli" not in " ".join(parent.cmdline()), "not under Ray"
+                victim = (cell, parent)  # the paused cell, past its first checkpoint, and its Ray worker
         assert victim is not None, "no cell reached a checkpoint under a Ray worker in time"
         cell, worker = victim
         worker.send_signal(signal.SIGKILL)

@@ -231,7 +231,11 @@ class Suite(ABC):
     @abstractmethod
     def make_env(self, task: Task, image_size: int, variant: str | None = None) -> gym.Env:
         """A gymnasium env for ``task`` rendering ``image_size`` square images, under a robustness
-        ``variant`` of :meth:`variants` (None: the training distribution)."""
+        ``variant`` of :meth:`variants` (None: the training distribution).
+
+        The env may offer ``switch_task(task) -> bool``: play ``task`` from its next reset on, in
+        the same simulator and renderer, exactly as a fresh env of ``task`` would; False when it
+        cannot (another scene), and evaluation builds a fresh env instead."""
 
     @abstractmethod
     def expert(self, task: Task) -> Expert:

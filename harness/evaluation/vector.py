@@ -79,9 +79,12 @@ class EnvGroup(gym.Env):
 
     def _env(self, i: int, task_id: str) -> gym.Env:
         if self.tasks[i] != task_id:
-            if self.envs[i] is not None:
-                self.envs[i].close()
-            self.envs[i] = self.suite.make_env(self.suite.task(task_id), self.image_size, variant=self.variant)
+            task, env = self.suite.task(task_id), self.envs[i]
+            switch = getattr(env.unwrapped, "switch_task", None) if env is not None else None
+            if switch is None or not switch(task):  # the suite's contract: a switched env plays as a fresh one
+                if env is not None:
+                    env.close()
+                self.envs[i] = self.suite.make_env(task, self.image_size, variant=self.variant)
             self.tasks[i] = task_id
         return self.envs[i]
 
