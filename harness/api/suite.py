@@ -237,6 +237,18 @@ class Suite(ABC):
         the same simulator and renderer, exactly as a fresh env of ``task`` would; False when it
         cannot (another scene), and evaluation builds a fresh env instead."""
 
+    def env_for(
+        self, task: Task, image_size: int, current: gym.Env | None = None, variant: str | None = None
+    ) -> gym.Env:
+        """An env for ``task``: ``current`` (an env of this suite at this size and variant) switched to
+        it when it offers ``switch_task`` and can, else a fresh one (``current`` closed)."""
+        switch = getattr(current.unwrapped, "switch_task", None) if current is not None else None
+        if switch is not None and switch(task):
+            return current
+        if current is not None:
+            current.close()
+        return self.make_env(task, image_size, variant=variant)
+
     @abstractmethod
     def expert(self, task: Task) -> Expert:
         """The expert for ``task``."""

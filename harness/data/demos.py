@@ -93,11 +93,13 @@ def _rollout(suite: Suite, env, task: Task, index: int) -> tuple[dict[str, Any],
 
 
 def _task_demos(
-    suite: Suite, task: Task, count: int, image_size: int, stop_at_tries: int | None = None
+    suite: Suite, task: Task, count: int, image_size: int, stop_at_tries: int | None = None, env=None
 ) -> tuple[list[tuple[int, dict]], int]:
     """Roll the expert on ``task`` until ``count`` successes (or ``stop_at_tries`` tries, to measure
-    its success rate); return the successes (with their index) and the tries."""
-    env = suite.make_env(task, image_size)
+    its success rate); return the successes (with their index) and the tries. In ``env`` when given
+    (the caller's, left open), else in an env of its own."""
+    own = env is None
+    env = suite.make_env(task, image_size) if own else env
     kept: list[tuple[int, dict]] = []
     index = 0
     try:
@@ -112,7 +114,8 @@ def _task_demos(
                 kept.append((index, traj))
             index += 1
     finally:
-        env.close()
+        if own:
+            env.close()
     return kept, index
 
 
@@ -121,8 +124,14 @@ def _rolled(
 ):
     """(task, kept, tries) per task in task order, from ``workers`` spawned processes (0: here)."""
     if workers <= 1 or len(tasks) == 1:
-        for task in tasks:
-            yield (task, *_task_demos(suite, task, count, image_size, stop_at_tries))
+        env = None  # one env through the tasks where the suite's envs switch task (Suite.env_for)
+        try:
+            for task in tasks:
+                env = suite.env_for(task, image_size, env)
+                yield (task, *_task_demos(suite, task, count, image_size, stop_at_tries, env))
+        finally:
+            if env is not None:
+                env.close()
         return
     import multiprocessing
 

@@ -79,12 +79,7 @@ class EnvGroup(gym.Env):
 
     def _env(self, i: int, task_id: str) -> gym.Env:
         if self.tasks[i] != task_id:
-            task, env = self.suite.task(task_id), self.envs[i]
-            switch = getattr(env.unwrapped, "switch_task", None) if env is not None else None
-            if switch is None or not switch(task):  # the suite's contract: a switched env plays as a fresh one
-                if env is not None:
-                    env.close()
-                self.envs[i] = self.suite.make_env(task, self.image_size, variant=self.variant)
+            self.envs[i] = self.suite.env_for(self.suite.task(task_id), self.image_size, self.envs[i], self.variant)
             self.tasks[i] = task_id
         return self.envs[i]
 
