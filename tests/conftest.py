@@ -96,6 +96,21 @@ def home(tmp_path, monkeypatch, smoke_demo_cache, empty_store) -> Path:
     return h
 
 
+def trained_home(path: Path, smoke_demo_cache: Path, empty_store: Path, methods: tuple[str, ...], *args: str) -> Path:
+    """A data directory (for a module fixture) with the smoke demos and pretrained weights and one
+    finished smoke cell per method of ``methods`` (``harness run --method m *args``), run in this
+    process: a subprocess would pay its imports again for the same numbers."""
+    path.mkdir(parents=True)
+    shutil.copyfile(empty_store, path / "mlflow.db")
+    for part in ("demos", "pretrained"):
+        shutil.copytree(smoke_demo_cache / part, path / part)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HARNESS_HOME", str(path))
+        for method in methods:
+            assert run_cli("run", "--method", method, *args) == 0, method
+    return path
+
+
 @pytest.fixture
 def empty_home(tmp_path, monkeypatch, empty_store) -> Path:
     """A fresh data directory with nothing in it but an empty MLflow store."""

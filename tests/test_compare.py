@@ -4,12 +4,11 @@ pair by pair, resumed after an interruption from the pairs already logged."""
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 
 import pytest
-from conftest import REPO, SMOKE
+from conftest import REPO, SMOKE, trained_home
 
 # Every test here compares two trained cells (a module fixture trains them).
 pytestmark = pytest.mark.slow
@@ -28,13 +27,9 @@ def _cli(home, *args, **kw):
 def two_runs(tmp_path_factory, smoke_demo_cache, empty_store):
     from harness.tracking.store import Tracker
 
-    home = tmp_path_factory.mktemp("compare-home")
-    shutil.copyfile(empty_store, home / "mlflow.db")
-    for part in ("demos", "pretrained"):
-        shutil.copytree(smoke_demo_cache / part, home / part)
-    for method in ("zero-shot", "supervised"):
-        out = _cli(home, "run", "--method", method, *CELL)
-        assert out.returncode == 0, out.stderr[-3000:]
+    home = trained_home(
+        tmp_path_factory.mktemp("compare") / "home", smoke_demo_cache, empty_store, ("zero-shot", "supervised"), *CELL
+    )
     t = Tracker(home)
     runs = {r.data.tags["method"]: r.info.run_id for r in t.client.search_runs([t.experiment_id])}
     return home, runs["zero-shot"], runs["supervised"]

@@ -8,7 +8,6 @@ import contextlib
 import csv
 import io
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, SMOKE
+from conftest import REPO, SMOKE, trained_home
 
 # All but one test here serve or call a trained cell over a websocket (a module fixture trains it).
 pytestmark = pytest.mark.slow
@@ -43,12 +42,9 @@ def _cli(home: Path, *args: str, env_extra: dict | None = None, timeout: float =
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, smoke_demo_cache, empty_store) -> tuple[Path, str]:
     """A data directory holding one finished smoke cell (supervised openvla on dmc-reacher) and its run id."""
-    home = tmp_path_factory.mktemp("remote-home")
-    shutil.copyfile(empty_store, home / "mlflow.db")
-    for part in ("demos", "pretrained"):
-        shutil.copytree(smoke_demo_cache / part, home / part)
-    out = _cli(home, "run", "--method", "supervised", *CELL)
-    assert out.returncode == 0, out.stderr[-3000:]
+    home = trained_home(
+        tmp_path_factory.mktemp("remote") / "home", smoke_demo_cache, empty_store, ("supervised",), *CELL
+    )
     return home, _run_ids(home)[0]
 
 
