@@ -64,14 +64,14 @@ def test_a_sequential_sweep_evaluates_methods_against_their_supervised_cell(home
     """`harness sweep --sequential` at the smoke profile: supervised runs first and whole; fixmatch
     is evaluated round by round against it, logs its decision and the episodes it saved, and the
     report lists the comparison."""
-    from conftest import harness_subprocess
+    from conftest import run_cli
 
     from harness.tracking.store import Tracker
 
     args = ["--preset", "many-model", "--suites", "dmc-reacher", "--backbones", "openvla", "--profile", "smoke"]
     args += ["--methods", "supervised,fixmatch", "--seeds", "1"]
-    out = harness_subprocess("sweep", *args, "--sequential", "--workers", "1", timeout=1200)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    # In this process (the sweep's cells are subprocesses of their own all the same)
+    assert run_cli("sweep", *args, "--sequential", "--workers", "1") == 0
     t = Tracker(home)
     runs = {r.data.tags["method"]: r for r in t.client.search_runs([t.experiment_id]) if r.info.status == "FINISHED"}
     fm, sup = runs["fixmatch"], runs["supervised"]
@@ -83,7 +83,6 @@ def test_a_sequential_sweep_evaluates_methods_against_their_supervised_cell(home
         and m["episodes_total"] == m["sequential/episodes"]
     )
     assert fm.data.params["eval.sequential_against"] == sup.data.tags["config_hash"]
-    rep = harness_subprocess("report", *args, "--sequential", "--out", str(tmp_path / "rep"), timeout=600)
-    assert rep.returncode == 0, rep.stderr[-3000:]
+    assert run_cli("report", *args, "--sequential", "--out", str(tmp_path / "rep")) == 0
     text = (tmp_path / "rep" / "report.md").read_text()
     assert "Sequential comparisons against the supervised cell" in text and "of 16 episodes saved" in text
