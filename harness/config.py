@@ -122,7 +122,7 @@ PROFILE_OVERRIDES: dict[str, dict[str, Any]] = {
         "eval.parallel_envs": 2,
         "eval.workers": 0,  # a smoke cell is too short to pay for spawning env processes
         "data.workers": 0,
-        "eval.max_episode_steps": 40,
+        "eval.max_episode_steps": 25,  # a smoke policy rarely finishes; the plumbing is what is checked
         "pretrain.demos_per_task": 2,
         "pretrain.steps": 30,
         "pretrain.batch_size": 16,
