@@ -18,7 +18,7 @@ import numpy as np
 from harness.api.registry import SUITES
 from harness.api.specs import ActionSpec, ObsSpec, Task
 from harness.api.suite import EMBODIMENTS, ActionMap, Suite, SuiteConfig, episode_seed
-from suites.rendering import ensure_mujoco_gl
+from suites.rendering import check_pictures, ensure_mujoco_gl
 from suites.variants import PERTURBATIONS, MujocoVariant, distractor_xml, variant_rng
 
 _DIRECTIONS = {  # name -> (angle range in degrees, measured counter-clockwise from +x)
@@ -54,8 +54,12 @@ class DMCConfig(SuiteConfig):
     # ... and its first two commands are turned by this many degrees (90: the rewiring, on the
     # pretraining robot's wiring).
     target_turn: float = 0.0
+    # False: no rendering and no pictures (observations hold the state only), for checks of the
+    # physics, the expert and the success condition; refused in a run.
+    pictures: bool = True
 
     def validate(self) -> None:
+        check_pictures(self.pictures)
         if self.embodiment not in EMBODIMENTS:
             from harness.api.errors import UsageError
 
@@ -87,7 +91,7 @@ class _DMCEnv(gym.Env):
             self.physics.model.vis.global_.offwidth = max(image_size, 16)
             self.physics.model.vis.global_.offheight = max(image_size, 16)
             self.physics.model.vis.quality.shadowsize = 512
-        self.cameras = suite.cameras()
+        self.cameras = suite.cameras() if suite.cfg.pictures else ()  # () renders nothing
         self.perturb = None
         if variant in PERTURBATIONS:
             model, named = self.physics.model, self.physics.named.model
@@ -176,7 +180,9 @@ class _DMCEnv(gym.Env):
         truncated = self._t >= self.max_episode_steps and not success
         return self._obs(), reward, success, truncated, {"is_success": success, "instruction": self.instruction}
 
-    def render(self) -> np.ndarray:
+    def render(self) -> np.ndarray | None:
+        if not self.cameras:
+            return None
         return self.physics.render(self.image_size, self.image_size, camera_id=self.cameras[0])
 
     def close(self) -> None:

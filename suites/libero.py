@@ -23,7 +23,7 @@ import gymnasium as gym
 
 from harness.api.registry import SUITES
 from harness.api.specs import Task
-from suites.rendering import check_visual_max_faces
+from suites.rendering import check_pictures, check_visual_max_faces
 from suites.tabletop import TabletopConfig, TabletopSuite
 
 # The colours robosuite_sim.COLOURS defines (kept here as names so no simulator is imported to validate).
@@ -44,6 +44,9 @@ class LiberoConfig(TabletopConfig):
     # single frame and pose do not say whether the arm is moving, which a smooth expert's next
     # command depends on.
     proprio_velocity: bool = False
+    # False: no renderer and no pictures (observations hold the state only), for checks of the
+    # physics, the expert and the success predicates; refused in a run.
+    pictures: bool = True
     # How the expert moves (see TabletopExpert): "waypoints" stops above each grasp and release
     # point and then goes straight down; "funnel" descends while it closes in.
     expert: str = "waypoints"
@@ -56,6 +59,7 @@ class LiberoConfig(TabletopConfig):
 
         super().validate()
         check_visual_max_faces(self.visual_max_faces)
+        check_pictures(self.pictures)
         if self.expert not in ("funnel", "waypoints"):
             raise UsageError(f"suite.expert {self.expert!r} is not an expert approach; valid: funnel, waypoints")
         if self.plate_colour not in PLATE_COLOURS:

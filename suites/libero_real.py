@@ -18,7 +18,7 @@ import gymnasium as gym
 from harness.api.registry import SUITES
 from harness.api.specs import Task
 from harness.api.suite import SuiteConfig
-from suites.rendering import check_visual_max_faces
+from suites.rendering import check_pictures, check_visual_max_faces
 from suites.tabletop import TabletopSuite
 
 
@@ -41,8 +41,7 @@ class LiberoRealConfig(SuiteConfig):
         check_visual_max_faces(self.visual_max_faces)
         if self.settle_steps < 0:
             raise UsageError(f"suite.settle_steps {self.settle_steps} must be >= 0")
-        if not self.pictures:  # a run's demos, policy and evaluation all see the pictures
-            raise UsageError("suite.pictures false is for physics and success checks; a run needs pictures (true)")
+        check_pictures(self.pictures)
 
 
 # Pretraining's source tasks: LIBERO-90 tasks (disjoint from the four evaluated suites) whose skill

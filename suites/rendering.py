@@ -47,6 +47,16 @@ def check_visual_max_faces(max_faces: int) -> None:
         raise UsageError(f"suite.visual_max_faces {max_faces} must be >= 0 (0: full meshes)")
 
 
+def check_pictures(pictures: bool) -> None:
+    """The one-line refusal of ``suite.pictures=false`` in a run: envs without a renderer are for
+    checks of the physics, the experts and the success predicates; a run's demos, policy and
+    evaluation all see the pictures."""
+    if not pictures:
+        from harness.api.errors import UsageError
+
+        raise UsageError("suite.pictures false is for physics and success checks; a run needs pictures (true)")
+
+
 def make_current(sim) -> None:
     """Make a robosuite ``MjSim``'s GL context current before it renders or frees buffers: robosuite
     renders into whichever context is current, and with several envs in one process (an eval

@@ -172,15 +172,19 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
         scene = [dict(o) for o in task.params["scene"]]
         if variant == "distractor":  # objects no task of any LIBERO-style suite names
             scene += [dict(o) for o in DISTRACTORS]
+        pictures = suite.cfg.pictures
+        if not pictures:  # no renderer: observations hold the state only (checks, not runs)
+            self.cameras = ()
+            self.observation_space["images"] = gym.spaces.Dict({})
         self.rs = TabletopEnv(
             scene=scene,
             goals=[c["goal"] for c in task.params["chain"]] if "chain" in task.params else task.params["goals"],
             controller_configs=_controller_config(),
             initialization_noise=None,
-            use_camera_obs=True,
+            use_camera_obs=pictures,
             has_renderer=False,
-            has_offscreen_renderer=True,
-            camera_names=list(self.cameras),
+            has_offscreen_renderer=pictures,
+            camera_names=list(suite.cameras()),
             camera_heights=image_size,
             camera_widths=image_size,
             control_freq=int(suite.control_hz),
@@ -189,7 +193,8 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
             hard_reset=False,  # a hard reset rebuilds the model and GL context: 2-7 s instead of 0.2-1 s
             renderer="mujoco",
         )
-        self._render_setup()
+        if pictures:
+            self._render_setup()
         self.perturb = self._perturbation(task) if variant in PERTURBATIONS else None
         self.raw_obs: dict[str, Any] = {}
         self._sub_t = 0
@@ -224,7 +229,8 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
         )
 
     def _make_current(self) -> None:
-        make_current(self.rs.sim)
+        if self.cameras:  # no GL context without pictures
+            make_current(self.rs.sim)
 
     def _obs(self, raw: dict[str, Any]) -> dict[str, Any]:
         self.raw_obs = raw
@@ -304,7 +310,7 @@ class RobosuiteTaskEnv(TabletopTaskEnv):
         return super()._truncated() or out_of_steps
 
     def render(self) -> np.ndarray:
-        return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs else None
+        return self._obs(self.raw_obs)["images"][self.cameras[0]] if self.raw_obs and self.cameras else None
 
     def close(self) -> None:
         rs = getattr(self, "rs", None)

@@ -97,12 +97,24 @@ def test_initial_states_reproducible_from_index_and_splits_disjoint(suite):
     assert len(val_seeds) == suite.num_eval_states and not val_seeds & (eval_seeds | demo_seeds)
 
 
+def _without_pictures(suite):
+    """The same suite with envs that render nothing, where its config offers it (``suite.pictures``):
+    the expert and the success check read the state; a rendered step is most of a step's cost."""
+    import dataclasses
+
+    if "pictures" not in {f.name for f in dataclasses.fields(suite.cfg)}:
+        return suite, _env
+    plain = type(suite)(dataclasses.replace(suite.cfg, pictures=False))
+    return plain, lambda s, task: s.make_env(task, SIZE)
+
+
 def test_expert_succeeds_and_zero_policy_does_not(suite):
     """The expert solves >= 90% of episodes; doing nothing solves almost none (the task is real)."""
     expert_ok = zero_ok = n = 0
+    suite, make = _without_pictures(suite)
     zero = np.zeros(suite.action_spec().dim)
     for task, seeds in _expert_runs(suite):
-        env = _env(suite, task)
+        env = make(suite, task)
         for i in seeds:
             obs, _ = env.reset(options={"init_index": i, "split": "demo"})
             expert = suite.expert(task)
@@ -119,6 +131,8 @@ def test_expert_succeeds_and_zero_policy_does_not(suite):
                     break
             zero_ok += info["is_success"]
             n += 1
+        if make is not _env:
+            env.close()
     assert expert_ok / n >= 0.9
     assert zero_ok / n <= 0.1
 
@@ -267,3 +281,27 @@ def test_a_switched_env_plays_as_a_fresh_one_and_evaluation_builds_one_per_slot(
         group.reset()
     assert len(built) == 1  # one simulator for every task
     group.close()
+
+
+@pytest.mark.parametrize("name", ["dmc-reacher", "libero-spatial"])
+def test_envs_without_pictures_step_the_same_states_and_a_run_refuses_them(name):
+    import dataclasses
+
+    from harness.api.errors import UsageError
+
+    s = SUITES.get(name).cls()
+    plain = type(s)(dataclasses.replace(s.cfg, pictures=False))
+    task = s.tasks()[0]
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (5, s.action_spec().dim)).astype(np.float32)
+    a, b = s.make_env(task, SIZE), plain.make_env(task, SIZE)
+    try:
+        for env in (a, b):
+            env.reset(options={"init_index": 1, "split": "eval"})
+        for act in actions:
+            x, y = a.step(act)[0], b.step(act)[0]
+            assert np.array_equal(x["state"], y["state"]) and y["images"] == {} and x["images"]
+    finally:
+        a.close(), b.close()
+    with pytest.raises(UsageError, match="suite.pictures"):
+        plain.cfg.validate()
