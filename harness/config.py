@@ -318,6 +318,7 @@ SINCE_ADDED = {
     "eval.sequential_alpha": 0.05,
     "method.teacher_url": "",  # pseudoaction's remote teacher (issue 34)
     "method.teacher_keymap": "harness",
+    "suite.pictures": True,  # the only value a run takes (False builds envs for checks)
 }
 
 
