@@ -78,6 +78,7 @@ def _plate(xy: tuple[float, float], colour: str = "white") -> dict[str, Any]:
 
 class _LiberoSuite(TabletopSuite):
     Config = LiberoConfig
+    target_only_fields = ("target_turn",)  # the pretraining robot is never turned
     # OSC_POSE at robosuite's default 20 Hz: position (1 = 5 cm), rotation vector (1 = 0.5 rad),
     # gripper (-1 open, 1 close)
     default_max_steps = 200  # about 1.5x its expert's longest demonstration
@@ -153,6 +154,18 @@ class LiberoSpatial(_LiberoSuite):
     """
 
     default_max_steps = 160
+    shifts = ("cold", "warm")
+    # Warm, as simpler-pick's: pretrained on the target's own six tasks on the pretraining robot, the
+    # target robot's x/y translation turned by ``suite.target_turn``. These values are a first recipe,
+    # not yet chosen on validation states (docs/headroom.md says what has been measured).
+    shift_defaults = {
+        "warm": {
+            "suite.target_turn": 15.0,
+            "pretrain.demos_per_task": 20,
+            "pretrain.steps": 6000,
+            "data.demos_per_task": 50,
+        }
+    }
     defaults = {
         "train.steps": 6000,
         "train.schedule": "cosine",
@@ -161,6 +174,9 @@ class LiberoSpatial(_LiberoSuite):
         "suite.plate_colour": "brown",
         "suite.object_yaw": 0.0,
     }
+
+    def source_tasks(self) -> list[Task]:
+        return self.warm_sources() if self.cfg.shift == "warm" else super().source_tasks()
 
     def tasks(self) -> list[Task]:
         def two(a: tuple, b: tuple, plate: tuple) -> list[dict]:

@@ -449,7 +449,9 @@ class TabletopExpert:
             self._advance(rs, goal, eef)
         arm = np.concatenate([np.clip(self.pos_gain * err, -1.0, 1.0), np.clip(self.rot_gain * rot_err, -1.0, 1.0)])
         self.arm = rate_limited(self.arm, arm, self.max_change)
-        return np.concatenate([self.arm, [grip]])
+        command = np.concatenate([self.arm, [grip]])
+        # a turned target robot (suite.target_turn) is handed the policy's action that moves it so
+        return command if genv.action_map.is_identity else genv.action_map.to_policy(command)
 
     def _advance(self, rs: TabletopEnv, goal: tuple, eef: np.ndarray) -> None:
         order = self._order(goal)

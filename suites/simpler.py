@@ -29,11 +29,6 @@ class SimplerConfig(TabletopConfig):
     # or "fixed": one layout (every object in its own slot, jitter only).
     arrangements: str = "all"
     object_yaw: float = 0.3
-    # How far the targets lie from pretraining (``Suite.shifts``): "cold" (pretrained on other
-    # objects' colours and another scene) or, where the suite has it, "warm" (pretrained on the same
-    # tasks on a robot whose x/y translation commands are turned by ``target_turn`` degrees).
-    shift: str = "cold"
-    target_turn: float = 0.0  # the target robot's x/y translation turned by this many degrees
 
     def validate(self) -> None:
         from harness.api.errors import UsageError
@@ -42,8 +37,6 @@ class SimplerConfig(TabletopConfig):
         super().validate()
         if self.arrangements not in ARRANGEMENTS:
             raise UsageError(f"unknown suite.arrangements {self.arrangements!r}; valid: {', '.join(ARRANGEMENTS)}")
-        if not -180.0 <= self.target_turn <= 180.0:
-            raise UsageError(f"suite.target_turn {self.target_turn:g} must be in [-180, 180] degrees")
 
 
 def _obj(name: str, kind: str, colour: str, xy: tuple[float, float]) -> dict[str, Any]:
@@ -58,14 +51,6 @@ class _SimplerSuite(TabletopSuite):
     default_cameras = ("base_camera",)
     expert_version = "simpler-ee-delta-3"  # 2: arm commands rate-limited; 3: phases end on observed state
     target_only_fields = ("arrangements", "target_turn")  # source scenes are not shuffled nor turned
-
-    def action_map(self, task: Task):
-        from harness.api.suite import ActionMap
-
-        plain = ActionMap.identity(self.action_spec().dim)
-        if self.cfg.target_turn == 0.0 or task.id in {t.id for t in self.source_tasks()}:
-            return plain
-        return plain.turned(self.cfg.target_turn)
 
     scene_key = "objects"
 

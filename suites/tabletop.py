@@ -5,6 +5,7 @@ its cameras, episode limit, env, expert and tasks."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,14 +22,21 @@ class TabletopConfig(SuiteConfig):
     """Settings every tabletop suite has."""
 
     object_yaw: float = 0.4  # initial yaw of each object (plates excepted) drawn in [-object_yaw, object_yaw] rad
+    # How far the targets lie from pretraining (``Suite.shifts``): "cold" (pretrained on other
+    # objects and scenes) or, where the suite has it, "warm" (pretrained on the same tasks on a robot
+    # whose x/y translation commands are turned by ``target_turn`` degrees).
+    shift: str = "cold"
+    target_turn: float = 0.0  # the target robot's x/y translation turned by this many degrees
 
     def validate(self) -> None:
-        if not 0.0 <= self.object_yaw <= 0.785:
-            from harness.api.errors import UsageError
+        from harness.api.errors import UsageError
 
+        if not 0.0 <= self.object_yaw <= 0.785:
             raise UsageError(
                 f"suite.object_yaw {self.object_yaw:g} must be in [0, 0.785] rad (a cube repeats every 90 deg)"
             )
+        if not -180.0 <= self.target_turn <= 180.0:
+            raise UsageError(f"suite.target_turn {self.target_turn:g} must be in [-180, 180] degrees")
 
 
 class TabletopSuite(Suite):
@@ -54,9 +62,18 @@ class TabletopSuite(Suite):
         return ObsSpec(self.cameras(), image_size, self.state_dim)
 
     def action_map(self, task: Task) -> ActionMap:
-        """How the robot of ``task`` reads the policy's action (the pretraining robot's by default;
-        a suite with a turned target robot overrides it)."""
-        return ActionMap.identity(self.action_spec().dim)
+        """How the robot of ``task`` reads the policy's action: the pretraining robot's, with its x/y
+        translation turned by ``suite.target_turn`` on target tasks."""
+        plain = ActionMap.identity(self.action_spec().dim)
+        turn = getattr(self.cfg, "target_turn", 0.0)  # suites on another config (real LIBERO) never turn
+        if turn == 0.0 or task.id in {t.id for t in self.source_tasks()}:
+            return plain
+        return plain.turned(turn)
+
+    def warm_sources(self) -> list[Task]:
+        """The target tasks themselves as pretraining tasks (``source-<id>``), on the pretraining
+        robot: what a ``warm`` shift pretrains on."""
+        return [dataclasses.replace(t, id=f"source-{t.id}") for t in self.tasks()]
 
     def _task(self, tid: str, instruction: str, objects: list[dict], goals: list[tuple], **params: Any) -> Task:
         return Task(tid, instruction, self.max_steps, {self.scene_key: objects, "goals": goals, **params})

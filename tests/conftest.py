@@ -167,3 +167,16 @@ def interrupt_cell(home: Path, args: list[str], at_step: int, sig: int) -> tuple
         timeout=900,
     )
     return proc.returncode, proc.stderr
+
+
+def expert_episode(suite, env, task, init_index: int) -> dict:
+    """One episode of ``suite``'s expert in ``env`` from demo initial state ``init_index``; the last
+    step's info (``is_success``)."""
+    obs, _ = env.reset(options={"init_index": init_index, "split": "demo"})
+    expert = suite.expert(task)
+    expert.reset(env)
+    for _ in range(task.max_episode_steps):
+        obs, _, term, trunc, info = env.step(expert.act(env, obs))
+        if term or trunc:
+            break
+    return info

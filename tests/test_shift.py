@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import expert_episode
 
 from harness.api.errors import UsageError
 from harness.api.registry import SUITES, load_plugins
@@ -59,12 +60,32 @@ def test_simpler_pick_warm_pretrains_on_its_own_tasks_and_turns_the_target_robot
         resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "simpler-move"})
 
 
+def test_libero_spatial_warm_pretrains_on_its_own_tasks_and_turns_the_target_robot():
+    entry = SUITES.get("libero-spatial")
+    warm = entry.cls(entry.config_cls(shift="warm", target_turn=45.0))
+    targets, sources = warm.tasks(), warm.source_tasks()
+    assert [s.id for s in sources] == [f"source-{t.id}" for t in targets]  # the same tasks ...
+    assert [(s.instruction, s.params) for s in sources] == [(t.instruction, t.params) for t in targets]
+    turned, plain = warm.action_map(targets[0]), warm.action_map(sources[0])  # ... on another robot
+    assert plain.is_identity and not turned.is_identity
+    a = np.array([1.0, 0.0, 0.3, 0.0, 0.0, 0.0, -1.0])
+    np.testing.assert_allclose(turned.to_robot(a)[:2], [np.sqrt(0.5), np.sqrt(0.5)])
+    assert warm.config_key(sources) == entry.cls(entry.config_cls(shift="warm")).config_key(sources)  # any turn
+    assert warm.config_key(sources) != entry.cls().config_key(entry.cls().source_tasks())
+    cold = entry.cls()
+    assert cold.source_tasks()[0].id not in {t.id for t in sources}  # cold pretrains on other tasks
+    cfg = resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "libero-spatial"})
+    assert cfg.suite_cfg.target_turn == 15.0 and cfg.provenance["suite.target_turn"] == "suite:libero-spatial:warm"
+    with pytest.raises(UsageError, match="suite.target_turn 200 must be in"):
+        resolve(overrides={"suite.target_turn": "200"}, flags={"suite.name": "libero-spatial"})
+
+
 def test_headroom_preset_has_a_row_set_per_shift():
     cells = expand("headroom", Options(suites=("dmc-reacher", "libero-spatial"), seeds=2))
     shifts = {(c.suite, dict(c.sets).get("suite.shift", "cold")) for c in cells}
-    assert shifts == {("dmc-reacher", "cold"), ("dmc-reacher", "warm"), ("libero-spatial", "cold")}
+    assert shifts == {("dmc-reacher", s) for s in ("cold", "warm")} | {("libero-spatial", s) for s in ("cold", "warm")}
     warm = [c for c in cells if dict(c.sets).get("suite.shift") == "warm"]
-    assert {c.column for c in warm} == {"dmc-reacher (warm)"} and len(warm) == 1 + 2 + 2
+    assert {c.column for c in warm} == {"dmc-reacher (warm)", "libero-spatial (warm)"} and len(warm) == 2 * (1 + 2 + 2)
     assert np.unique([c.resolve("default").config_hash() for c in cells]).size == len(cells)
 
 
@@ -92,3 +113,15 @@ def test_a_turn_of_90_degrees_is_the_rewiring_and_a_smaller_one_mixes_the_actuat
     np.testing.assert_allclose(np.linalg.norm(mild.to_robot(a)), np.linalg.norm(a))
     np.testing.assert_allclose(mild.to_policy(mild.to_robot(a)), a, atol=1e-12)
     assert not mild.is_identity
+
+
+def test_the_libero_expert_hands_a_turned_robot_the_policy_action_that_moves_it():
+    """At 90 degrees a command read unturned drives x into y: only the expert's ``to_policy`` lets it succeed."""
+    entry = SUITES.get("libero-spatial")
+    suite = entry.cls(entry.config_cls(shift="warm", target_turn=90.0, pictures=False, expert="funnel"))
+    ok = []
+    for task in suite.tasks()[:2]:
+        env = suite.make_env(task, 32)
+        ok.append(expert_episode(suite, env, task, 0)["is_success"])
+        env.close()
+    assert all(ok), ok

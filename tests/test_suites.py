@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from conftest import expert_episode
 
 from harness.api.registry import SUITES, load_plugins
 from harness.api.suite import init_seed
@@ -116,14 +117,7 @@ def test_expert_succeeds_and_zero_policy_does_not(suite):
     for task, seeds in _expert_runs(suite):
         env = make(suite, task)
         for i in seeds:
-            obs, _ = env.reset(options={"init_index": i, "split": "demo"})
-            expert = suite.expert(task)
-            expert.reset(env)
-            for _ in range(task.max_episode_steps):
-                obs, _, term, trunc, info = env.step(expert.act(env, obs))
-                if term or trunc:
-                    break
-            expert_ok += info["is_success"]
+            expert_ok += expert_episode(suite, env, task, i)["is_success"]
             env.reset(options={"init_index": i, "split": "demo"})
             for _ in range(20):  # only shows the initial state is not already a success
                 _, _, term, trunc, info = env.step(zero)
