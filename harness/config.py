@@ -427,10 +427,7 @@ def resolve(
         else:
             data.label_ratio = None
     cfg = RunConfig(
-        method=names["method"],
-        backbone=names["backbone"],
-        suite=names["suite"],
-        peft=names["peft"],
+        **names,  # method, backbone, suite, peft: each kind's registered name
         seed=int(values["seed"]),
         profile=profile,
         data=data,
@@ -470,10 +467,7 @@ def from_dict(saved: Mapping[str, Any]) -> RunConfig:
 
     names = {kind: PLUGIN_KINDS[kind].get(saved[kind]["name"]).name for kind in PLUGIN_KINDS}
     cfg = RunConfig(
-        method=names["method"],
-        backbone=names["backbone"],
-        suite=names["suite"],
-        peft=names["peft"],
+        **names,  # method, backbone, suite, peft: each kind's registered name
         seed=int(saved["seed"]),
         profile=str(saved.get("profile", "default")),
         **{name: build(cls, saved[name], name) for name, cls in SECTIONS.items()},
