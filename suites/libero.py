@@ -78,7 +78,6 @@ def _plate(xy: tuple[float, float], colour: str = "white") -> dict[str, Any]:
 
 class _LiberoSuite(TabletopSuite):
     Config = LiberoConfig
-    target_only_fields = ("target_turn",)  # the pretraining robot is never turned
     # OSC_POSE at robosuite's default 20 Hz: position (1 = 5 cm), rotation vector (1 = 0.5 rad),
     # gripper (-1 open, 1 close)
     default_max_steps = 200  # about 1.5x its expert's longest demonstration

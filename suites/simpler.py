@@ -50,7 +50,7 @@ class _SimplerSuite(TabletopSuite):
     default_max_steps = 80  # about 1.5x its expert's longest demonstration
     default_cameras = ("base_camera",)
     expert_version = "simpler-ee-delta-3"  # 2: arm commands rate-limited; 3: phases end on observed state
-    target_only_fields = ("arrangements", "target_turn")  # source scenes are not shuffled nor turned
+    target_only_fields = ("arrangements", *TabletopSuite.target_only_fields)  # source scenes are not shuffled either
 
     scene_key = "objects"
 

@@ -49,6 +49,7 @@ class TabletopSuite(Suite):
     observation_version = "2"  # 2: gripper orientation relative to the downward pose (no sign flips)
     perturbations = PERTURBATIONS  # the envs implement them all
     scene_key = "scene"
+    target_only_fields = ("target_turn",)  # the pretraining robot is never turned
 
     @property
     def state_dim(self) -> int:
