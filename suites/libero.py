@@ -155,11 +155,13 @@ class LiberoSpatial(_LiberoSuite):
     default_max_steps = 160
     shifts = ("cold", "warm")
     # Warm, as simpler-pick's: pretrained on the target's own six tasks on the pretraining robot, the
-    # target robot's x/y translation turned by ``suite.target_turn``. These values are a first recipe,
-    # not yet chosen on validation states (docs/headroom.md says what has been measured).
+    # target robot's x/y translation turned by ``suite.target_turn``. The turn was chosen on validation
+    # states by this checkpoint's zero-shot (seed 0, 60 episodes): 0 deg (its own robot) 78.3%, 5 deg
+    # 36.7%, 10 deg 20.0%, 15 deg 15.0%: 5 deg keeps it competent (docs/headroom.md).
+    warm_turn = 5.0
     shift_defaults = {
         "warm": {
-            "suite.target_turn": 15.0,
+            "suite.target_turn": warm_turn,
             "pretrain.demos_per_task": 20,
             "pretrain.steps": 6000,
             "data.demos_per_task": 50,
