@@ -4,8 +4,9 @@
 - cell: a whole training schedule of ``--steps`` steps with the method's own stage fractions
   (SemiVLA's supervised warm-up, its stage 2 and 3), which is what a cell's training time follows.
 
-SemiVLA runs with ``tau_r = 0`` (every frame accepted): its cost grows with its acceptance (the
-distillation pass skips rejected frames), so this is its upper bound; a real cell's
+SemiVLA runs at its defaults, accepting the share a cell accepts (``method.accept_target``, the
+paper's 36.8% of each batch); its cost grows with its acceptance (the distillation pass skips
+rejected frames), and ``--accept-all`` (every frame accepted) gives its upper bound. A real cell's
 ``train_time_s`` against supervised's is the measured ratio.
 
 Batches carry dataset rows, drawn uniformly from a dataset of ``--frames-per-step`` frames per
@@ -17,7 +18,7 @@ schedule by schedule) and each figure is a median: timings on a shared VM drift 
 methods timed one after another to be compared.
 
 Run: .venv/bin/python benchmarks/bench_methods.py [--steps 30] [--image-size 64] [--device cpu|cuda|cuda:N]
-     [--only semivla,fixmatch] [--frames-per-step 3.27]
+     [--only semivla,fixmatch] [--frames-per-step 3.27] [--accept-all]
 (on a CUDA device the peak GPU memory of each method's last-stage steps is reported too)
 """
 
@@ -59,14 +60,18 @@ def batch(n: int, size: int, g: torch.Generator, labeled: bool) -> dict:
 DEVICE = torch.device("cpu")  # set from --device
 
 
+ACCEPT_ALL = False  # set from --accept-all
+
+
 def _sync() -> None:
     if DEVICE.type == "cuda":
         torch.cuda.synchronize(DEVICE)
 
 
-def make(method_name: str, backbone: str, steps: int, size: int, last_stage: bool):
+def make(method_name: str, backbone: str, steps: int, size: int, last_stage: bool, accept_all: bool | None = None):
     """Method ``method_name`` around a fresh ``backbone``, built as a cell builds them
-    (``harness.experiments.build``) on a synthetic spec at ``size`` px."""
+    (``harness.experiments.build``) on a synthetic spec at ``size`` px; ``accept_all``: a selecting
+    method accepts every frame (its most expensive step); default ``--accept-all``."""
     spec = PolicySpec(
         ObsSpec(("fixed",), size, 6),
         ActionSpec(2, (-1.0, -1.0), (1.0, 1.0)),
@@ -77,10 +82,10 @@ def make(method_name: str, backbone: str, steps: int, size: int, last_stage: boo
     for field in ("warmup_fraction", "bpa_start_fraction"):  # the full (last-stage) step
         if last_stage and hasattr(cfg, field):
             setattr(cfg, field, 0.0)
-    if hasattr(cfg, "tau_r"):
-        # SemiVLA's distillation pass sees only accepted frames, and on these random frames it
-        # would accept few: with tau_r = 0 it accepts every frame, the most a step can cost.
-        cfg.tau_r = 0.0
+    if (ACCEPT_ALL if accept_all is None else accept_all) and hasattr(cfg, "tau_r"):
+        # SemiVLA's distillation pass sees only accepted frames: with a fixed tau_r = 0 it accepts
+        # every frame, the most a step can cost.
+        cfg.accept_target, cfg.tau_r = None, 0.0
     return build.method_from(method_name, model, cfg, OptimConfig(total_steps=steps)).to(DEVICE)
 
 
@@ -176,8 +181,9 @@ if __name__ == "__main__":
         "--frames-per-step", type=float, default=FRAMES_PER_STEP, help="dataset frames per training step (rows)"
     )
     p.add_argument("--only", help="comma-separated methods to time (default: every method that trains)")
+    p.add_argument("--accept-all", action="store_true", help="selecting methods accept every frame (upper bound)")
     args = p.parse_args()
-    FRAMES_PER_STEP = args.frames_per_step
+    FRAMES_PER_STEP, ACCEPT_ALL = args.frames_per_step, args.accept_all
     load_plugins()
     only = set(args.only.split(",")) if args.only else set()
     unknown = only - set(METHODS.names())

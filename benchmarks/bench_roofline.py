@@ -154,7 +154,8 @@ def semivla_passes(steps: int, peak: dict[str, float]) -> list[dict]:
             out.append(row(label, flops, conv, best_time(f, steps), peak))
     flops, conv = counted(f_psi)
     out.append(row("SemiVLA F_psi (fwd+bwd)", flops, conv, best_time(f_psi, steps), peak))
-    for label, method in (("supervised step (same batches)", sup), ("SemiVLA step (tau_r = 0)", semi)):
+    accepted = f"{semi.cfg.accept_target:.1%} accepted" if semi.cfg.accept_target is not None else "all accepted"
+    for label, method in (("supervised step (same batches)", sup), (f"SemiVLA step ({accepted})", semi)):
         flops, conv = counted(lambda m=method: m.train_step(lab[1], unl[1], 1))
         seconds = best_time(lambda m=method: m.train_step(lab[2], unl[2], 2), steps)
         out.append(row(label, flops, conv, seconds, peak))

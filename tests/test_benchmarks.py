@@ -18,6 +18,20 @@ def test_bench_methods_times_a_step_and_a_whole_schedule():
     assert set(step) == set(cell) == set(names) and all(v > 0 for v in (*step.values(), *cell.values()))
 
 
+def test_bench_methods_times_semivla_at_a_cells_acceptance_unless_told_to_accept_all():
+    import bench_methods
+    import torch
+
+    bench_methods.DEVICE = torch.device("cpu")
+    lab, unl = bench_methods._batches(32)
+    shares = {}
+    for accept_all in (False, True):
+        method = bench_methods.make("semivla", "openvla", 10, 32, last_stage=True, accept_all=accept_all)
+        method.train_step(lab[0], unl[0], 0)
+        shares[accept_all] = method.train_step(lab[1], unl[1], 1)["pseudo/train_accept_ratio"]
+    assert shares == {False: 12 / 32, True: 1.0}  # the default accept_target, 36.8% of a batch of 32
+
+
 def test_bench_backbones_measures_latency_and_overhead():
     import bench_backbones
 
@@ -92,7 +106,7 @@ def test_bench_roofline_counts_flops_and_times_every_pass():
     assert peak["gemm"] > 0 and peak["conv"] > 0
     by = {r["pass"]: r for r in rows}
     assert by["openvla train step"]["gflop"] > by["openvla eval step (batch 10)"]["gflop"] > 0
-    assert by["SemiVLA step (tau_r = 0)"]["gflop"] > by["supervised step (same batches)"]["gflop"]
+    assert by["SemiVLA step (36.8% accepted)"]["gflop"] > by["supervised step (same batches)"]["gflop"]
     assert all(r["ms"] > 0 and 0 < r["of_bound"] for r in rows)
     assert "openvla train step" in bench_roofline.table(rows)
 
