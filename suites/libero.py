@@ -156,9 +156,10 @@ class LiberoSpatial(_LiberoSuite):
     shifts = ("cold", "warm")
     # Warm, as simpler-pick's: pretrained on the target's own six tasks on the pretraining robot, the
     # target robot's x/y translation turned by ``suite.target_turn``. The turn was chosen on validation
-    # states by this checkpoint's zero-shot (seed 0, 60 episodes): 0 deg (its own robot) 78.3%, 5 deg
-    # 36.7%, 10 deg 20.0%, 15 deg 15.0%: 5 deg keeps it competent (docs/headroom.md).
-    warm_turn = 5.0
+    # states by this checkpoint's zero-shot (seed 0, 60 episodes): 0 deg (its own robot) 78.3%, 3 deg
+    # 65.0%, 4 deg 51.7%, 5 deg 36.7%, 10 deg 20.0%, 15 deg 15.0%. 4 deg keeps it competent and leaves
+    # room that 60 evaluation episodes can resolve for few labels to help (docs/headroom.md).
+    warm_turn = 4.0
     shift_defaults = {
         "warm": {
             "suite.target_turn": warm_turn,
