@@ -333,3 +333,24 @@ def test_cells_of_a_parallel_sweep_sleep_idle_openmp_threads_unless_the_user_cho
     assert "OMP_WAIT_POLICY" not in cell_env({"PATH": "/bin"}, workers=1)  # a lone cell spins: faster alone
     assert cell_env({"PATH": "/bin"}, workers=2)["OMP_WAIT_POLICY"] == "PASSIVE"
     assert cell_env({"OMP_WAIT_POLICY": "ACTIVE"}, workers=4)["OMP_WAIT_POLICY"] == "ACTIVE"
+
+
+def test_an_unmeasured_method_is_estimated_from_supervised_here_times_its_ratio_elsewhere():
+    from harness.experiments.presets import Options, expand
+    from harness.experiments.sweep import estimate
+
+    def key(method, suite):
+        return ("method", method, "openvla", suite, "default")
+
+    durations = {
+        key("supervised", "dmc-reacher"): [(600.0, "dmc-reacher"), (700.0, "dmc-reacher"), (650.0, "dmc-reacher")],
+        key("semivla", "dmc-reacher"): [(1300.0, "dmc-reacher")],  # 2x supervised there
+        key("supervised", "libero-spatial"): [(1000.0, "libero-spatial")],
+        ("suite", "libero-spatial", "default"): [(1000.0, "libero-spatial")],
+    }
+    (semi,) = expand("many-model", Options(suites=("libero-spatial",), rows=("SemiVLA-openvla",)))
+    (sup,) = expand("many-model", Options(suites=("libero-spatial",), rows=("openvla-FT",)))
+    assert estimate(semi, "default", durations) == (2000.0, "supervised on the same suite x the method's ratio")
+    assert estimate(sup, "default", durations) == (1000.0, "same method")
+    del durations[key("semivla", "dmc-reacher")]  # no ratio measured: anything on the suite
+    assert estimate(semi, "default", durations) == (1000.0, "same suite")

@@ -148,10 +148,34 @@ def episode_budget(suite: str) -> float:
     return len(tasks) * statistics.mean(t.max_episode_steps for t in tasks)
 
 
+def method_ratio(method: str, backbone: str, profile: str, durations: dict[tuple, list[tuple[float, str]]]) -> float | None:
+    """How much longer a cell of ``method`` takes than a supervised one of the same backbone: the
+    median, over the suites where both were measured, of the ratio of their median wall times."""
+    ratios = [
+        statistics.median(s for s, _ in times)
+        / statistics.median(s for s, _ in durations[("method", "supervised", backbone, key[3], profile)])
+        for key, times in durations.items()
+        if key[:3] == ("method", method, backbone)
+        and key[4] == profile
+        and ("method", "supervised", backbone, key[3], profile) in durations
+    ]
+    return statistics.median(ratios) if ratios else None
+
+
 def estimate(spec: CellSpec, profile: str, durations: dict[tuple, list[tuple[float, str]]]) -> tuple[float | None, str]:
-    """Median measured wall time of the closest kind of cell, and which kind it came from. A run on
-    a sibling suite is scaled by the ratio of the two suites' episode budgets."""
-    for key in _estimate_keys(spec.method, spec.backbone, spec.peft, spec.suite, profile):
+    """Median measured wall time of the closest kind of cell, and which kind it came from. A method
+    never measured on this suite takes supervised's time here times the method's ratio to
+    supervised where both ran (a SemiVLA or LAM cell trains 1.5-3x longer than a supervised one); a
+    run on a sibling suite is scaled by the ratio of the two suites' episode budgets."""
+    keys = _estimate_keys(spec.method, spec.backbone, spec.peft, spec.suite, profile)
+    for key in keys[:2]:
+        if key in durations:
+            return statistics.median(s for s, _ in durations[key]), f"same {key[0]}"
+    sup = durations.get(("method", "supervised", spec.backbone, spec.suite, profile))
+    ratio = method_ratio(spec.method, spec.backbone, profile, durations) if spec.method != "supervised" else None
+    if sup and ratio is not None:
+        return statistics.median(s for s, _ in sup) * ratio, "supervised on the same suite x the method's ratio"
+    for key in keys[2:]:
         if key in durations:
             scaled = [
                 secs * (episode_budget(spec.suite) / episode_budget(suite) if suite != spec.suite else 1.0)
