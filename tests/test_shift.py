@@ -75,7 +75,10 @@ def test_libero_spatial_warm_pretrains_on_its_own_tasks_and_turns_the_target_rob
     cold = entry.cls()
     assert cold.source_tasks()[0].id not in {t.id for t in sources}  # cold pretrains on other tasks
     cfg = resolve(overrides={"suite.shift": "warm"}, flags={"suite.name": "libero-spatial"})
-    assert cfg.suite_cfg.target_turn == entry.cls.warm_turn == 4.0 and cfg.provenance["suite.target_turn"] == "suite:libero-spatial:warm"
+    assert (
+        cfg.suite_cfg.target_turn == entry.cls.warm_turn == 4.0
+        and cfg.provenance["suite.target_turn"] == "suite:libero-spatial:warm"
+    )
     with pytest.raises(UsageError, match="suite.target_turn 200 must be in"):
         resolve(overrides={"suite.target_turn": "200"}, flags={"suite.name": "libero-spatial"})
 

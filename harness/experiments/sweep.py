@@ -148,7 +148,9 @@ def episode_budget(suite: str) -> float:
     return len(tasks) * statistics.mean(t.max_episode_steps for t in tasks)
 
 
-def method_ratio(method: str, backbone: str, profile: str, durations: dict[tuple, list[tuple[float, str]]]) -> float | None:
+def method_ratio(
+    method: str, backbone: str, profile: str, durations: dict[tuple, list[tuple[float, str]]]
+) -> float | None:
     """How much longer a cell of ``method`` takes than a supervised one of the same backbone: the
     median, over the suites where both were measured, of the ratio of their median wall times."""
     ratios = [
