@@ -153,13 +153,16 @@ def method_ratio(
 ) -> float | None:
     """How much longer a cell of ``method`` takes than a supervised one of the same backbone: the
     median, over the suites where both were measured, of the ratio of their median wall times."""
+
+    def median(key: tuple) -> float:
+        return statistics.median(s for s, _ in durations[key])
+
     ratios = [
-        statistics.median(s for s, _ in times)
-        / statistics.median(s for s, _ in durations[("method", "supervised", backbone, key[3], profile)])
-        for key, times in durations.items()
+        median(key) / median(sup)
+        for key in durations
         if key[:3] == ("method", method, backbone)
         and key[4] == profile
-        and ("method", "supervised", backbone, key[3], profile) in durations
+        and (sup := ("method", "supervised", backbone, key[3], profile)) in durations
     ]
     return statistics.median(ratios) if ratios else None
 
