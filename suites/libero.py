@@ -160,12 +160,18 @@ class LiberoSpatial(_LiberoSuite):
     # 65.0%, 4 deg 51.7%, 5 deg 36.7%, 10 deg 20.0%, 15 deg 15.0%. 4 deg keeps it competent and leaves
     # room that 60 evaluation episodes can resolve for few labels to help (docs/headroom.md).
     warm_turn = 4.0
+    # Fine-tuning a competent checkpoint wants far fewer steps than the cold target's 6000: at 10%
+    # labels (30 trajectories) 6000 steps fit them (loss 0.003) and lose what the checkpoint knew.
+    # Chosen as supervised's best at 10% labels on the validation states (seed 0): 375 steps 68.3%,
+    # 750 71.7%, 1500 58.3%, 6000 43.3% (zero-shot 51.7%); all labels at 750 steps 93.3%.
+    warm_steps = 750
     shift_defaults = {
         "warm": {
             "suite.target_turn": warm_turn,
             "pretrain.demos_per_task": 20,
             "pretrain.steps": 6000,
             "data.demos_per_task": 50,
+            "train.steps": warm_steps,
         }
     }
     defaults = {

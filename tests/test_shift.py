@@ -79,6 +79,17 @@ def test_libero_spatial_warm_pretrains_on_its_own_tasks_and_turns_the_target_rob
         cfg.suite_cfg.target_turn == entry.cls.warm_turn == 4.0
         and cfg.provenance["suite.target_turn"] == "suite:libero-spatial:warm"
     )
+    # the warm schedule is its own (chosen on validation states), and the cold one keeps the suite's
+    assert (
+        cfg.train.steps == entry.cls.warm_steps == 750 and cfg.provenance["train.steps"] == "suite:libero-spatial:warm"
+    )
+    assert resolve(flags={"suite.name": "libero-spatial"}).train.steps == entry.cls.defaults["train.steps"] == 6000
+    assert (
+        resolve(
+            overrides={"suite.shift": "warm", "train.steps": "100"}, flags={"suite.name": "libero-spatial"}
+        ).train.steps
+        == 100
+    )
     with pytest.raises(UsageError, match="suite.target_turn 200 must be in"):
         resolve(overrides={"suite.target_turn": "200"}, flags={"suite.name": "libero-spatial"})
 
