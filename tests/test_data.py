@@ -154,6 +154,15 @@ def test_demo_cache_layout_and_corrupt_file_regenerated(tmp_path):
     regen, _, _ = demos.build_or_load(suite, tasks, 2, 16, tmp_path, log=logs.append)
     assert any("corrupt" in line for line in logs)
     np.testing.assert_array_equal(regen[0].actions, trajs[0].actions)  # the expert is deterministic
+    # a writer killed mid-write (no `finally` ran) left its temporaries: the next build under the lock deletes them
+    digest = demos.checksum_path(path)
+    stale = [path.with_name(f"{path.name}.tmp999999"), digest.with_name(f"{digest.name}.tmp999999")]
+    stale[0].write_bytes(b"\0" * 2**21)
+    stale[1].write_text("half")
+    other = path.with_name("0000000000000000.hdf5.tmp999999")  # another key's writer: not ours to delete
+    other.write_bytes(b"x")
+    demos.build_or_load(suite, tasks, 2, 16, tmp_path, log=logs.append)
+    assert not any(p.exists() for p in stale) and other.exists() and "removed 2 file(s), 2.0 MB" in logs[-2]
 
 
 def test_random_shift_translates_images_and_resumes_exactly():

@@ -267,6 +267,19 @@ def load(path: Path) -> tuple[list[Trajectory], dict[str, float]]:
     return trajs, rates
 
 
+def remove_stale_temporaries(path: Path) -> tuple[int, int]:
+    """Delete what a writer killed mid-write (SIGKILL, power loss) left beside ``path`` and its
+    checksum (``write_atomically``'s ``.tmp<pid>`` files); returns how many files and bytes. Call it only
+    while holding ``path``'s lock: every live writer of ``path`` holds it, so none of these is in use.
+    A killed LIBERO demo build leaves up to 185 MB that nothing would ever read or delete."""
+    files = freed = 0
+    for target in (path, checksum_path(path)):
+        for stale in target.parent.glob(f"{target.name}.tmp*"):
+            files, freed = files + 1, freed + stale.stat().st_size
+            stale.unlink(missing_ok=True)
+    return files, freed
+
+
 class CorruptDemoFile(HarnessError):
     """A cached demo file that cannot be read back whole."""
 
@@ -282,6 +295,9 @@ def build_or_load(
 
     # Cells started together wait for one of them to roll the expert instead of all rolling it.
     with FileLock(str(path) + ".lock"):
+        files, freed = remove_stale_temporaries(path)
+        if files:
+            log(f"demos: removed {files} file(s), {freed / 2**20:.1f} MB, left by a killed writer of {path.name}")
         if path.exists():
             try:
                 verify(path)
