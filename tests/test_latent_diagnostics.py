@@ -156,6 +156,9 @@ class _ConstantLabels:
     def __init__(self, method):
         self.student = method.student
 
+    def policy(self):
+        return self.student
+
     def pseudo_actions(self, unlabeled):
         from harness.api.method import PseudoLabels
 
@@ -223,3 +226,60 @@ def test_the_first_latent_models_keep_the_keys_of_their_carried_runs():
         else:
             # The fixed model may have carried runs of its own (the study logs them), but never a v1 key.
             assert key not in v1, c.row
+
+
+class _StudentsOwnLabels:
+    """A method whose pseudo-actions are its student's own actions (a teacher copied from it)."""
+
+    def __init__(self, student, shift=0.0):
+        self.student, self.shift = student, shift
+
+    def policy(self):
+        return self.student
+
+    def pseudo_actions(self, unlabeled):
+        from harness.api.method import PseudoLabels
+
+        with torch.no_grad():
+            actions = self.student.predict(unlabeled, with_confidence=False).actions[:, 0] + self.shift
+        return PseudoLabels(actions, torch.ones(actions.shape[0], dtype=torch.bool))
+
+    def latent_codes(self, unlabeled):
+        return None
+
+
+def test_labels_copied_from_the_student_gain_nothing_over_it_and_the_diagnosis_changes_nothing():
+    """The gain over the student is what a pseudo-label can teach: zero for the student's own
+    actions, negative for worse ones; asking the student for its actions leaves the run alone."""
+    parts = split(_trajs(), seed=0, label_ratio=0.25)
+    unl = UnlabeledDataset(parts.unlabeled, SPEC.instructions, ("fixed",))
+    student = _student()
+    student.train()
+    diag = PseudoDiagnostics(unl, parts.hidden, student.normalizer, seed=0)
+    params = [p.detach().clone() for p in student.parameters()]
+    torch.manual_seed(7)
+    rng = torch.get_rng_state()
+    own = diag(_StudentsOwnLabels(student))
+    assert torch.equal(torch.get_rng_state(), rng) and student.training
+    assert all(torch.equal(a, b) for a, b in zip(params, student.parameters()))
+    assert own["pseudo/gain_over_student"] == pytest.approx(0.0, abs=1e-6)
+    assert own["pseudo/better_than_student"] == 0.0 and own["pseudo/error_corr_student"] == pytest.approx(1.0)
+    assert own["pseudo/student_error"] == pytest.approx(own["pseudo/action_error"], abs=1e-6)
+    worse = diag(_StudentsOwnLabels(student, shift=5.0))  # far off in every dimension
+    assert worse["pseudo/gain_over_student"] < 0 and worse["pseudo/gain_accepted"] < 0
+    assert worse["pseudo/student_error"] == pytest.approx(own["pseudo/student_error"])
+
+
+def test_gain_over_student_on_hand_made_errors():
+    from harness.experiments.cell import against_student
+
+    label = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    student = torch.tensor([0.3, 0.1, 0.5, 0.4])
+    out = against_student(label, student, torch.tensor([True, True, False, False]))
+    assert out["pseudo/student_error"] == pytest.approx(0.325)
+    assert out["pseudo/gain_over_student"] == pytest.approx(0.075)
+    assert out["pseudo/gain_accepted"] == pytest.approx(0.05)  # (0.2 - 0.1) / 2
+    assert out["pseudo/better_than_student"] == 0.5  # frames 0 and 2; frame 3 ties
+    assert np.isnan(
+        against_student(label, torch.full((4,), 0.2), torch.ones(4, dtype=torch.bool))["pseudo/error_corr_student"]
+    )

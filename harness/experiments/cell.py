@@ -330,27 +330,44 @@ class PseudoDiagnostics:
         latent = self._latents(method)
         if labels is None:
             return latent
-        actions = labels.actions.float().cpu()  # compared on the CPU, whatever the method ran on
-        with torch.no_grad():
-            err = (
-                (
-                    self.normalizer.normalize(actions.to(self.normalizer.q01.device)).cpu()
-                    - self.normalizer.normalize(self.truth.to(self.normalizer.q01.device)).cpu()
-                )
-                .abs()
-                .mean(-1)
-            )
+        err = self._error(labels.actions)
         acc = labels.accepted.bool().cpu()
         out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean()), **latent}
         if acc.any():
             out["pseudo/error_accepted"] = float(err[acc].mean())
         if (~acc).any():
             out["pseudo/error_rejected"] = float(err[~acc].mean())
+        out.update(against_student(err, self._error(self._student_actions(method)), acc))
         if labels.score is not None:
             score, error = labels.score.detach().float().cpu().numpy(), err.numpy()
             out.update(selection_metrics(score, error))
             self.last = (score, error, acc.numpy())
         return out
+
+    def _error(self, actions: torch.Tensor) -> torch.Tensor:
+        """(B,) mean absolute error of (B, A) suite-unit actions against the truth, normalised."""
+        actions = actions.float().cpu()  # compared on the CPU, whatever the method ran on
+        with torch.no_grad():
+            dev = self.normalizer.q01.device
+            return (
+                (self.normalizer.normalize(actions.to(dev)).cpu() - self.normalizer.normalize(self.truth.to(dev)).cpu())
+                .abs()
+                .mean(-1)
+            )
+
+    def _student_actions(self, method: Method) -> torch.Tensor:
+        """The evaluated policy's own first actions on the diagnostic frames, as it would act on
+        them now: in eval mode, on a forked RNG, with no graph, so training goes on exactly as it
+        would without this diagnosis."""
+        policy = method.policy()
+        was_training = policy.training
+        policy.eval()
+        try:
+            with torch.random.fork_rng(devices=[]), torch.inference_mode():
+                pred = policy.predict(to_device(self.batch, model_device(policy)), with_confidence=False)
+        finally:
+            policy.train(was_training)
+        return pred.actions[:, 0]
 
     def _latents(self, method: Method) -> dict[str, float]:
         """Codebook use and latent / state probe errors for a latent action method (else nothing)."""
@@ -363,6 +380,29 @@ class PseudoDiagnostics:
         return latent_metrics(
             codes.latent.cpu(), index, codes.codes, self.batch["state"], truth, self.batch["traj_index"], self.seed
         )
+
+
+def against_student(label_error: torch.Tensor, student_error: torch.Tensor, accepted: torch.Tensor) -> dict[str, float]:
+    """What the pseudo-actions know that the student does not, frame by frame: a label no closer
+    to the truth than the student's own action can only pull the student towards what it already
+    does (a teacher copied from the student starts there). ``pseudo/student_error`` is the
+    student's error on the same frames; ``pseudo/gain_over_student`` its excess over the labels'
+    (> 0: the labels are better on average), also over the accepted frames only;
+    ``pseudo/better_than_student`` the share of frames whose label is closer than the student's
+    action; ``pseudo/error_corr_student`` the Spearman correlation of the two errors (near 1: the
+    labels fail where the student fails)."""
+    from scipy.stats import spearmanr
+
+    out = {
+        "pseudo/student_error": float(student_error.mean()),
+        "pseudo/gain_over_student": float((student_error - label_error).mean()),
+        "pseudo/better_than_student": float((label_error < student_error).float().mean()),
+    }
+    if accepted.any():
+        out["pseudo/gain_accepted"] = float((student_error - label_error)[accepted].mean())
+    a, b = label_error.numpy(), student_error.numpy()
+    out["pseudo/error_corr_student"] = float(spearmanr(a, b).statistic) if np.ptp(a) and np.ptp(b) else float("nan")
+    return out
 
 
 def selection_metrics(score: np.ndarray, error: np.ndarray) -> dict[str, float]:

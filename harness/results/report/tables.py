@@ -237,10 +237,17 @@ LATENT_COLUMNS = [
     ("Latent probe", "lam/latent_probe_error", lambda v: f"{v:.3f}"),
     ("State probe", "lam/state_probe_error", lambda v: f"{v:.3f}"),
 ]
+# The student's own error on the same frames minus the labels' (harness.experiments.cell.against_student):
+# > 0 where the pseudo-actions know more than the student, over all frames and over those it trains on.
+GAIN_COLUMNS = [
+    ("Gain vs student", "pseudo/gain_over_student", lambda v: f"{v:+.3f}"),
+    ("Gain, accepted", "pseudo/gain_accepted", lambda v: f"{v:+.3f}"),
+]
 PSEUDO_COLUMNS = [
     ("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
     ACCEPT_COLUMN,
     *SELECTION_COLUMNS,
+    *GAIN_COLUMNS,
 ]
 
 EXTRA_METRICS = {  # per preset kind: (header, metric, formatter)
