@@ -283,3 +283,22 @@ def test_gain_over_student_on_hand_made_errors():
     assert np.isnan(
         against_student(label, torch.full((4,), 0.2), torch.ones(4, dtype=torch.bool))["pseudo/error_corr_student"]
     )
+
+
+def test_start_gains_are_the_first_logged_diagnosis_also_after_a_resume(tmp_path):
+    """The report's gain columns read the first diagnosis with pseudo-actions: by the end the
+    student has fitted the labels. A resumed run continues its history, so its start stays."""
+    from harness.experiments.cell import _start_gains
+    from harness.tracking.store import Tracker
+
+    tracker = Tracker(tmp_path)
+    run_id = tracker.start({"method": "x"}, run_name="x")
+    tracker.log_metrics({"pseudo/gain_over_student": 0.05, "pseudo/gain_accepted": 0.08}, step=500)
+    tracker.flush()  # the checkpoint after a diagnosis flushes what was logged
+    tracker.end("KILLED")  # interrupted; a resumed attempt logs on into the same run
+    tracker.start({"method": "x"}, run_name="x", resume_id=run_id)
+    tracker.log_metrics({"pseudo/gain_over_student": 0.01, "pseudo/gain_accepted": 0.0}, step=750)
+    final = {"pseudo/gain_over_student": 0.0, "pseudo/gain_accepted": -0.01}
+    assert _start_gains(tracker, final) == {"pseudo/start_gain_over_student": 0.05, "pseudo/start_gain_accepted": 0.08}
+    assert _start_gains(tracker, {"pseudo/action_error": 0.1}) == {}  # no pseudo-actions: nothing to say
+    tracker.end("FINISHED")

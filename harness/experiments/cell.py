@@ -212,6 +212,7 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
         metrics["expert/action_change"] = expert_change
         if diagnose is not None:
             metrics.update(diagnose(method))
+        metrics.update(_start_gains(tracker, metrics))
         collapsed = _collapse_check(tracker, metrics, method, cfg.train.steps)
         if collapsed is not None:
             tracker.set_tags({"diagnostics.collapsed": str(collapsed).lower()})
@@ -302,6 +303,25 @@ def _collapse_check(tracker: Tracker, final: dict[str, float], method: Method, s
     history = [(m.step, m.value) for m in tracker.client.get_metric_history(tracker.run_id, "lam/codes_used")]
     history.append((steps, final["lam/codes_used"]))
     return codebook_collapsed(history, int(getattr(method, "warmup_steps", 0)))
+
+
+START_GAINS = ("pseudo/gain_over_student", "pseudo/gain_accepted")
+
+
+def _start_gains(tracker: Tracker, final: dict[str, float]) -> dict[str, float]:
+    """The gains over the student at the run's first diagnosis with pseudo-actions, from its logged
+    history (a resumed run keeps its history), as ``pseudo/start_*``: by the end the student has
+    trained on the labels, so a gain near 0 then says only that it fitted them; the first says what
+    they knew when they began to teach. The final diagnosis stands in for a run too short for any
+    other."""
+    out = {}
+    for name in START_GAINS:
+        if name not in final:
+            continue
+        tracker.flush()
+        history = sorted((m.step, m.value) for m in tracker.client.get_metric_history(tracker.run_id, name))
+        out[name.replace("pseudo/", "pseudo/start_")] = history[0][1] if history else final[name]
+    return out
 
 
 class PseudoDiagnostics:

@@ -237,11 +237,12 @@ LATENT_COLUMNS = [
     ("Latent probe", "lam/latent_probe_error", lambda v: f"{v:.3f}"),
     ("State probe", "lam/state_probe_error", lambda v: f"{v:.3f}"),
 ]
-# The student's own error on the same frames minus the labels' (harness.experiments.cell.against_student):
-# > 0 where the pseudo-actions know more than the student, over all frames and over those it trains on.
+# The student's own error on the same frames minus the labels' (harness.experiments.cell.against_student)
+# at the first diagnosis with pseudo-actions (later the student has fitted them): > 0 where they knew
+# more than the student when they began to teach, over all frames and over those it trains on.
 GAIN_COLUMNS = [
-    ("Gain vs student", "pseudo/gain_over_student", lambda v: f"{v:+.3f}"),
-    ("Gain, accepted", "pseudo/gain_accepted", lambda v: f"{v:+.3f}"),
+    ("Gain vs student", "pseudo/start_gain_over_student", lambda v: f"{v:+.3f}"),
+    ("Gain, accepted", "pseudo/start_gain_accepted", lambda v: f"{v:+.3f}"),
 ]
 PSEUDO_COLUMNS = [
     ("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
