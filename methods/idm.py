@@ -113,6 +113,11 @@ class StatePseudoConfig:
     """What the regressor sees, its width and learning rate, warm-up and the pseudo-label weight."""
 
     inputs: str = "state"  # "state" (s_t) or "state+next" (s_t, s_t+1: inverse dynamics on proprio)
+    # Standardise the regressor's inputs (BatchNorm without affine terms: batch statistics while it
+    # fits, the labelled frames' cumulative mean and variance when it labels). LIBERO's proprio dims
+    # have standard deviations of 0.004-0.1, and raw, 225 steps fitted them to an error of 0.33
+    # (0.11 standardised; the mean action's 0.38), and training on those labels scored 0%.
+    standardize: bool = True
     hidden: int = 128
     regressor_lr: float = 1e-3
     warmup_fraction: float = 0.3  # the regressor and the policy learn from labels only first
@@ -126,12 +131,14 @@ class StatePseudoConfig:
 class StateRegressor(nn.Module):
     """Normalised a_t (tanh, like the other labellers) from s_t, or from (s_t, s_t+1); no images."""
 
-    def __init__(self, state_dim: int, action_dim: int, hidden: int, with_next: bool) -> None:
+    def __init__(self, state_dim: int, action_dim: int, hidden: int, with_next: bool, standardize: bool = True) -> None:
         super().__init__()
         self.with_next = with_next
         d = 2 * state_dim if with_next else state_dim
+        # momentum None: running statistics are the cumulative average over every batch fitted
+        scale = [nn.BatchNorm1d(d, affine=False, momentum=None)] if standardize else []
         self.net = nn.Sequential(
-            nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, action_dim)
+            *scale, nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, action_dim)
         )
 
     def forward(self, batch: dict) -> torch.Tensor:
@@ -148,5 +155,7 @@ class StatePseudo(_LabellerPseudo):
 
     def __init__(self, student, cfg: StatePseudoConfig, optim) -> None:
         spec = student.spec
-        regressor = StateRegressor(spec.obs.state_dim, spec.action.dim, cfg.hidden, cfg.inputs == "state+next")
+        regressor = StateRegressor(
+            spec.obs.state_dim, spec.action.dim, cfg.hidden, cfg.inputs == "state+next", cfg.standardize
+        )
         super().__init__(student, cfg, optim, regressor, cfg.regressor_lr)

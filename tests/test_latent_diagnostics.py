@@ -302,3 +302,52 @@ def test_start_gains_are_the_first_logged_diagnosis_also_after_a_resume(tmp_path
     assert _start_gains(tracker, final) == {"pseudo/start_gain_over_student": 0.05, "pseudo/start_gain_accepted": 0.08}
     assert _start_gains(tracker, {"pseudo/action_error": 0.1}) == {}  # no pseudo-actions: nothing to say
     tracker.end("FINISHED")
+
+
+def _fit_regressor(standardize: bool, scale: float, steps: int = 225) -> float:
+    """Held-out error of State-Pseudo's regressor fitted as the method fits it (batches of 32, its
+    AdamW at 1e-3) on proprio states of the given scale; in normalised action units."""
+    from methods.idm import StateRegressor
+
+    g = torch.Generator().manual_seed(0)
+    state = torch.randn(4000, 6, generator=g)
+    target = torch.tanh(state[:, :3] * 2)  # the action is a function of the state
+    torch.manual_seed(0)
+    reg = StateRegressor(6, 3, 128, with_next=False, standardize=standardize)
+    opt = torch.optim.AdamW(reg.parameters(), 1e-3, weight_decay=1e-4)
+    for _ in range(steps):
+        i = torch.randint(0, 3000, (32,), generator=g)
+        loss = (reg({"state": state[i] * scale}) - target[i]).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    reg.eval()  # labelling: the fitted frames' running statistics
+    with torch.no_grad():
+        return float((reg({"state": state[3000:] * scale}) - target[3000:]).abs().mean())
+
+
+def test_state_pseudo_standardises_small_proprio_states():
+    """LIBERO's proprio dims have standard deviations of 0.004-0.1: raw, a warm cell's 225 warm-up
+    steps fit them to little better than the mean action; standardised, as well as unit states."""
+    unit = _fit_regressor(True, 1.0)
+    small_raw, small_std = _fit_regressor(False, 0.01), _fit_regressor(True, 0.01)
+    mean_action = float(torch.tanh(torch.randn(4000, 3) * 2).abs().mean())  # about the mean action's error
+    assert small_std < 0.5 * small_raw and small_std == pytest.approx(unit, abs=0.02), (small_std, small_raw, unit)
+    assert small_raw > 0.6 * mean_action
+    from methods.idm import StatePseudoConfig
+
+    assert StatePseudoConfig().standardize
+
+
+def test_the_first_state_pseudo_keeps_its_key_and_the_standardised_one_is_a_new_cell():
+    from harness.config import resolve
+    from harness.experiments.presets import Options, expand
+
+    old = resolve(overrides={"method.name": "state-pseudo", "method.standardize": "false"})
+    new = resolve(overrides={"method.name": "state-pseudo"})
+    assert "method.standardize" not in old._result_flat() and new.config_hash() != old.config_hash()
+    rows = {c.row: c for c in expand("many-model", Options(("dmc-reacher",), ("openvla",), (), 1))}
+    assert (
+        rows["State-Pseudo (v1, raw state)"].resolve("default").config_hash()
+        != rows["State-Pseudo"].resolve("default").config_hash()
+    )
