@@ -348,6 +348,6 @@ def test_the_first_state_pseudo_keeps_its_key_and_the_standardised_one_is_a_new_
     assert "method.standardize" not in old._result_flat() and new.config_hash() != old.config_hash()
     rows = {c.row: c for c in expand("many-model", Options(("dmc-reacher",), ("openvla",), (), 1))}
     assert (
-        rows["State-Pseudo (v1, raw state)"].resolve("default").config_hash()
+        rows["State-Pseudo (v1: raw state)"].resolve("default").config_hash()
         != rows["State-Pseudo"].resolve("default").config_hash()
     )

@@ -254,7 +254,7 @@ def _many_model(opts: Options) -> list[CellSpec]:
     rows += [("supervised", b, "full", f"{b}-FT", {}) for b in BACKBONES_ALL]
     rows += [(m, "openvla", "full", _name(m, "openvla"), {}) for m in SSL_BASELINES]
     rows += [(m, "openvla", "full", f"{_name(m, 'openvla')} (v1)", {"sets": LAM_V1_SETS}) for m in LAM_METHODS]
-    rows += [("state-pseudo", "openvla", "full", "State-Pseudo (v1, raw state)", {"sets": STATE_V1_SETS})]
+    rows += [("state-pseudo", "openvla", "full", "State-Pseudo (v1: raw state)", {"sets": STATE_V1_SETS})]
     rows += [("semivla", b, "full", f"SemiVLA-{b}", {}) for b in BACKBONES_ALL]
     return _cells(opts, _suites(opts, LIBERO + SIMPLER), rows)
 
