@@ -351,3 +351,18 @@ def test_the_first_state_pseudo_keeps_its_key_and_the_standardised_one_is_a_new_
         rows["State-Pseudo (v1: raw state)"].resolve("default").config_hash()
         != rows["State-Pseudo"].resolve("default").config_hash()
     )
+
+
+class _NoPseudoActions(_StudentsOwnLabels):
+    def pseudo_actions(self, unlabeled):
+        return None
+
+
+def test_a_method_without_pseudo_actions_logs_its_policys_own_error():
+    parts = split(_trajs(), seed=0, label_ratio=0.25)
+    unl = UnlabeledDataset(parts.unlabeled, SPEC.instructions, ("fixed",))
+    student = _student()
+    diag = PseudoDiagnostics(unl, parts.hidden, student.normalizer, seed=0)
+    out = diag(_NoPseudoActions(student))
+    assert set(out) == {"pseudo/student_error"}
+    assert out["pseudo/student_error"] == pytest.approx(diag(_StudentsOwnLabels(student))["pseudo/student_error"])

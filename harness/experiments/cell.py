@@ -156,9 +156,12 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
                     "peft.selected_layers": ",".join(getattr(strategy, "selected", [])) or "-",
                 }
             )
+        # Every cell with unlabelled frames is diagnosed: a method without pseudo-actions logs its
+        # policy's own action error on them (the baseline a pseudo-label has to beat); a served
+        # policy is not asked for 512 more predictions over the network.
         diagnose = (
             PseudoDiagnostics(unlabeled, parts.hidden, backbone.normalizer, cfg.seed)
-            if unlabeled is not None and method.uses_unlabeled
+            if unlabeled is not None and (method.uses_unlabeled or not getattr(backbone, "row_name", ""))
             else None
         )
 
@@ -348,8 +351,8 @@ class PseudoDiagnostics:
         with torch.no_grad():
             labels = method.pseudo_actions(to_device(self.batch, model_device(method.student)))
         latent = self._latents(method)
-        if labels is None:
-            return latent
+        if labels is None:  # no pseudo-actions (yet): what the policy itself does on these frames
+            return latent | {"pseudo/student_error": float(self._error(self._student_actions(method)).mean())}
         err = self._error(labels.actions)
         acc = labels.accepted.bool().cpu()
         out = {"pseudo/action_error": float(err.mean()), "pseudo/accept_ratio": float(acc.float().mean()), **latent}

@@ -246,6 +246,8 @@ GAIN_COLUMNS = [
 ]
 PSEUDO_COLUMNS = [
     ("Pseudo-action error", "pseudo/action_error", lambda v: f"{v:.3f}"),
+    # the row's own policy on the same unlabelled frames at the end (every row: supervised too)
+    ("Policy error", "pseudo/student_error", lambda v: f"{v:.3f}"),
     ACCEPT_COLUMN,
     *SELECTION_COLUMNS,
     *GAIN_COLUMNS,
