@@ -38,3 +38,12 @@ if [ "${SIMPLER_RECIPE:-0}" = 1 ]; then
   $H run --suite simpler-pick --set suite.shift=warm --method supervised --backbone openvla --label-ratio 0.04 \
     --seed 0 --set eval.split=val --resume
 fi
+# The warm manipulation study (libero-spatial: a 4-degree turn and 750 steps, chosen on validation
+# states, docs/headroom.md): its headroom, then the five rows. State-Pseudo is the standardised row
+# (method.standardize, 2026-12-24); its raw-state v1 ("State-Pseudo (v1: raw state)") scored 0%.
+LB="--preset many-model --suites libero-spatial --backbones openvla --set suite.shift=warm"
+$H sweep --preset headroom --suites libero-spatial --seeds 3 $W
+$H sweep $LB --rows "openvla-FT,SemiVLA-openvla,State-Pseudo,LAM-Pseudo,LARA-style Align" --seeds 3 $W
+# dm-control's standardised State-Pseudo rows, warm and cold (the tables' v1 rows keep their keys).
+$H sweep $MM --rows "openvla-FT,State-Pseudo" --seeds 3 --set suite.shift=warm $W
+$H sweep $MM --rows "openvla-FT,State-Pseudo" --seeds 3 $W
