@@ -39,7 +39,10 @@ SLOTS = {"method": "supervised", "backbone": "openvla", "suite": "dmc-reacher"}
 TIMING = re.compile(r"(time|_s$|rss|per_s|it_s|throughput)")
 # Metrics computed against the hidden actions by the harness's diagnostics (they must move when the
 # hidden actions do) and the expert's own statistics over every demonstration.
-FROM_HIDDEN = re.compile(r"^pseudo/(action_error|error_|selection_)|probe_error|action_change|expert")
+FROM_HIDDEN = re.compile(
+    r"^pseudo/(action_error|error_|selection_|student_error|gain_|start_gain_|better_than_student)"
+    r"|probe_error|action_change|expert"
+)
 STEPS, EVERY = 40, 20  # long enough to interrupt after a checkpoint, short enough for a check
 # One episode per task and no videos: the checks compare numbers, and a check runs up to five cells.
 EVAL = ("eval.episodes_per_task=1", "eval.videos_per_task=0")
