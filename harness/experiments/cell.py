@@ -318,10 +318,10 @@ def _start_gains(tracker: Tracker, final: dict[str, float]) -> dict[str, float]:
     they knew when they began to teach. The final diagnosis stands in for a run too short for any
     other."""
     out = {}
-    for name in START_GAINS:
-        if name not in final:
-            continue
+    names = [n for n in START_GAINS if n in final]
+    if names:
         tracker.flush()
+    for name in names:
         history = sorted((m.step, m.value) for m in tracker.client.get_metric_history(tracker.run_id, name))
         out[name.replace("pseudo/", "pseudo/start_")] = history[0][1] if history else final[name]
     return out
@@ -346,6 +346,7 @@ class PseudoDiagnostics:
         self.truth = torch.from_numpy(hidden.lookup(self.batch["traj_index"], self.batch["t"]))
         self.normalizer, self.seed = normalizer, seed
         self.last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # score, error, accepted
+        self._truth_normalized: torch.Tensor | None = None
 
     def __call__(self, method: Method) -> dict[str, float]:
         with torch.no_grad():
@@ -370,13 +371,11 @@ class PseudoDiagnostics:
     def _error(self, actions: torch.Tensor) -> torch.Tensor:
         """(B,) mean absolute error of (B, A) suite-unit actions against the truth, normalised."""
         actions = actions.float().cpu()  # compared on the CPU, whatever the method ran on
+        dev = self.normalizer.q01.device
         with torch.no_grad():
-            dev = self.normalizer.q01.device
-            return (
-                (self.normalizer.normalize(actions.to(dev)).cpu() - self.normalizer.normalize(self.truth.to(dev)).cpu())
-                .abs()
-                .mean(-1)
-            )
+            if self._truth_normalized is None:  # the action statistics are fixed before training
+                self._truth_normalized = self.normalizer.normalize(self.truth.to(dev)).cpu()
+            return (self.normalizer.normalize(actions.to(dev)).cpu() - self._truth_normalized).abs().mean(-1)
 
     def _student_actions(self, method: Method) -> torch.Tensor:
         """The evaluated policy's own first actions on the diagnostic frames, as it would act on
