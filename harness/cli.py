@@ -236,10 +236,23 @@ def cmd_sweep(args) -> int:
     sources = ", ".join(f"{n} from {how}" for how, n in plan.estimate_source.most_common())
     states = ", ".join(f"{n} {s}" for s, n in sorted(Counter(plan.state.values()).items()))
     if known:
+        floors = [j.floor_s for j in todo if j.floor_s is not None]
+        floor = (
+            f"; at least {fmt_duration(sum(floors))} alone"
+            + (
+                f" for the {len(floors)} of {len(todo)} cells whose analogues logged their CPU time"
+                if len(floors) < len(todo)
+                else ""
+            )
+            + " (their CPU seconds over all cores, whatever the workers)"
+            if floors
+            else ""
+        )
         guess = (
             f"estimated {fmt_duration(total)}"
             + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
             + f" [estimates: {sources}; medians of finished runs' wall times in this store]"
+            + floor
         )
     else:
         guess = "no estimate: this store has no finished run of a comparable cell to measure from"

@@ -1,5 +1,6 @@
 """End-to-end cells on the real dm-control simulator, logged to a real MLflow store."""
 
+import os
 import signal
 from pathlib import Path
 
@@ -146,6 +147,8 @@ def test_killed_cell_resumes_to_the_same_metrics(home, method):
     # killed attempt's steps (carried in the checkpoint), and the cell time holds the training
     m = resumed[0].data.metrics
     assert 0 < m["train_time_s"] <= m["cell_time_s"]
+    # the last attempt's CPU seconds (evaluation workers included) fit in its wall time on the cores
+    assert 0 < m["cpu_time_s"] <= m["attempt_time_s"] * os.cpu_count() and m["attempt_time_s"] <= m["cell_time_s"]
 
 
 def test_failures_end_failed_and_bad_input_logs_nothing(home, monkeypatch, capsys):

@@ -164,6 +164,10 @@ def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys
     )
     # 2 minutes of work; the run lay interrupted for 10 hours, which an estimate must not count
     t.client.log_metric(run.info.run_id, "cell_time_s", 120.0)
+    # its last attempt beside other jobs: 60 CPU seconds in 120 s on 2 cores, a quarter of the machine
+    t.client.log_metric(run.info.run_id, "cpu_time_s", 60.0)
+    t.client.log_metric(run.info.run_id, "attempt_time_s", 120.0)
+    t.client.set_tag(run.info.run_id, "machine.cores", "2")
     t.client.set_terminated(run.info.run_id, "FINISHED", end_time=1_000_000 + 10 * 3600_000)
     assert (
         run_cli(
@@ -175,6 +179,7 @@ def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys
     assert "11 cells (1 finished, 10 new); 10 to run on 1 worker(s)" in out
     assert "estimated 20m00s" in out  # 10 cells x the measured 2 minutes of the same profile and suite
     assert "1 from same cell" in out and "finished" in out
+    assert "at least 5m00s alone" in out  # 10 cells x 120 s x 0.25 of the machine's cores
     assert run_cli("sweep", "--preset", "label-ratio", "--suites", "dmc-reacher", "--dry-run") == 0
     assert "all give 1 labelled demonstration(s) per task" in capsys.readouterr().out  # 1%, 5%, 10% of 10 demos
 

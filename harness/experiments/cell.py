@@ -49,6 +49,12 @@ class CellResult:
         return self.metrics["success_mean"]
 
 
+def cpu_seconds() -> float:
+    """User and system CPU seconds of this process and of its finished child processes."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def set_determinism(seed: int, threads: int) -> None:
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
@@ -58,6 +64,7 @@ def set_determinism(seed: int, threads: int) -> None:
 def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None] = print) -> CellResult:
     """Run the cell end to end; the MLflow run ends FINISHED only when everything succeeded."""
     started = time.time()
+    cpu_started = cpu_seconds()
     home = data_dir()
     changed = cfg.overrides()
     log(
@@ -247,6 +254,11 @@ def run_cell(cfg: RunConfig, *, resume: bool = False, log: Callable[[str], None]
             # end of evaluation, plus earlier attempts' training; not the wall clock between the
             # run's first start and its end, which counts the time an interrupted run lay waiting.
             metrics["cell_time_s"] = time.time() - started + earlier
+            # This attempt's CPU seconds (its evaluation workers' included) and wall seconds: a cell
+            # beside other jobs gets a smaller share of the machine's cores, so the sweep's estimates
+            # can say what the measured cells would need at least alone (sweep.measured_durations).
+            metrics["cpu_time_s"] = cpu_seconds() - cpu_started
+            metrics["attempt_time_s"] = time.time() - started
             metrics.update(success_metrics(records, suite.chain_length))
             tracker.log_metrics(metrics, step=cfg.train.steps)
             write_artifacts(out, cfg, records, method, suite)

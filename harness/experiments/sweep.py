@@ -41,6 +41,7 @@ class Job:
     argv: list[str]
     log_path: Path
     estimate_s: float | None = None
+    floor_s: float | None = None  # what the measured cells would need at least alone (``cpu_share``)
     attempts: int = 0
     status: str = "pending"  # pending | running | finished | failed
     seconds: float = 0.0
@@ -71,10 +72,11 @@ def make_plan(cells: list[CellSpec], profile: str, extra: dict[str, str], tracke
         jobs.append(Job(key, spec, argv, log_dir / f"{key}.log"))
     runs = tracker.search()  # one read of the store for states and estimates
     state = cell_states(runs, [j.key for j in jobs])
-    durations = measured_durations(runs)
+    durations, floors = measured_durations(runs), measured_durations(runs, alone_floor=True)
     source: Counter = Counter()
     for j in jobs:
         j.estimate_s, how = estimate(j.spec, profile, durations)
+        j.floor_s, _ = estimate(j.spec, profile, floors)
         source[how] += 1
     return Plan(jobs, state, source)
 
@@ -100,19 +102,28 @@ def cell_states(runs: list[Any], keys: list[str]) -> dict[str, str]:
     return out
 
 
-def measured_durations(runs: list[Any]) -> dict[tuple, list[tuple[float, str]]]:
+def measured_durations(runs: list[Any], alone_floor: bool = False) -> dict[tuple, list[tuple[float, str]]]:
     """(seconds, suite) of FINISHED runs, by (method, backbone, peft, suite, profile) and coarser keys.
 
     The seconds are the run's own ``cell_time_s`` (its working time over all attempts); a run of
     an older version without it counts its wall clock from start to end (which, for a resumed run,
-    holds the pause between attempts: tens of hours were seen)."""
+    holds the pause between attempts: tens of hours were seen). With ``alone_floor``, only runs
+    that logged their last attempt's CPU and wall seconds count, each as ``cell_time_s`` times
+    that attempt's share of the machine's cores (``cpu_time_s / (attempt_time_s x machine.cores)``):
+    its CPU seconds spread over all the cores, the least it could have taken alone. A cell run
+    beside other jobs has a wall time well above that floor; one run alone, nearer it."""
     out: dict[tuple, list[tuple[float, str]]] = {}
     for run in runs:
         if run.info.status != "FINISHED" or not run.info.end_time:
             continue
-        t = run.data.tags
-        secs = run.data.metrics.get("cell_time_s")
-        if secs is None:
+        t, m = run.data.tags, run.data.metrics
+        secs = m.get("cell_time_s")
+        if alone_floor:
+            cores = t.get("machine.cores")
+            if secs is None or not m.get("attempt_time_s") or "cpu_time_s" not in m or not cores:
+                continue
+            secs *= min(1.0, m["cpu_time_s"] / (m["attempt_time_s"] * float(cores)))
+        elif secs is None:
             secs = (run.info.end_time - run.info.start_time) / 1000
         for key in _estimate_keys(
             t.get("method"), t.get("backbone"), t.get("peft", "full"), t.get("suite"), t.get("profile")
