@@ -319,7 +319,7 @@ SINCE_ADDED = {
     "method.teacher_url": "",  # pseudoaction's remote teacher (issue 34)
     "method.teacher_keymap": "harness",
     "suite.pictures": True,  # the only value a run takes (False builds envs for checks)
-    "method.standardize": False,  # state-pseudo's regressor read raw proprio states before (issue 33)
+    "method.standardize": False,  # state-pseudo's regressor and the latent action models read raw proprio states before (issue 33)
 }
 
 

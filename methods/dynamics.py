@@ -126,6 +126,12 @@ class LatentActionModel(nn.Module):
     ``decoder_inputs`` is what the action decoder reads: ``"latent"`` (the latent action alone, so a
     pseudo-action can only be as good as the latent), or ``"latent+state"`` (also the proprio
     state: with a collapsed code it is a state regressor, the row ``state-pseudo`` measures).
+
+    ``standardize`` puts the proprio inputs on one scale (BatchNorm without affine terms, whose
+    running statistics are the cumulative average over the batches fitted): the encoder reads the
+    standardised s_t and the standardised change s_t+1 - s_t instead of the raw pair, and the state
+    and action decoders the standardised s_t. LIBERO's proprio dimensions have standard deviations
+    of 0.004-0.1 and one step changes them by less, so raw, the encoder barely sees the change.
     """
 
     def __init__(
@@ -138,6 +144,7 @@ class LatentActionModel(nn.Module):
         size: int = 16,
         objective: str = "dynamics",
         decoder_inputs: str = "latent",
+        standardize: bool = False,
     ) -> None:
         super().__init__()
         if objective not in LAM_OBJECTIVES:
@@ -147,6 +154,10 @@ class LatentActionModel(nn.Module):
         self.size, self.cameras, self.objective = size, cameras, objective
         self.with_state = decoder_inputs == "latent+state"
         self.proprio = objective == "dynamics"
+        self.standardize = standardize and (self.proprio or self.with_state)
+        if self.standardize:  # momentum None: the cumulative average over every batch fitted
+            self.state_norm = nn.BatchNorm1d(state_dim, affine=False, momentum=None)
+            self.change_norm = nn.BatchNorm1d(state_dim, affine=False, momentum=None)
         self.encoder = PairEncoder(3 * cameras, dim, size, extra_dim=2 * state_dim if self.proprio else 0)
         self.vq = VectorQuantizer(codes, dim)
         c = 3 * cameras
@@ -167,7 +178,11 @@ class LatentActionModel(nn.Module):
 
     def encode(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Pre-quantisation latent, quantised latent, code index, VQ loss."""
-        extra = torch.cat([batch["state"], batch["next_state"]], -1).float() if self.proprio else None
+        extra = None
+        if self.proprio:
+            s_t, s_next = batch["state"].float(), batch["next_state"].float()
+            pair = (self.state_norm(s_t), self.change_norm(s_next - s_t)) if self.standardize else (s_t, s_next)
+            extra = torch.cat(pair, -1)
         z = self.encoder(batch["images"], batch["next_images"], extra)
         q, idx, vq_loss = self.vq(z)
         return z, q, idx, vq_loss
@@ -184,7 +199,7 @@ class LatentActionModel(nn.Module):
             return loss
         s_t, s_next = batch["state"].float(), batch["next_state"].float()
         ds = s_next - s_t
-        pred = self.state_decoder(torch.cat([s_t, q], -1))
+        pred = self.state_decoder(torch.cat([self._state(s_t), q], -1))
         scale = ds.pow(2).mean(0)  # per dimension: a joint angle and a velocity weigh alike
         moving = scale > 1e-10  # a dimension that never changes in the batch has nothing to explain
         if not bool(moving.any()):
@@ -193,4 +208,7 @@ class LatentActionModel(nn.Module):
 
     def decode_action(self, q: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         """Normalised action (B, A) from a latent action (and the proprio state, when configured)."""
-        return torch.tanh(self.to_action(torch.cat([q, state], -1) if self.with_state else q))
+        return torch.tanh(self.to_action(torch.cat([q, self._state(state.float())], -1) if self.with_state else q))
+
+    def _state(self, state: torch.Tensor) -> torch.Tensor:
+        return self.state_norm(state) if self.standardize else state

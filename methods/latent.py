@@ -28,6 +28,9 @@ class LatentConfig:
     # "frame" (the next frame: the first version, which collapsed)
     objective: str = "dynamics"
     decoder_inputs: str = "latent"  # the action decoder reads the latent alone, or "latent+state"
+    # the proprio inputs standardised (LatentActionModel's docstring says why); False: raw, the
+    # first version's, which the finished dm-control rows ran
+    standardize: bool = True
     lam_lr: float = 1e-3
     restart_every: int = 50  # steps between restarts of unused codes
 
@@ -62,6 +65,7 @@ class _LatentActions(Method):
             cfg.recon_size,
             cfg.objective,
             cfg.decoder_inputs,
+            cfg.standardize,
         )
         super().__init__(student, cfg, optim)
         self.lam_opt = adamw(self.lam.parameters(), cfg.lam_lr, 1e-4, optim.impl)

@@ -366,3 +366,54 @@ def test_a_method_without_pseudo_actions_logs_its_policys_own_error():
     out = diag(_NoPseudoActions(student))
     assert set(out) == {"pseudo/student_error"}
     assert out["pseudo/student_error"] == pytest.approx(diag(_StudentsOwnLabels(student))["pseudo/student_error"])
+
+
+def _lam_codes_used(standardize: bool, steps: int = 100) -> int:
+    """Codes a latent action model uses on held-out pairs after ``steps`` of training, where only the
+    proprio change says what the action was (the frames never change) and the states are on
+    LIBERO's scale (standard deviation 0.01, one step's change about a tenth of that)."""
+    import torch.nn.functional as F
+
+    g = torch.Generator().manual_seed(0)
+    s = torch.randn(4000, 6, generator=g) * 0.01
+    a = torch.tanh(torch.randn(4000, 3, generator=g))
+    s_next = s + 0.001 * (a @ torch.randn(3, 6, generator=g))
+    img = torch.randint(0, 255, (1, 1, 16, 16, 3), dtype=torch.uint8, generator=g).expand(4000, -1, -1, -1, -1)
+    torch.manual_seed(0)
+    lam = LatentActionModel(1, 6, 3, codes=64, dim=16, size=16, standardize=standardize)
+    opt = torch.optim.AdamW(lam.parameters(), 1e-3, weight_decay=1e-4)
+    for step in range(steps):
+        i = torch.randint(0, 3000, (64,), generator=g)
+        batch = {"images": img[i], "next_images": img[i], "state": s[i], "next_state": s_next[i]}
+        lam.train()
+        z, q, _, vq = lam.encode(batch)
+        act = F.l1_loss(lam.decode_action(q[:16].detach(), batch["state"][:16]), a[i][:16])
+        loss = lam.reconstruction_loss(batch, q) + vq + act
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if (step + 1) % 50 == 0:
+            lam.vq.restart_dead(z.detach(), g)
+    lam.eval()  # encoding: the fitted batches' running statistics
+    with torch.no_grad():
+        held = {"images": img[3000:], "next_images": img[3000:], "state": s[3000:], "next_state": s_next[3000:]}
+        return int(lam.encode(held)[2].unique().numel())
+
+
+@pytest.mark.slow  # trains two latent action models: about 20 s
+def test_latent_action_model_standardises_small_proprio_states():
+    """Raw, a proprio change a thousandth of the unit scale reaches the encoder as nothing and the
+    codebook stays at one code (measured: 1); standardised, it is in use (measured: 30 of 64)."""
+    from methods.latent import LatentConfig
+
+    assert _lam_codes_used(False) <= 2 and _lam_codes_used(True) >= 8
+    assert LatentConfig().standardize
+
+
+def test_the_first_latent_action_models_keep_their_keys_and_the_standardised_ones_are_new_cells():
+    from harness.config import resolve
+
+    for method in ("lam-pseudo", "lara-align"):
+        old = resolve(overrides={"method.name": method, "method.standardize": "false"})
+        new = resolve(overrides={"method.name": method})
+        assert "method.standardize" not in old._result_flat() and new.config_hash() != old.config_hash()

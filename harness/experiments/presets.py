@@ -25,11 +25,15 @@ LAM_V1_SETS = (
     ("method.recon_size", "16"),
     ("method.objective", "frame"),
     ("method.decoder_inputs", "latent+state"),
+    ("method.standardize", "false"),
 )
 # The first State-Pseudo (before 2026-12-24): its regressor read the raw proprio state. On LIBERO's
 # states (standard deviations 0.004-0.1) it fitted little in a warm cell's 750 steps, and its row
 # scored 0%; the row stays beside the standardised one.
 STATE_V1_SETS = (("method.standardize", "false"),)
+# The fixed latent action models as the dm-control study first ran them (issue 33, before
+# 2026-12-24): their encoders read the raw proprio pair; the standardised ones are the default now.
+LAM_V2_SETS = STATE_V1_SETS
 ZERO, SUP, SEMI = "zero-shot", "supervised", "semi-supervised"  # the paper's row groups
 
 
@@ -254,6 +258,9 @@ def _many_model(opts: Options) -> list[CellSpec]:
     rows += [("supervised", b, "full", f"{b}-FT", {}) for b in BACKBONES_ALL]
     rows += [(m, "openvla", "full", _name(m, "openvla"), {}) for m in SSL_BASELINES]
     rows += [(m, "openvla", "full", f"{_name(m, 'openvla')} (v1)", {"sets": LAM_V1_SETS}) for m in LAM_METHODS]
+    rows += [
+        (m, "openvla", "full", f"{_name(m, 'openvla')} (v2: raw state)", {"sets": LAM_V2_SETS}) for m in LAM_METHODS
+    ]
     rows += [("state-pseudo", "openvla", "full", "State-Pseudo (v1: raw state)", {"sets": STATE_V1_SETS})]
     rows += [("semivla", b, "full", f"SemiVLA-{b}", {}) for b in BACKBONES_ALL]
     return _cells(opts, _suites(opts, LIBERO + SIMPLER), rows)
