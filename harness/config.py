@@ -319,6 +319,8 @@ SINCE_ADDED = {
     "method.teacher_url": "",  # pseudoaction's remote teacher (issue 34)
     "method.teacher_keymap": "harness",
     "suite.pictures": True,  # the only value a run takes (False builds envs for checks)
+    # standardised by BatchNorm's batch statistics before 2026-12-24's running statistics
+    "method.standardize_stats": "batch",
     "method.standardize": False,  # state-pseudo's regressor and the latent action models read raw proprio states before (issue 33)
 }
 

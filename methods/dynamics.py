@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from harness.api.errors import UsageError
+
 
 def _frames(images: torch.Tensor, size: int) -> torch.Tensor:
     """(B, C, H, W, 3) uint8 -> (B, C*3, size, size) float in [0, 1]."""
@@ -44,6 +46,47 @@ class PairEncoder(nn.Module):
         x = torch.cat([_frames(images, self.size), _frames(next_images, self.size)], 1)
         h = self.conv(x)
         return self.head(h if extra is None else torch.cat([h, extra], -1))
+
+
+STANDARDIZE_STATS = ("running", "batch")
+
+
+class RunningStandardize(nn.Module):
+    """Per-dimension standardisation by the cumulative mean and variance over every batch seen in
+    training (updated before the batch is scaled), so all frames of a batch, and labelling later,
+    share one scale. BatchNorm's batch statistics (``"batch"``, the first version) scale each batch
+    of 32 by its own mean and variance, noise the network then has to fit: offline, a State-Pseudo
+    regressor's held-out error after 3000 steps was 0.110 with them against 0.086 with these on
+    dmc-reacher's states, and 0.074 against 0.057 on libero-spatial's."""
+
+    def __init__(self, dim: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.eps = eps
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("batches", torch.zeros(()))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training and x.shape[0] > 1:
+            with torch.no_grad():
+                self.batches += 1
+                self.mean += (x.mean(0) - self.mean) / self.batches
+                self.var += (x.var(0) - self.var) / self.batches
+        return (x - self.mean) / (self.var + self.eps).sqrt()
+
+
+def check_standardize_stats(stats: str) -> None:
+    """A clear error for a ``method.standardize_stats`` that is not one of STANDARDIZE_STATS."""
+    if stats not in STANDARDIZE_STATS:
+        raise UsageError(f"unknown method.standardize_stats {stats!r}; valid: {', '.join(STANDARDIZE_STATS)}")
+
+
+def standardizer(dim: int, stats: str) -> nn.Module:
+    """The proprio inputs' standardisation: ``"running"`` (:class:`RunningStandardize`) or
+    ``"batch"`` (BatchNorm without affine terms, cumulative running statistics for evaluation)."""
+    if stats not in STANDARDIZE_STATS:
+        raise ValueError(f"unknown standardisation {stats!r}; valid: {', '.join(STANDARDIZE_STATS)}")
+    return RunningStandardize(dim) if stats == "running" else nn.BatchNorm1d(dim, affine=False, momentum=None)
 
 
 IDM_INPUTS = ("frames", "frames+state")
@@ -127,8 +170,8 @@ class LatentActionModel(nn.Module):
     pseudo-action can only be as good as the latent), or ``"latent+state"`` (also the proprio
     state: with a collapsed code it is a state regressor, the row ``state-pseudo`` measures).
 
-    ``standardize`` puts the proprio inputs on one scale (BatchNorm without affine terms, whose
-    running statistics are the cumulative average over the batches fitted): the encoder reads the
+    ``standardize`` puts the proprio inputs on one scale (:func:`standardizer`, by
+    ``standardize_stats``): the encoder reads the
     standardised s_t and the standardised change s_t+1 - s_t instead of the raw pair, and the state
     and action decoders the standardised s_t. LIBERO's proprio dimensions have standard deviations
     of 0.004-0.1 and one step changes them by less, so raw, the encoder barely sees the change.
@@ -145,6 +188,7 @@ class LatentActionModel(nn.Module):
         objective: str = "dynamics",
         decoder_inputs: str = "latent",
         standardize: bool = False,
+        standardize_stats: str = "running",
     ) -> None:
         super().__init__()
         if objective not in LAM_OBJECTIVES:
@@ -155,9 +199,9 @@ class LatentActionModel(nn.Module):
         self.with_state = decoder_inputs == "latent+state"
         self.proprio = objective == "dynamics"
         self.standardize = standardize and (self.proprio or self.with_state)
-        if self.standardize:  # momentum None: the cumulative average over every batch fitted
-            self.state_norm = nn.BatchNorm1d(state_dim, affine=False, momentum=None)
-            self.change_norm = nn.BatchNorm1d(state_dim, affine=False, momentum=None)
+        if self.standardize:
+            self.state_norm = standardizer(state_dim, standardize_stats)
+            self.change_norm = standardizer(state_dim, standardize_stats)
         self.encoder = PairEncoder(3 * cameras, dim, size, extra_dim=2 * state_dim if self.proprio else 0)
         self.vq = VectorQuantizer(codes, dim)
         c = 3 * cameras

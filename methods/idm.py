@@ -22,7 +22,7 @@ from harness.api.errors import UsageError
 from harness.api.method import Method, PseudoLabels, adamw
 from harness.api.registry import METHODS
 from harness.api.ssl import pseudo_batch
-from methods.dynamics import IDM_INPUTS, InverseDynamics
+from methods.dynamics import IDM_INPUTS, InverseDynamics, check_standardize_stats, standardizer
 
 
 class _LabellerPseudo(Method):
@@ -113,11 +113,14 @@ class StatePseudoConfig:
     """What the regressor sees, its width and learning rate, warm-up and the pseudo-label weight."""
 
     inputs: str = "state"  # "state" (s_t) or "state+next" (s_t, s_t+1: inverse dynamics on proprio)
-    # Standardise the regressor's inputs (BatchNorm without affine terms: batch statistics while it
-    # fits, the labelled frames' cumulative mean and variance when it labels). LIBERO's proprio dims
-    # have standard deviations of 0.004-0.1, and raw, 225 steps fitted them to an error of 0.33
-    # (0.11 standardised; the mean action's 0.38), and training on those labels scored 0%.
+    # Standardise the regressor's inputs. LIBERO's proprio dims have standard deviations of
+    # 0.004-0.1, and raw, 225 steps fitted them to an error of 0.33 (0.11 standardised; the mean
+    # action's 0.38), and training on those labels scored 0%.
     standardize: bool = True
+    # by what: "running" (the labelled frames' cumulative mean and variance, for every batch alike)
+    # or "batch" (BatchNorm's batch statistics while fitting: the second version, noisier; see
+    # methods.dynamics.RunningStandardize)
+    standardize_stats: str = "running"
     hidden: int = 128
     regressor_lr: float = 1e-3
     warmup_fraction: float = 0.3  # the regressor and the policy learn from labels only first
@@ -126,17 +129,25 @@ class StatePseudoConfig:
     def validate(self) -> None:
         if self.inputs not in STATE_INPUTS:
             raise UsageError(f"unknown method.inputs {self.inputs!r}; valid: {', '.join(STATE_INPUTS)}")
+        check_standardize_stats(self.standardize_stats)
 
 
 class StateRegressor(nn.Module):
     """Normalised a_t (tanh, like the other labellers) from s_t, or from (s_t, s_t+1); no images."""
 
-    def __init__(self, state_dim: int, action_dim: int, hidden: int, with_next: bool, standardize: bool = True) -> None:
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        hidden: int,
+        with_next: bool,
+        standardize: bool = True,
+        standardize_stats: str = "running",
+    ) -> None:
         super().__init__()
         self.with_next = with_next
         d = 2 * state_dim if with_next else state_dim
-        # momentum None: running statistics are the cumulative average over every batch fitted
-        scale = [nn.BatchNorm1d(d, affine=False, momentum=None)] if standardize else []
+        scale = [standardizer(d, standardize_stats)] if standardize else []
         self.net = nn.Sequential(
             *scale, nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, action_dim)
         )
@@ -156,6 +167,11 @@ class StatePseudo(_LabellerPseudo):
     def __init__(self, student, cfg: StatePseudoConfig, optim) -> None:
         spec = student.spec
         regressor = StateRegressor(
-            spec.obs.state_dim, spec.action.dim, cfg.hidden, cfg.inputs == "state+next", cfg.standardize
+            spec.obs.state_dim,
+            spec.action.dim,
+            cfg.hidden,
+            cfg.inputs == "state+next",
+            cfg.standardize,
+            cfg.standardize_stats,
         )
         super().__init__(student, cfg, optim, regressor, cfg.regressor_lr)

@@ -13,7 +13,7 @@ from harness.api.errors import UsageError
 from harness.api.method import LatentCodes, Method, PseudoLabels, adamw, probe_batch
 from harness.api.registry import METHODS
 from harness.api.ssl import pseudo_batch, sigmoid_rampup
-from methods.dynamics import DECODER_INPUTS, LAM_OBJECTIVES, LatentActionModel
+from methods.dynamics import DECODER_INPUTS, LAM_OBJECTIVES, LatentActionModel, check_standardize_stats
 
 
 @dataclass
@@ -31,12 +31,14 @@ class LatentConfig:
     # the proprio inputs standardised (LatentActionModel's docstring says why); False: raw, the
     # first version's, which the finished dm-control rows ran
     standardize: bool = True
+    standardize_stats: str = "running"  # or "batch" (BatchNorm's; see methods.dynamics.RunningStandardize)
     lam_lr: float = 1e-3
     restart_every: int = 50  # steps between restarts of unused codes
 
     def validate(self) -> None:
         if self.objective not in LAM_OBJECTIVES:
             raise UsageError(f"unknown method.objective {self.objective!r}; valid: {', '.join(LAM_OBJECTIVES)}")
+        check_standardize_stats(self.standardize_stats)
         if self.decoder_inputs not in DECODER_INPUTS:
             raise UsageError(
                 f"unknown method.decoder_inputs {self.decoder_inputs!r}; valid: {', '.join(DECODER_INPUTS)}"
@@ -66,6 +68,7 @@ class _LatentActions(Method):
             cfg.objective,
             cfg.decoder_inputs,
             cfg.standardize,
+            cfg.standardize_stats,
         )
         super().__init__(student, cfg, optim)
         self.lam_opt = adamw(self.lam.parameters(), cfg.lam_lr, 1e-4, optim.impl)

@@ -8,6 +8,7 @@ import torch
 from test_backbone import SPEC, _batch
 from test_methods import _student
 
+from harness.api.errors import UsageError
 from harness.api.method import OptimConfig
 from harness.data.demos import Trajectory
 from harness.data.protocol import UnlabeledDataset, split
@@ -304,7 +305,7 @@ def test_start_gains_are_the_first_logged_diagnosis_also_after_a_resume(tmp_path
     tracker.end("FINISHED")
 
 
-def _fit_regressor(standardize: bool, scale: float, steps: int = 225) -> float:
+def _fit_regressor(standardize: bool, scale: float, steps: int = 225, stats: str = "running") -> float:
     """Held-out error of State-Pseudo's regressor fitted as the method fits it (batches of 32, its
     AdamW at 1e-3) on proprio states of the given scale; in normalised action units."""
     from methods.idm import StateRegressor
@@ -313,7 +314,7 @@ def _fit_regressor(standardize: bool, scale: float, steps: int = 225) -> float:
     state = torch.randn(4000, 6, generator=g)
     target = torch.tanh(state[:, :3] * 2)  # the action is a function of the state
     torch.manual_seed(0)
-    reg = StateRegressor(6, 3, 128, with_next=False, standardize=standardize)
+    reg = StateRegressor(6, 3, 128, with_next=False, standardize=standardize, standardize_stats=stats)
     opt = torch.optim.AdamW(reg.parameters(), 1e-3, weight_decay=1e-4)
     for _ in range(steps):
         i = torch.randint(0, 3000, (32,), generator=g)
@@ -337,6 +338,46 @@ def test_state_pseudo_standardises_small_proprio_states():
     from methods.idm import StatePseudoConfig
 
     assert StatePseudoConfig().standardize
+
+
+def test_running_statistics_scale_every_batch_alike_and_fit_better_than_batch_statistics():
+    from methods.dynamics import RunningStandardize
+
+    norm = RunningStandardize(2)
+    g = torch.Generator().manual_seed(0)
+    data = torch.randn(6400, 2, generator=g) * torch.tensor([0.01, 3.0]) + torch.tensor([5.0, -1.0])
+    for batch in data.split(32):
+        norm(batch)
+    norm.eval()
+    out = norm(data)
+    assert out.mean(0).abs().max() < 0.05 and (out.std(0) - 1).abs().max() < 0.05
+    assert torch.equal(norm(data[:1]), out[:1])  # a frame's scale does not depend on its batch
+    running, batch = _fit_regressor(True, 0.01, stats="running"), _fit_regressor(True, 0.01, stats="batch")
+    assert running < batch, (running, batch)
+
+
+def test_standardize_stats_must_be_known():
+    from harness.config import resolve
+
+    with pytest.raises(UsageError, match="unknown method.standardize_stats 'median'; valid: running, batch"):
+        resolve(overrides={"method.name": "state-pseudo", "method.standardize_stats": "median"})
+    with pytest.raises(UsageError, match="valid: running, batch"):
+        resolve(overrides={"method.name": "lam-pseudo", "method.standardize_stats": "median"})
+
+
+def test_the_batch_statistics_state_pseudo_keeps_its_key_and_the_running_one_is_a_new_cell():
+    from harness.config import resolve
+    from harness.experiments.presets import Options, expand
+
+    v2 = resolve(overrides={"method.name": "state-pseudo", "method.standardize_stats": "batch"})
+    new = resolve(overrides={"method.name": "state-pseudo"})
+    assert "method.standardize_stats" not in v2._result_flat() and new.config_hash() != v2.config_hash()
+    rows = {c.row: c for c in expand("many-model", Options(("dmc-reacher",), ("openvla",), (), 1))}
+    v2_row, row = (
+        rows["State-Pseudo (v2: batch statistics)"].resolve("default"),
+        rows["State-Pseudo"].resolve("default"),
+    )
+    assert "method.standardize_stats" not in v2_row._result_flat() and v2_row.config_hash() != row.config_hash()
 
 
 def test_the_first_state_pseudo_keeps_its_key_and_the_standardised_one_is_a_new_cell():
