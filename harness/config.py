@@ -278,6 +278,9 @@ class RunConfig:
         for key, before in SINCE_ADDED.items():
             if key in flat and flat[key] == before:
                 del flat[key]
+        for key, (switch, on) in ONLY_WITH.items():
+            if key in flat and flat.get(switch, SINCE_ADDED.get(switch)) != on:
+                del flat[key]  # it changes nothing while its switch is off
         return flat
 
     def config_hash(self) -> str:
@@ -323,6 +326,10 @@ SINCE_ADDED = {
     "method.standardize_stats": "batch",
     "method.standardize": False,  # state-pseudo's regressor and the latent action models read raw proprio states before (issue 33)
 }
+
+
+# Settings that matter only while another one has a value: out of the key otherwise.
+ONLY_WITH = {"method.standardize_stats": ("method.standardize", True)}
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -28,9 +28,11 @@ class LatentConfig:
     # "frame" (the next frame: the first version, which collapsed)
     objective: str = "dynamics"
     decoder_inputs: str = "latent"  # the action decoder reads the latent alone, or "latent+state"
-    # the proprio inputs standardised (LatentActionModel's docstring says why); False: raw, the
-    # first version's, which the finished dm-control rows ran
-    standardize: bool = True
+    # The proprio inputs standardised (LatentActionModel's docstring). Not the default: offline
+    # (750 steps, 10% labels), standardised inputs took the latent probe error from 0.281 to 0.101
+    # on libero-spatial (codes in use 8 -> 60) but from 0.169 to 0.323 on dmc-reacher, whose unit-scale
+    # raw states suit it; the preset's "(standardised)" rows run it.
+    standardize: bool = False
     standardize_stats: str = "running"  # or "batch" (BatchNorm's; see methods.dynamics.RunningStandardize)
     lam_lr: float = 1e-3
     restart_every: int = 50  # steps between restarts of unused codes

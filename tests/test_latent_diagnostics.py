@@ -448,13 +448,34 @@ def test_latent_action_model_standardises_small_proprio_states():
     from methods.latent import LatentConfig
 
     assert _lam_codes_used(False) <= 2 and _lam_codes_used(True) >= 8
-    assert LatentConfig().standardize
+    assert not LatentConfig().standardize  # raw suits dm-control's unit-scale states (LatentConfig)
 
 
-def test_the_first_latent_action_models_keep_their_keys_and_the_standardised_ones_are_new_cells():
+def test_the_latent_action_models_keep_their_keys_and_the_standardised_ones_are_new_cells():
     from harness.config import resolve
+    from harness.experiments.presets import Options, expand
 
     for method in ("lam-pseudo", "lara-align"):
-        old = resolve(overrides={"method.name": method, "method.standardize": "false"})
-        new = resolve(overrides={"method.name": method})
+        old = resolve(overrides={"method.name": method})
+        new = resolve(overrides={"method.name": method, "method.standardize": "true"})
         assert "method.standardize" not in old._result_flat() and new.config_hash() != old.config_hash()
+    rows = {c.row: c for c in expand("many-model", Options(("dmc-reacher",), ("openvla",), (), 1))}
+    for name in ("LAM-Pseudo", "LARA-style Align"):
+        std = rows[f"{name} (standardised)"].resolve("default")
+        assert std.method_cfg.standardize and std.config_hash() != rows[name].resolve("default").config_hash()
+
+
+def test_how_inputs_are_standardised_is_out_of_the_key_while_they_are_not():
+    from harness.config import resolve
+
+    for method in ("state-pseudo", "lam-pseudo"):
+        off = {"method.name": method, "method.standardize": "false"}
+        assert (
+            resolve(overrides={**off, "method.standardize_stats": "running"}).config_hash()
+            == resolve(overrides={**off, "method.standardize_stats": "batch"}).config_hash()
+        )
+        on = {"method.name": method, "method.standardize": "true"}
+        assert (
+            resolve(overrides={**on, "method.standardize_stats": "running"}).config_hash()
+            != resolve(overrides={**on, "method.standardize_stats": "batch"}).config_hash()
+        )

@@ -26,18 +26,17 @@ LAM_V1_SETS = (
     ("method.objective", "frame"),
     ("method.decoder_inputs", "latent+state"),
     ("method.standardize", "false"),
-    ("method.standardize_stats", "batch"),  # no standardisation: pinned so the rows keep their keys
 )
 # The first State-Pseudo (before 2026-12-24): its regressor read the raw proprio state. On LIBERO's
 # states (standard deviations 0.004-0.1) it fitted little in a warm cell's 750 steps, and its row
 # scored 0%; the row stays beside the standardised one.
-STATE_V1_SETS = (("method.standardize", "false"), ("method.standardize_stats", "batch"))
+STATE_V1_SETS = (("method.standardize", "false"),)
 # The second State-Pseudo (2026-12-24): standardised by BatchNorm's batch statistics, which scale
 # each batch of 32 by its own statistics (methods.dynamics.RunningStandardize says what that cost).
 STATE_V2_SETS = (("method.standardize_stats", "batch"),)
-# The fixed latent action models as the dm-control study first ran them (issue 33, before
-# 2026-12-24): their encoders read the raw proprio pair; the standardised ones are the default now.
-LAM_V2_SETS = STATE_V1_SETS
+# The latent action models with standardised proprio inputs (methods.latent.LatentConfig says why
+# they are not the default).
+LAM_STD_SETS = (("method.standardize", "true"),)
 ZERO, SUP, SEMI = "zero-shot", "supervised", "semi-supervised"  # the paper's row groups
 
 
@@ -263,7 +262,7 @@ def _many_model(opts: Options) -> list[CellSpec]:
     rows += [(m, "openvla", "full", _name(m, "openvla"), {}) for m in SSL_BASELINES]
     rows += [(m, "openvla", "full", f"{_name(m, 'openvla')} (v1)", {"sets": LAM_V1_SETS}) for m in LAM_METHODS]
     rows += [
-        (m, "openvla", "full", f"{_name(m, 'openvla')} (v2: raw state)", {"sets": LAM_V2_SETS}) for m in LAM_METHODS
+        (m, "openvla", "full", f"{_name(m, 'openvla')} (standardised)", {"sets": LAM_STD_SETS}) for m in LAM_METHODS
     ]
     rows += [("state-pseudo", "openvla", "full", "State-Pseudo (v1: raw state)", {"sets": STATE_V1_SETS})]
     rows += [("state-pseudo", "openvla", "full", "State-Pseudo (v2: batch statistics)", {"sets": STATE_V2_SETS})]
