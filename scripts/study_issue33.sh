@@ -47,3 +47,15 @@ $H sweep $LB --rows "openvla-FT,SemiVLA-openvla,State-Pseudo,LAM-Pseudo,LARA-sty
 # dm-control's standardised State-Pseudo rows, warm and cold (the tables' v1 rows keep their keys).
 $H sweep $MM --rows "openvla-FT,State-Pseudo" --seeds 3 --set suite.shift=warm $W
 $H sweep $MM --rows "openvla-FT,State-Pseudo" --seeds 3 $W
+# 2026-12-24 (sixth session): the 4.5-degree warm libero recipe on evaluation states (the candidate for
+# verdict yes), issue 37's fused-AdamW numerics cells, State-Pseudo at the running-statistics default, and
+# the standardised latent models; then the warm libero study at 4.5 degrees.
+$H sweep --preset headroom --suites libero-spatial --seeds 3 --set suite.shift=warm --set suite.target_turn=4.5 $W
+$H sweep --preset headroom --suites dmc-reacher --seeds 3 --set train.optimizer_impl=fused --set suite.shift=cold $W
+$H sweep $MM --rows "openvla-FT,State-Pseudo" --seeds 3 --set suite.shift=warm $W
+$H sweep $MM --rows "openvla-FT,State-Pseudo" --seeds 3 $W
+$H sweep $MM --rows "LAM-Pseudo (standardised),LARA-style Align (standardised)" --seeds 3 --set suite.shift=warm $W
+LB45="$LB --set suite.target_turn=4.5"
+LROWS="SemiVLA-openvla,State-Pseudo,LAM-Pseudo,LAM-Pseudo (standardised),LARA-style Align (standardised)"
+$H sweep $LB45 --rows "$LROWS" --seeds 1 $W
+$H sweep $LB45 --rows "$LROWS" --seeds 3 $W
