@@ -84,8 +84,7 @@ def check_standardize_stats(stats: str) -> None:
 def standardizer(dim: int, stats: str) -> nn.Module:
     """The proprio inputs' standardisation: ``"running"`` (:class:`RunningStandardize`) or
     ``"batch"`` (BatchNorm without affine terms, cumulative running statistics for evaluation)."""
-    if stats not in STANDARDIZE_STATS:
-        raise ValueError(f"unknown standardisation {stats!r}; valid: {', '.join(STANDARDIZE_STATS)}")
+    check_standardize_stats(stats)
     return RunningStandardize(dim) if stats == "running" else nn.BatchNorm1d(dim, affine=False, momentum=None)
 
 
