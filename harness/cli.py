@@ -189,6 +189,39 @@ def _selection(args):
     return expand(args.preset, opts)
 
 
+def _time_guess(jobs: list, workers: int, sources: Counter | None = None) -> str:
+    """The dry run's estimate for these jobs: the sum of their estimates over the workers, and the
+    floor of the cells whose analogues logged their CPU time."""
+    from harness.experiments.sweep import fmt_duration
+
+    known = [j.estimate_s for j in jobs if j.estimate_s is not None]
+    if not known:
+        return "no estimate: this store has no finished run of a comparable cell to measure from"
+    unknown = len(jobs) - len(known)
+    floors = [j.floor_s for j in jobs if j.floor_s is not None]
+    floor = (
+        f"; at least {fmt_duration(sum(floors))} alone"
+        + (
+            f" for the {len(floors)} of {len(jobs)} cells whose analogues logged their CPU time"
+            if len(floors) < len(jobs)
+            else ""
+        )
+        + " (their CPU seconds over all cores, whatever the workers)"
+        if floors
+        else ""
+    )
+    how = ""
+    if sources is not None:
+        kinds = ", ".join(f"{n} from {h}" for h, n in sources.most_common())
+        how = f" [estimates: {kinds}; medians of finished runs' wall times in this store]"
+    return (
+        f"estimated {fmt_duration(sum(known) / workers)}"
+        + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
+        + how
+        + floor
+    )
+
+
 def cmd_sweep(args) -> int:
     from harness.api.paths import data_dir, sub
     from harness.config import parse_set, resolve
@@ -230,33 +263,11 @@ def cmd_sweep(args) -> int:
     console = Console(width=220)
     console.print(table)
     todo = plan.todo()
-    known = [j.estimate_s for j in todo if j.estimate_s is not None]
-    unknown = len(todo) - len(known)
-    total = sum(known) / workers
-    sources = ", ".join(f"{n} from {how}" for how, n in plan.estimate_source.most_common())
     states = ", ".join(f"{n} {s}" for s, n in sorted(Counter(plan.state.values()).items()))
-    if known:
-        floors = [j.floor_s for j in todo if j.floor_s is not None]
-        floor = (
-            f"; at least {fmt_duration(sum(floors))} alone"
-            + (
-                f" for the {len(floors)} of {len(todo)} cells whose analogues logged their CPU time"
-                if len(floors) < len(todo)
-                else ""
-            )
-            + " (their CPU seconds over all cores, whatever the workers)"
-            if floors
-            else ""
-        )
-        guess = (
-            f"estimated {fmt_duration(total)}"
-            + (f" plus {unknown} cell(s) with no measured analogue" if unknown else "")
-            + f" [estimates: {sources}; medians of finished runs' wall times in this store]"
-            + floor
-        )
-    else:
-        guess = "no estimate: this store has no finished run of a comparable cell to measure from"
+    guess = _time_guess(todo, workers, plan.estimate_source)
     print(f"{len(plan.jobs)} cells ({states}); {len(todo)} to run on {workers} worker(s) ({args.executor}); {guess}")
+    if len(todo) < len(plan.jobs):  # the whole table's time, as if none had run (issue 37's figure)
+        print(f"the whole table ({len(plan.jobs)} cells, none run): {_time_guess(plan.jobs, workers)}")
     for w in label_collapse_warnings(plan, args.profile, extra):
         print(f"warning: {w}")
     if args.dry_run:

@@ -180,6 +180,8 @@ def test_dry_run_lists_cells_and_estimates_from_measured_runs(empty_home, capsys
     assert "estimated 20m00s" in out  # 10 cells x the measured 2 minutes of the same profile and suite
     assert "1 from same cell" in out and "finished" in out
     assert "at least 5m00s alone" in out  # 10 cells x 120 s x 0.25 of the machine's cores
+    # and the whole table's time, the finished cell included, as if none had run
+    assert "the whole table (11 cells, none run): estimated 22m00s; at least 5m30s alone" in out
     assert run_cli("sweep", "--preset", "label-ratio", "--suites", "dmc-reacher", "--dry-run") == 0
     assert "all give 1 labelled demonstration(s) per task" in capsys.readouterr().out  # 1%, 5%, 10% of 10 demos
 
