@@ -17,7 +17,7 @@ import torch
 from harness.api.method import Method, OptimConfig
 from harness.api.registry import BACKBONES, PEFT, load_plugins
 from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
-from harness.device import resolve_device, to_device
+from harness.device import autocast, resolve_device, to_device
 from harness.experiments import build
 
 SPEC = PolicySpec(
@@ -70,11 +70,14 @@ def bare_loop(m, b, steps: int, opt=None) -> float:
     return (time.perf_counter() - t) / steps
 
 
-def harness_loop(method, b, steps: int) -> float:
+def harness_loop(method, b, steps: int, precision: str = "fp32") -> float:
+    """Seconds per step of ``method``'s training step, under the training loop's autocast context."""
+    ctx = autocast(next(method.student.parameters()).device, precision)
     _sync()
     t = time.perf_counter()
     for s in range(steps):
-        method.train_step(b, None, s)
+        with ctx:
+            method.train_step(b, None, s)
     _sync()
     return (time.perf_counter() - t) / steps
 
@@ -105,13 +108,14 @@ def latency(m, b, calls: int = 10) -> float:
     return (time.perf_counter() - t) / calls
 
 
-LEVERS = ("loop", "auto", "fused", "channels_last", "compile")
+LEVERS = ("loop", "auto", "fused", "channels_last", "compile", "bf16")
 
 
 def lever_method(name: str, lever: str) -> tuple[Method, dict]:
     """The harness's supervised step on ``name`` with one speed lever: an AdamW implementation
-    (``loop``, ``auto``: the default, ``fused``), the model in ``channels_last`` or its trunk (or, on
-    a backbone without one, each top-level module) under ``torch.compile``."""
+    (``loop``, ``auto``: the default, ``fused``), the model in ``channels_last``, its trunk (or, on
+    a backbone without one, each top-level module) under ``torch.compile``, or ``bf16`` (the step
+    under bf16 autocast, ``train.precision=bf16``: pays only on a CPU with bf16 units)."""
     m, b = model(name)
     if lever == "channels_last":
         m.to(memory_format=torch.channels_last)
@@ -126,12 +130,13 @@ def lever_times(name: str, steps: int, repeats: int = 3, levers: tuple[str, ...]
     """Best of ``repeats`` seconds per training step with each lever, the levers taking turns (a
     shared VM drifts; turns put every lever under the same drift). Compilation is warmed up first."""
     built = {lever: lever_method(name, lever) for lever in levers}
-    for method, b in built.values():
-        harness_loop(method, b, 3)  # compiles, and warms the allocator
+    precision = {lever: "bf16" if lever == "bf16" else "fp32" for lever in levers}
+    for lever, (method, b) in built.items():
+        harness_loop(method, b, 3, precision[lever])  # compiles, and warms the allocator
     times: dict[str, list[float]] = {lever: [] for lever in levers}
     for _ in range(repeats):
         for lever, (method, b) in built.items():
-            times[lever].append(harness_loop(method, b, steps))
+            times[lever].append(harness_loop(method, b, steps, precision[lever]))
     return {lever: min(v) for lever, v in times.items()}
 
 

@@ -117,6 +117,7 @@ def test_bench_backbones_times_each_speed_lever():
     from harness.api.registry import load_plugins
 
     load_plugins()
-    t = bench_backbones.lever_times("openvla", steps=1, repeats=1, levers=("loop", "auto", "fused", "channels_last"))
-    assert set(t) == {"loop", "auto", "fused", "channels_last"} and all(v > 0 for v in t.values())
+    levers = ("loop", "auto", "fused", "channels_last", "bf16")
+    t = bench_backbones.lever_times("openvla", steps=1, repeats=1, levers=levers)
+    assert set(t) == set(levers) and all(v > 0 for v in t.values())
     assert all(v > 0 for v in bench_backbones.predict_times("openvla", calls=1, repeats=1).values())
