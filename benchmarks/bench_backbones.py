@@ -17,7 +17,7 @@ import torch
 from harness.api.method import Method, OptimConfig
 from harness.api.registry import BACKBONES, PEFT, load_plugins
 from harness.api.specs import ActionSpec, ObsSpec, PolicySpec
-from harness.device import autocast, resolve_device, to_device
+from harness.device import autocast, model_device, resolve_device, to_device
 from harness.experiments import build
 
 SPEC = PolicySpec(
@@ -72,7 +72,7 @@ def bare_loop(m, b, steps: int, opt=None) -> float:
 
 def harness_loop(method, b, steps: int, precision: str = "fp32") -> float:
     """Seconds per step of ``method``'s training step, under the training loop's autocast context."""
-    ctx = autocast(next(method.student.parameters()).device, precision)
+    ctx = autocast(model_device(method.student), precision)
     _sync()
     t = time.perf_counter()
     for s in range(steps):

@@ -16,8 +16,8 @@ import argparse
 import sys
 
 from harness.api.paths import data_dir
+from harness.cli import _selection, _selection_args
 from harness.config import parse_set
-from harness.experiments.presets import Options, expand
 from harness.results.report.collect import gather
 from harness.results.switch import compare_rows, row_name
 from harness.tracking.store import Tracker
@@ -25,17 +25,11 @@ from harness.tracking.store import Tracker
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--preset", required=True)
-    p.add_argument("--suites")
-    p.add_argument("--backbones")
-    p.add_argument("--rows")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--profile", default="default")
+    _selection_args(p)  # the selection flags of `harness sweep` / `report`, expanded the same way
     p.add_argument("--set", action="append", default=[], help="key=value for both sides")
     p.add_argument("--switch", required=True, help="key=value: the switch whose effect is measured")
     args = p.parse_args(argv)
-    split = lambda v: tuple(x.strip() for x in v.split(",") if x.strip()) if v else ()  # noqa: E731
-    cells = expand(args.preset, Options(split(args.suites), split(args.backbones), (), args.seeds, split(args.rows)))
+    cells = _selection(args)
     base, switch = parse_set(args.set), parse_set([args.switch])
     if set(switch) & set(base):
         p.error(f"--switch {args.switch} is also in --set; give it once")
